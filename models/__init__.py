@@ -1,0 +1,1 @@
+"""models: the model zoo of pegvs — regressor architectures, training, registry and export."""

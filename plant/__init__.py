@@ -1,0 +1,1 @@
+"""plant: the MuJoCo plant of pegvs — physics, controllers, FMU export, bags and experiments."""

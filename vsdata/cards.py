@@ -1,0 +1,457 @@
+"""Component cards: one TOML file per component, the single source of truth.
+
+``load_card("LED")`` finds ``cards/LED.toml``; ``load_card("path/to/X.toml")``
+reads that file.  Quantities carry their units (``"0.9 mm"``) and come out in
+SI units (metres, radians, seconds).  Every problem — a missing field, a wrong
+unit or type, a negative clearance, an unknown key — raises one
+:class:`~vsdata.errors.CardError` naming the file, the field and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsdata import _units
+from vsdata.errors import CardError
+
+CARDS_ENV = "PEGVS_CARDS"
+"""Environment variable naming a directory of cards searched before the built-in ones."""
+
+BUILTIN_CARDS = ("PH", "LED", "C1", "DSUB", "C2")
+
+Colour = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Pins:
+    """The pins (pegs) of the component, in the part frame centred on the pin pattern."""
+
+    count: int
+    layout: str  # "row" | "staggered" (two rows, the second shifted by half a pitch)
+    pitch: float
+    row_pitch: float
+    diameter: float
+    length: float
+    colour: Colour
+
+    def positions(self) -> NDArray[np.float64]:
+        """In-plane pin positions ``[count, 2]`` (x, y), centred on their mean."""
+        if self.layout == "row":
+            xy = np.array([[i * self.pitch, 0.0] for i in range(self.count)])
+        else:
+            first = (self.count + 1) // 2
+            row0 = [[i * self.pitch, 0.0] for i in range(first)]
+            row1 = [[(i + 0.5) * self.pitch, -self.row_pitch] for i in range(self.count - first)]
+            xy = np.array(row0 + row1)
+        out: NDArray[np.float64] = xy - xy.mean(axis=0)
+        return out
+
+
+@dataclass(frozen=True)
+class Body:
+    """The component's body above the pins."""
+
+    shape: str  # "box" | "cylinder" | "dome" (a cylinder with a hemispherical top)
+    size: tuple[float, float, float]  # x, y, z extent
+    colour: Colour
+    standoff: float  # gap between body bottom and board top when seated
+
+
+@dataclass(frozen=True)
+class Hole:
+    """The plated through-holes of the board."""
+
+    diameter: float
+    pad_diameter: float
+    board_thickness: float
+
+
+@dataclass(frozen=True)
+class Variation:
+    """Ranges of the per-insertion variation of the plant."""
+
+    grasp_offset: float  # radius of the in-plane grasp offset (uniform in a disc)
+    board_offset: float  # radius of the in-plane board placement error
+    bent_pin: float  # largest in-plane deflection of a pin tip
+    light_gain: tuple[float, float]
+    camera_position_error: float
+    camera_rotation_error: float
+
+
+@dataclass(frozen=True)
+class Cameras:
+    """Placement and crop of the cameras looking at the insertion."""
+
+    azimuths: tuple[float, ...]
+    elevation: float
+    distance: float
+    fovy: float
+    image_size: tuple[int, int]  # width, height of the rendered image
+    crop_side: float  # side of the crop at the hole, metres
+    resolution: int  # r, crop pixels fed to the network
+    oversample: int
+    shadows: bool
+
+    @property
+    def count(self) -> int:
+        """Number of cameras."""
+        return len(self.azimuths)
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The motion primitive and timing model of the robot cell."""
+
+    max_speed: float
+    max_acceleration: float
+    approach_height: float
+    exposure_time: float
+    contact_force: float  # force along l that signals surface contact
+
+
+@dataclass(frozen=True)
+class Collection:
+    """Self-supervised collection after each successful insertion."""
+
+    insertions: int
+    samples: int
+    offset_radius: float
+    offset_depth: float
+    search_tolerance: float
+    search_radius: float
+
+
+@dataclass(frozen=True)
+class Augment:
+    """Label-preserving augmentation of crops during training."""
+
+    translate: float  # metres, whole-crop shift (peg and hole move together)
+    mirror: bool  # horizontal flip with y -> -y
+    colour_gain: float  # per-channel gain in [1 - g, 1 + g]
+
+
+@dataclass(frozen=True)
+class Training:
+    """Training settings of the component's regressor."""
+
+    arch: str
+    learning_rate: float
+    batch_size: int
+    max_epochs: int
+    patience: int
+    val_fraction: float
+    seed: int
+    augment: Augment
+
+
+@dataclass(frozen=True)
+class Deploy:
+    """The deploy gate: the largest validation error (mm) allowed for the ``deployed`` alias."""
+
+    gate_fraction: float  # of the clearance
+
+
+@dataclass(frozen=True)
+class Card:
+    """A validated component card."""
+
+    name: str
+    description: str
+    path: Path
+    pins: Pins
+    body: Body
+    hole: Hole
+    variation: Variation
+    cameras: Cameras
+    robot: Robot
+    collection: Collection
+    training: Training
+    deploy: Deploy
+
+    @property
+    def clearance(self) -> float:
+        """Hole diameter minus pin diameter, metres: the real insertion tolerance."""
+        return self.hole.diameter - self.pins.diameter
+
+    @property
+    def gate_threshold(self) -> float:
+        """Deploy-gate threshold on the validation in-plane error, metres."""
+        return self.deploy.gate_fraction * self.clearance
+
+    def fingerprint(self) -> str:
+        """sha256 of the card file's bytes, recorded with datasets and models."""
+        import hashlib
+
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+
+# --- schema -----------------------------------------------------------------
+
+Parser = Callable[[Any], Any]
+
+
+def _quantity(dimension: str, positive: bool = True, allow_zero: bool = False) -> Parser:
+    def parse(value: Any) -> float:
+        number = _units.parse_quantity(value, dimension)
+        if not math.isfinite(number):
+            raise ValueError("must be finite")
+        if positive and (number < 0 or (number == 0 and not allow_zero)):
+            raise ValueError(f"must be {'non-negative' if allow_zero else 'positive'}, got {value!r}")
+        return number
+
+    return parse
+
+
+def _integer(minimum: int) -> Parser:
+    def parse(value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"expected an integer, got {value!r}")
+        if value < minimum:
+            raise ValueError(f"must be at least {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _number(lo: float, hi: float) -> Parser:
+    def parse(value: Any) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"expected a number, got {value!r}")
+        if not (lo <= value <= hi):
+            raise ValueError(f"must lie in [{lo}, {hi}], got {value}")
+        return float(value)
+
+    return parse
+
+
+def _choice(*choices: str) -> Parser:
+    def parse(value: Any) -> str:
+        if value not in choices:
+            raise ValueError(f"must be one of {', '.join(choices)}; got {value!r}")
+        return str(value)
+
+    return parse
+
+
+def _text(value: Any) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(f"expected a non-empty string, got {value!r}")
+    return value
+
+
+def _boolean(value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"expected true or false, got {value!r}")
+    return value
+
+
+def _colour(value: Any) -> Colour:
+    if (
+        not isinstance(value, list)
+        or len(value) not in (3, 4)
+        or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in value)
+        or not all(0.0 <= c <= 1.0 for c in value)
+    ):
+        raise ValueError(f"expected [r, g, b] or [r, g, b, a] in 0..1, got {value!r}")
+    rgba = [float(c) for c in value] + ([1.0] if len(value) == 3 else [])
+    return (rgba[0], rgba[1], rgba[2], rgba[3])
+
+
+def _list_of(item: Parser, length: int | None = None, min_length: int = 1) -> Parser:
+    def parse(value: Any) -> tuple[Any, ...]:
+        if not isinstance(value, list):
+            raise ValueError(f"expected a list, got {value!r}")
+        if length is not None and len(value) != length:
+            raise ValueError(f"expected {length} entries, got {len(value)}")
+        if len(value) < min_length:
+            raise ValueError(f"expected at least {min_length} entries, got {len(value)}")
+        out = []
+        for i, entry in enumerate(value):
+            try:
+                out.append(item(entry))
+            except (ValueError, _units.UnitError) as exc:
+                raise ValueError(f"entry {i}: {exc}") from None
+        return tuple(out)
+
+    return parse
+
+
+_LENGTH = _quantity(_units.LENGTH)
+_LENGTH0 = _quantity(_units.LENGTH, allow_zero=True)
+_ANGLE0 = _quantity(_units.ANGLE, allow_zero=True)
+
+_SCHEMA: dict[str, dict[str, Parser]] = {
+    "component": {"name": _text, "description": _text},
+    "pins": {
+        "count": _integer(1),
+        "layout": _choice("row", "staggered"),
+        "pitch": _LENGTH,
+        "row_pitch": _LENGTH0,
+        "diameter": _LENGTH,
+        "length": _LENGTH,
+        "colour": _colour,
+    },
+    "body": {
+        "shape": _choice("box", "cylinder", "dome"),
+        "size": _list_of(_LENGTH, length=3),
+        "colour": _colour,
+        "standoff": _LENGTH0,
+    },
+    "hole": {"diameter": _LENGTH, "pad_diameter": _LENGTH, "board_thickness": _LENGTH},
+    "variation": {
+        "grasp_offset": _LENGTH0,
+        "board_offset": _LENGTH0,
+        "bent_pin": _LENGTH0,
+        "light_gain": _list_of(_number(0.0, 10.0), length=2),
+        "camera_position_error": _LENGTH0,
+        "camera_rotation_error": _ANGLE0,
+    },
+    "cameras": {
+        "azimuths": _list_of(_quantity(_units.ANGLE, positive=False), min_length=2),
+        "elevation": _quantity(_units.ANGLE),
+        "distance": _LENGTH,
+        "fovy": _quantity(_units.ANGLE),
+        "image_size": _list_of(_integer(16), length=2),
+        "crop_side": _LENGTH,
+        "resolution": _integer(8),
+        "oversample": _integer(1),
+        "shadows": _boolean,
+    },
+    "robot": {
+        "max_speed": _quantity(_units.SPEED),
+        "max_acceleration": _quantity(_units.ACCELERATION),
+        "approach_height": _LENGTH,
+        "exposure_time": _quantity(_units.TIME, allow_zero=True),
+        "contact_force": _quantity(_units.FORCE),
+    },
+    "collection": {
+        "insertions": _integer(1),
+        "samples": _integer(1),
+        "offset_radius": _LENGTH0,
+        "offset_depth": _LENGTH0,
+        "search_tolerance": _LENGTH,
+        "search_radius": _LENGTH,
+    },
+    "training": {
+        "arch": _text,
+        "learning_rate": _number(1e-8, 1.0),
+        "batch_size": _integer(1),
+        "max_epochs": _integer(1),
+        "patience": _integer(1),
+        "val_fraction": _number(0.01, 0.9),
+        "seed": _integer(0),
+        "augment": lambda v: v,  # validated as its own section below
+    },
+    "deploy": {"gate_fraction": _number(1e-6, 1.0)},
+}
+
+_AUGMENT: dict[str, Parser] = {
+    "translate": _LENGTH0,
+    "mirror": _boolean,
+    "colour_gain": _number(0.0, 0.9),
+}
+
+
+def _section(source: str, name: str, raw: Any, schema: dict[str, Parser]) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise CardError(source, name, "expected a table")
+    unknown = sorted(set(raw) - set(schema))
+    if unknown:
+        raise CardError(
+            source, f"{name}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(schema))})"
+        )
+    values: dict[str, Any] = {}
+    for key, parse in schema.items():
+        field = f"{name}.{key}"
+        if key not in raw:
+            raise CardError(source, field, "missing")
+        try:
+            values[key] = parse(raw[key])
+        except (ValueError, _units.UnitError) as exc:
+            raise CardError(source, field, str(exc)) from None
+    return values
+
+
+def resolve_card_path(name_or_path: str | os.PathLike[str]) -> Path:
+    """The file of a card given by name (``"LED"``) or by path."""
+    text = os.fspath(name_or_path)
+    as_path = Path(text)
+    if as_path.suffix == ".toml" or os.sep in text or as_path.exists():
+        if not as_path.is_file():
+            raise CardError(text, "", "no such card file")
+        return as_path
+    search = []
+    if os.environ.get(CARDS_ENV):
+        search.append(Path(os.environ[CARDS_ENV]))
+    search.append(Path(__file__).resolve().parent.parent / "cards")
+    for folder in search:
+        candidate = folder / f"{text}.toml"
+        if candidate.is_file():
+            return candidate
+    known = sorted({p.stem for folder in search if folder.is_dir() for p in folder.glob("*.toml")})
+    raise CardError(text, "", f"unknown card (known: {', '.join(known) or 'none'})")
+
+
+def load_card(name_or_path: str | os.PathLike[str]) -> Card:
+    """Load and validate a card by name or path."""
+    path = resolve_card_path(name_or_path)
+    source = str(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise CardError(source, "", f"not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CardError(source, "", f"cannot read: {exc}") from None
+    unknown = sorted(set(raw) - set(_SCHEMA))
+    if unknown:
+        raise CardError(source, unknown[0], f"unknown section (known: {', '.join(_SCHEMA)})")
+    s = {name: _section(source, name, raw.get(name), schema) for name, schema in _SCHEMA.items()}
+    augment = _section(source, "training.augment", s["training"].pop("augment"), _AUGMENT)
+    s["cameras"]["image_size"] = tuple(s["cameras"]["image_size"])
+    card = Card(
+        name=s["component"]["name"],
+        description=s["component"]["description"],
+        path=path.resolve(),
+        pins=Pins(**s["pins"]),
+        body=Body(**s["body"]),
+        hole=Hole(**s["hole"]),
+        variation=Variation(**s["variation"]),
+        cameras=Cameras(**s["cameras"]),
+        robot=Robot(**s["robot"]),
+        collection=Collection(**s["collection"]),
+        training=Training(**s["training"], augment=Augment(**augment)),
+        deploy=Deploy(**s["deploy"]),
+    )
+    _check_consistency(source, card)
+    return card
+
+
+def _check_consistency(source: str, card: Card) -> None:
+    if card.clearance <= 0:
+        raise CardError(
+            source,
+            "hole.diameter",
+            f"clearance is {card.clearance * 1e3:.3f} mm: the hole must be wider than the pin"
+            f" ({card.pins.diameter * 1e3:.3f} mm)",
+        )
+    if card.hole.pad_diameter <= card.hole.diameter:
+        raise CardError(source, "hole.pad_diameter", "must exceed hole.diameter")
+    if card.pins.count > 1 and card.pins.pitch <= card.hole.pad_diameter * 0.5:
+        raise CardError(source, "pins.pitch", "pitch too small for the pads")
+    if card.pins.layout == "staggered" and card.pins.row_pitch <= 0:
+        raise CardError(source, "pins.row_pitch", "a staggered layout needs a positive row pitch")
+    if card.variation.light_gain[0] > card.variation.light_gain[1]:
+        raise CardError(source, "variation.light_gain", "expected [low, high] with low <= high")
+    if card.collection.search_radius < card.collection.search_tolerance:
+        raise CardError(source, "collection.search_radius", "must be at least the search tolerance")
+    if not (0 < card.cameras.elevation < math.pi / 2):
+        raise CardError(source, "cameras.elevation", "must lie strictly between 0 and 90 deg")

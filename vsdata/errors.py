@@ -1,0 +1,42 @@
+"""Exceptions of the data layer: one type per kind of problem, each with a precise message."""
+
+from __future__ import annotations
+
+
+class VsdataError(Exception):
+    """Base of every error raised by :mod:`vsdata`; the CLI turns it into exit code 2."""
+
+
+class CardError(VsdataError):
+    """A component card is missing, malformed or fails validation."""
+
+    def __init__(self, source: str, field: str, problem: str) -> None:
+        self.source = source
+        self.field = field
+        self.problem = problem
+        where = f"{source}: {field}: " if field else f"{source}: "
+        super().__init__(where + problem)
+
+
+class CalibrationError(VsdataError):
+    """A camera calibration is malformed or physically impossible."""
+
+
+class DatasetError(VsdataError):
+    """A dataset directory is missing, malformed or inconsistent."""
+
+
+class InsertionExistsError(DatasetError):
+    """An insertion id is already present; datasets never overwrite an insertion."""
+
+
+class SchemaError(DatasetError):
+    """An array handed to the writer has the wrong shape, dtype or non-finite values."""
+
+
+class SplitError(DatasetError):
+    """A split request is impossible (bad ratios, unknown ids, overlapping splits)."""
+
+
+class SourceError(VsdataError):
+    """A dataset source is unknown or its input is unusable."""
