@@ -1,0 +1,1 @@
+"""Subcommands of ``vsplant``, one module each."""
