@@ -1,5 +1,9 @@
-"""vsdata: the data layer of pegvs — component cards, label geometry, crops and the dataset format."""
+"""vsdata: the data layer of pegvs — cards, label geometry, crops and the dataset format."""
 
+from vsdata._info import FORMAT_NAME, FORMAT_VERSION, DatasetInfo
+from vsdata._loader import SampleIndex
+from vsdata._reader import Dataset, Insertion
+from vsdata._writer import DatasetWriter
 from vsdata.camera import Camera, look_at
 from vsdata.cards import Card, load_card
 from vsdata.crop import CropGeometry, crop_geometry, extract_crop
@@ -21,15 +25,23 @@ from vsdata.labels import (
     project_to_plane,
     scalar_errors_from_labels,
 )
+from vsdata.splits import split_by_ids, split_by_insertion
 
 __all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
     "CalibrationError",
     "Camera",
     "Card",
     "CardError",
     "CropGeometry",
+    "Dataset",
     "DatasetError",
+    "DatasetInfo",
+    "DatasetWriter",
+    "Insertion",
     "InsertionExistsError",
+    "SampleIndex",
     "SchemaError",
     "SourceError",
     "SplitError",
@@ -44,4 +56,6 @@ __all__ = [
     "look_at",
     "project_to_plane",
     "scalar_errors_from_labels",
+    "split_by_ids",
+    "split_by_insertion",
 ]
