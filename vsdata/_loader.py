@@ -1,16 +1,15 @@
 """Training batches from a dataset: global sample indices -> (insertion, row), gathered fast.
 
-``SampleIndex`` keeps the small arrays (labels, offsets) in memory and reads
-crops straight from the insertions' ``crops.npy`` files into one preallocated
-batch array (``os.preadv`` of each sample's contiguous bytes, no memory map
-faults, no intermediate copies).  It pickles by path, so it can be handed to
+``SampleIndex`` keeps the small arrays (labels, offsets) in memory and copies
+each requested sample's crops (one contiguous block) from the insertions'
+read-only memory maps straight into one preallocated batch array.  On these
+machines that beat ``os.preadv`` per sample, warm and cold (bench/loader.py).
+It pickles by path (the maps are reopened lazily), so it can be handed to
 ``torch.utils.data.DataLoader`` workers under any start method.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsdata import _store
+from vsdata._reader import load_array
 from vsdata.errors import DatasetError
 
 if TYPE_CHECKING:
@@ -42,13 +42,12 @@ class SampleIndex:
         self.insertion_ids: tuple[str, ...] = tuple(ids)
         self.n_cameras = info.n_cameras
         self.resolution = info.resolution
-        counts, labels, offsets, data_offsets = [], [], [], []
+        counts, labels, offsets = [], [], []
         for ident in ids:
             ins = dataset.insertion(ident)
             counts.append(ins.num_samples)
             labels.append(np.asarray(ins.labels))
             offsets.append(np.asarray(ins.offsets))
-            data_offsets.append(int(ins.crops.offset))  # type: ignore[attr-defined]
         self.counts: NDArray[np.int64] = np.asarray(counts, dtype=np.int64)
         self.starts: NDArray[np.int64] = np.concatenate([[0], np.cumsum(self.counts)]).astype(
             np.int64
@@ -69,31 +68,28 @@ class SampleIndex:
         )
         self.sample_shape: tuple[int, ...] = (cams, r, r, 3)
         self.sample_bytes = cams * r * r * 3
-        self._data_offsets = np.asarray(data_offsets, dtype=np.int64)
-        self._fds: list[int] | None = None
+        self._maps: list[np.ndarray] | None = None
 
-    # --- file handles (opened lazily, per process) --------------------------------
-    def _open(self) -> list[int]:
-        if self._fds is None:
+    # --- memory maps (opened lazily, per process) ----------------------------------
+    def _open(self) -> list[np.ndarray]:
+        if self._maps is None:
             folder = self.root / _store.INSERTIONS
-            self._fds = [
-                os.open(folder / ident / "crops.npy", os.O_RDONLY) for ident in self.insertion_ids
-            ]
-        return self._fds
+            maps = []
+            for ident, n in zip(self.insertion_ids, self.counts, strict=True):
+                crops = load_array(
+                    folder / ident / "crops.npy", "uint8", (int(n), *self.sample_shape)
+                )
+                maps.append(crops)
+            self._maps = maps
+        return self._maps
 
     def close(self) -> None:
-        """Close the file handles (reopened on the next read)."""
-        for fd in self._fds or []:
-            os.close(fd)
-        self._fds = None
-
-    def __del__(self) -> None:
-        with contextlib.suppress(Exception):  # interpreter shutdown
-            self.close()
+        """Drop the memory maps (reopened on the next read)."""
+        self._maps = None
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state["_fds"] = None
+        state["_maps"] = None
         return state
 
     def __len__(self) -> int:
@@ -113,18 +109,11 @@ class SampleIndex:
             out = np.empty(shape, dtype=np.uint8)
         elif out.shape != shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
             raise DatasetError(f"SampleIndex.crops: out must be C-contiguous uint8 {shape}")
-        fds = self._open()
-        size = self.sample_bytes
-        flat = out.reshape(len(idx), size)
-        ins = self.insertion_of[idx]
-        pos = self._data_offsets[ins] + self.row_of[idx] * size
-        for k in range(len(idx)):
-            got = os.preadv(fds[ins[k]], [flat[k]], int(pos[k]))
-            if got != size:
-                raise DatasetError(
-                    f"{self.root}: short read in insertion {self.insertion_ids[ins[k]]!r}"
-                    " (file truncated? run vsdata verify)"
-                )
+        maps = self._open()
+        ins = self.insertion_of[idx].tolist()
+        rows = self.row_of[idx].tolist()
+        for k in range(len(ins)):
+            out[k] = maps[ins[k]][rows[k]]
         return out
 
     def batch(self, indices: ArrayLike) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
