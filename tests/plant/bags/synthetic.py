@@ -57,7 +57,12 @@ class SyntheticRun:
         imgs = self.images[k]
         return np.stack(
             [
-                np.stack([extract_crop(imgs[s, c], info.geometry[c], r, over) for c in range(len(self.cameras))])
+                np.stack(
+                    [
+                        extract_crop(imgs[s, c], info.geometry[c], r, over)
+                        for c in range(len(self.cameras))
+                    ]
+                )
                 for s in range(imgs.shape[0])
             ]
         )
@@ -174,5 +179,27 @@ def _write_odd_images(
         bag._write(image_topic(name), m.IMAGE, t, msg)
         cam = next(c for c in bag.cameras if c.name == name)
         bag._write(
-            f"/pegvs/{name}/camera_info", m.CAMERA_INFO, t, bag.codec.camera_info(t, optical_frame(name), cam)
+            f"/pegvs/{name}/camera_info",
+            m.CAMERA_INFO,
+            t,
+            bag.codec.camera_info(t, optical_frame(name), cam),
         )
+
+
+def rename_topics(src: Path, dst: Path, mapping: dict[str, str]) -> Path:
+    """Copy a ROS 2 bag, renaming topics as a cell with its own names would have logged them."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with (
+        AnyReader([src]) as reader,
+        Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as writer,
+    ):
+        conns = {}
+        for conn in reader.connections:
+            conns[conn.id] = writer.add_connection(
+                mapping.get(conn.topic, conn.topic), conn.msgtype, typestore=reader.typestore
+            )
+        for conn, stamp, raw in reader.messages():
+            writer.write(conns[conn.id], stamp, raw)
+    return dst
