@@ -163,6 +163,11 @@ class DatasetWriter:
         """Sorted ids of the insertions written so far."""
         return sorted(self._manifest["insertions"])
 
+    @property
+    def splits(self) -> dict[str, list[str]]:
+        """The splits stored so far."""
+        return {k: list(v) for k, v in self._manifest["splits"].items()}
+
     # --- writing --------------------------------------------------------------
     def add_insertion(
         self,

@@ -1,0 +1,286 @@
+"""The ``vsdata`` command line: build, inspect, verify, split and montage datasets.
+
+Exit codes: 0 ok, 1 a problem found (``verify``), 2 bad usage or input (one
+line ``vsdata: error: ...``, never a traceback, nothing half-written).
+``--json`` writes JSON on stdout only; progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, NoReturn
+
+from vsdata._info import FORMAT_NAME, FORMAT_VERSION
+from vsdata.errors import VsdataError
+from vsdata.sources import Source, describe_sources, load_source
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (``prog: error: ...``) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _find_source(argv: list[str]) -> str | None:
+    """The value of ``--source`` in ``vsdata build`` arguments, before full parsing."""
+    for k, arg in enumerate(argv):
+        if arg == "--source" and k + 1 < len(argv):
+            return argv[k + 1]
+        if arg.startswith("--source="):
+            return arg.split("=", 1)[1]
+    return None
+
+
+def _sources_epilog() -> str:
+    lines = ["sources (registered through the entry-point group pegvs.sources):"]
+    for name, text in describe_sources():
+        lines.append(f"  {name:<8} {text}")
+    lines.append("`vsdata build --source NAME --help` lists a source's own options.")
+    return "\n".join(lines)
+
+
+def build_parser(
+    source: Source | None = None, list_sources: bool = False
+) -> argparse.ArgumentParser:
+    """The parser of ``vsdata``; ``source`` adds that source's options to ``build``."""
+    parser = _Parser(
+        prog="vsdata",
+        description="Datasets of self-supervised visual-servoing samples (pegvs).",
+    )
+    parser.add_argument("--version", action="version", version=f"{FORMAT_NAME} {FORMAT_VERSION}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    build = sub.add_parser(
+        "build",
+        help="build a dataset from a source (pngdir, sim, bag, ...)",
+        description="Build a dataset at --out from a registered source.",
+        epilog=_sources_epilog() if list_sources else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    build.add_argument("--source", required=True, metavar="NAME", help="the source (see below)")
+    build.add_argument(
+        "--out", required=True, type=Path, metavar="DIR", help="new dataset directory"
+    )
+    build.add_argument("--quiet", action="store_true", help="no progress bar")
+    build.add_argument("--json", action="store_true", help="print the build summary as JSON")
+    if source is not None:
+        source.add_arguments(build)
+    build.set_defaults(func=_cmd_build, source_obj=source)
+
+    inspect = sub.add_parser(
+        "inspect", help="summarise a dataset", description="Summarise a dataset."
+    )
+    inspect.add_argument("dir", type=Path, metavar="DIR")
+    inspect.add_argument("--json", action="store_true", help="JSON on stdout")
+    inspect.set_defaults(func=_cmd_inspect)
+
+    verify = sub.add_parser(
+        "verify",
+        help="check schema, shapes, splits and every sha256",
+        description="Check a dataset: exit 0 when clean, 1 with one line per problem.",
+    )
+    verify.add_argument("dir", type=Path, metavar="DIR")
+    verify.add_argument("--json", action="store_true", help="JSON on stdout")
+    verify.add_argument("--quiet", action="store_true", help="no progress bar")
+    verify.set_defaults(func=_cmd_verify)
+
+    split = sub.add_parser(
+        "split",
+        help="split by insertion (stored in the dataset)",
+        description="Split by insertion, by ratio (seeded, deterministic) or by explicit ids.",
+    )
+    split.add_argument("dir", type=Path, metavar="DIR")
+    split.add_argument("--val", type=float, help="validation fraction, e.g. 0.2")
+    split.add_argument("--test", type=float, default=0.0, help="test fraction (default 0)")
+    split.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    split.add_argument("--val-ids", metavar="ID,ID", help="explicit validation insertions")
+    split.add_argument("--test-ids", metavar="ID,ID", help="explicit test insertions")
+    split.add_argument("--json", action="store_true", help="JSON on stdout")
+    split.set_defaults(func=_cmd_split)
+
+    montage = sub.add_parser(
+        "montage",
+        help="draw crops with l, u and q.u as arrows (Fig. 4)",
+        description="Draw a grid of crops (rows: samples, columns: cameras) with the insertion"
+        " direction l (red), the error direction u (black) and q.u (white) into a PNG.",
+    )
+    montage.add_argument("dir", type=Path, metavar="DIR")
+    montage.add_argument("--out", required=True, type=Path, metavar="PNG", help="output .png")
+    montage.add_argument("--insertion", action="append", metavar="ID", help="only these (repeat)")
+    montage.add_argument("--samples", type=int, default=6, help="rows (default 6)")
+    montage.add_argument("--seed", type=int, default=0, help="sample choice seed (default 0)")
+    montage.add_argument("--tile", type=int, default=224, help="tile size in px (default 224)")
+    montage.add_argument("--json", action="store_true", help="JSON on stdout")
+    montage.set_defaults(func=_cmd_montage)
+    return parser
+
+
+def _print_json(data: Any) -> None:
+    sys.stdout.write(json.dumps(data, indent=2) + "\n")
+
+
+def _open(path: Path) -> Any:
+    from vsdata._reader import Dataset
+
+    return Dataset.open(path)
+
+
+# --- commands -------------------------------------------------------------------
+def _cmd_build(args: argparse.Namespace) -> int:
+    source: Source = args.source_obj
+    out: Path = args.out
+    existed = out.exists()
+    if existed and (not out.is_dir() or any(out.iterdir())):
+        raise VsdataError(f"{out}: exists and is not an empty directory; refusing to overwrite")
+    try:
+        summary = source.build(args, out, not args.quiet)
+    except VsdataError:
+        # Bad input: remove what this build created, so nothing half-written remains.
+        if out.exists():
+            if existed:
+                for child in out.iterdir():
+                    shutil.rmtree(child) if child.is_dir() else child.unlink()
+            else:
+                shutil.rmtree(out, ignore_errors=True)
+        raise
+    if args.json:
+        _print_json(summary)
+    else:
+        ins, smp = summary.get("insertions", "?"), summary.get("samples", "?")
+        print(f"built {out} from source {source.name}: {ins} insertions, {smp} samples")
+    return 0
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from vsdata._summary import render, summarize
+
+    summary = summarize(_open(args.dir))
+    if args.json:
+        _print_json(summary)
+    else:
+        print(render(summary))
+    return 0
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    dataset = _open(args.dir)
+    problems = dataset.verify(progress=not args.quiet)
+    if args.json:
+        _print_json(
+            {
+                "path": str(args.dir),
+                "ok": not problems,
+                "problems": problems,
+                "insertions": len(dataset),
+                "samples": dataset.num_samples(),
+                "fingerprint": dataset.fingerprint(),
+            }
+        )
+    else:
+        for line in problems:
+            print(line)
+        if not problems:
+            print(
+                f"ok: {args.dir}: {len(dataset)} insertions, {dataset.num_samples()} samples,"
+                f" every file matches its sha256"
+            )
+        else:
+            print(f"vsdata verify: {len(problems)} problem(s) in {args.dir}", file=sys.stderr)
+    return 1 if problems else 0
+
+
+def _ids(text: str | None) -> list[str]:
+    return [t for t in (text or "").split(",") if t.strip()] if text else []
+
+
+def _cmd_split(args: argparse.Namespace) -> int:
+    from vsdata._writer import DatasetWriter
+    from vsdata.splits import split_by_ids, split_by_insertion
+
+    explicit = args.val_ids is not None or args.test_ids is not None
+    if explicit and args.val is not None:
+        raise VsdataError("split: give either --val/--test fractions or --val-ids/--test-ids")
+    if not explicit and args.val is None:
+        raise VsdataError("split: --val (a fraction) or --val-ids is required")
+    dataset = _open(args.dir)
+    ids = dataset.insertion_ids
+    if explicit:
+        splits = split_by_ids(ids, val=_ids(args.val_ids), test=_ids(args.test_ids))
+    else:
+        splits = split_by_insertion(ids, val=args.val, test=args.test, seed=args.seed)
+    with DatasetWriter.open(args.dir) as writer:
+        writer.set_splits(splits)
+    dataset.refresh()
+    per = dataset.samples_per_insertion()
+    sizes = {
+        k: {"insertions": len(v), "samples": sum(per[i] for i in v)} for k, v in splits.items()
+    }
+    if args.json:
+        _print_json({"path": str(args.dir), "splits": splits, "sizes": sizes})
+    else:
+        text = ", ".join(
+            f"{k} {v['insertions']} ({v['samples']} samples)" for k, v in sizes.items()
+        )
+        print(f"{args.dir}: {text}")
+    return 0
+
+
+def _cmd_montage(args: argparse.Namespace) -> int:
+    from vsdata._montage import draw_montage
+
+    if args.out.suffix.lower() != ".png":
+        raise VsdataError(f"montage: --out must end in .png, got {args.out}")
+    if not args.out.parent.is_dir():
+        raise VsdataError(f"montage: {args.out.parent}: no such directory")
+    result = draw_montage(
+        _open(args.dir),
+        args.out,
+        insertion_ids=args.insertion,
+        samples=args.samples,
+        seed=args.seed,
+        tile=args.tile,
+    )
+    if args.json:
+        _print_json(result)
+    else:
+        rows, cols = len(result["samples"]), len(result["cameras"])
+        print(f"wrote {args.out} ({rows} samples x {cols} cameras)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``vsdata``; returns the exit code."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    source = None
+    is_build = bool(args_list) and args_list[0] == "build"
+    try:
+        if is_build and (name := _find_source(args_list[1:])) is not None:
+            source = load_source(name)
+    except VsdataError as exc:
+        print(f"vsdata build: error: {exc}", file=sys.stderr)
+        return 2
+    parser = build_parser(source, list_sources=is_build and source is None)
+    args = parser.parse_args(args_list)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        code: int = args.func(args)
+    except VsdataError as exc:
+        print(f"vsdata {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vsdata: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
