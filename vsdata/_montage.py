@@ -77,11 +77,11 @@ def draw_montage(
     chosen = choose_samples(dataset, insertion_ids, samples, seed)
     cams = info.n_cameras
     header = 40
-    canvas = np.full((header + tile * len(chosen), tile * cams, 3), 40, dtype=np.uint8)
-    _text(canvas, f"{info.component}: red l, black u, white q.u (true scale)", (6, 16), 0.45)
-    _text(
-        canvas, f"crop side {info.crop_side * 1e3:.1f} mm, r = {info.resolution} px", (6, 34), 0.45
-    )
+    width = max(tile * cams, 320)
+    canvas = np.full((header + tile * len(chosen), width, 3), 40, dtype=np.uint8)
+    _text(canvas, f"{info.component}: l red, u black, q.u white", (6, 16), 0.45)
+    side = f"crop {info.crop_side * 1e3:.1f} mm, r {info.resolution} px, q.u to scale"
+    _text(canvas, side, (6, 34), 0.45)
     px_per_m = tile / info.crop_side
     centre = np.array([tile / 2 - 0.5, tile / 2 - 0.5])
     # l in each crop's axes: x along u, y along the crop's "down" (view x u).
