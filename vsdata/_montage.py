@@ -30,7 +30,11 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float) -> Non
 
 
 def _arrow(
-    img: np.ndarray, start: np.ndarray, vec: np.ndarray, colour: tuple[int, int, int]
+    img: np.ndarray,
+    start: np.ndarray,
+    vec: np.ndarray,
+    colour: tuple[int, int, int],
+    thickness: int = 2,
 ) -> None:
     end = start + vec
     if float(np.hypot(*vec)) < 1.0:
@@ -39,7 +43,7 @@ def _arrow(
     p0 = (round(start[0]), round(start[1]))
     p1 = (round(end[0]), round(end[1]))
     tip = min(0.4, 8.0 / max(1.0, float(np.hypot(*vec))))
-    cv2.arrowedLine(img, p0, p1, colour, 2, cv2.LINE_AA, tipLength=tip)
+    cv2.arrowedLine(img, p0, p1, colour, thickness, cv2.LINE_AA, tipLength=tip)
 
 
 def choose_samples(
@@ -98,7 +102,7 @@ def draw_montage(
             img = cv2.resize(rgb[:, :, ::-1], (tile, tile), interpolation=cv2.INTER_NEAREST)
             img = np.ascontiguousarray(img, dtype=np.uint8)
             _arrow(img, centre, 0.3 * tile * l_in_crop[c], RED)
-            _arrow(img, centre, np.array([0.3 * tile, 0.0]), BLACK)
+            _arrow(img, centre, np.array([0.3 * tile, 0.0]), BLACK, 4)
             _arrow(img, centre, np.array([q[c] * px_per_m, 0.0]), WHITE)
             _text(img, f"{ident} #{k} {info.cameras[c].name}", (4, 14), 0.4)
             _text(
