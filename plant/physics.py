@@ -1,0 +1,293 @@
+"""The Python glue of the plant: one MuJoCo model and data built from a card, plus its cameras.
+
+The TCP reference point is the centre of the pin pattern in the plane of the
+pin tips (see :mod:`plant.mjcf`): with no grasp offset, TCP position ``h`` puts
+the tips on the board surface centred over the holes.  Inserted means the
+pin tips are deeper than :data:`INSERTED_FRACTION` of the board thickness
+below the board's top surface — a pin resting on the surface never gets
+there (the board stops it and the force sensor shows the load).
+
+Sensors and renders always describe the state at :attr:`Plant.time`: after
+stepping, the first query runs ``mj_forward`` once (``mj_step`` leaves the
+derived quantities one step behind the integrated state).  ``mj_forward``
+does not change the state, so this keeps runs bit-identical to a glue that
+never queries.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from plant.errors import SimulationError
+from plant.mjcf import build_mjcf, sensor_layout
+from plant.render import CropSet, SceneRenderer, camera_from_mujoco
+from plant.variation import Variation, apply_variation, sample_variation
+from vsdata.camera import Camera
+from vsdata.cards import Card
+
+FloatArray = NDArray[np.float64]
+
+INSERTED_FRACTION = 0.5
+"""Inserted: the pin tips are deeper below the board top than this fraction of its thickness."""
+L_DIRECTION = np.array([0.0, 0.0, -1.0])
+"""The insertion direction l of the flat board, world frame."""
+NOMINAL_HOLE = np.zeros(3)
+"""The hole position h the cell believes: the centre of the hole pattern on the board top."""
+STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+"""What :meth:`Plant.get_state` saves: the full integration state (physics, controls, warmstart)."""
+
+_MODEL_CACHE: dict[str, str] = {}
+
+
+def _xml(card: Card) -> str:
+    key = f"{card.path}:{card.fingerprint()}"
+    if key not in _MODEL_CACHE:
+        _MODEL_CACHE[key] = build_mjcf(card)
+    return _MODEL_CACHE[key]
+
+
+class Plant:
+    """The simulated insertion cell for one component and one insertion's variation."""
+
+    def __init__(self, card: Card, variation: Variation | None = None, seed: int = 0):
+        self.card = card
+        self.variation = variation if variation is not None else sample_variation(card, seed)
+        self.seed = seed
+        self.mjcf = _xml(card)
+        self.model = mujoco.MjModel.from_xml_string(self.mjcf)
+        nominal_data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, nominal_data)
+        w, h = card.cameras.image_size
+        self._names = tuple(f"cam{j}" for j in range(card.cameras.count))
+        self._nominal_cameras = tuple(
+            camera_from_mujoco(self.model, nominal_data, n, w, h) for n in self._names
+        )
+        apply_variation(self.model, card, self.variation)
+        self.data = mujoco.MjData(self.model)
+        self._sensors = sensor_layout()
+        self._dirty = True
+        self._renderer: SceneRenderer | None = None
+        self._crops = CropSet(
+            self._nominal_cameras,
+            NOMINAL_HOLE,
+            L_DIRECTION,
+            card.cameras.crop_side,
+            card.cameras.resolution,
+            card.cameras.oversample,
+        )
+        self.reset()
+
+    # --- control and stepping -------------------------------------------------
+
+    @property
+    def start_position(self) -> FloatArray:
+        """Where :meth:`reset` puts the TCP: the approach height above the nominal hole."""
+        out: FloatArray = NOMINAL_HOLE - self.card.robot.approach_height * L_DIRECTION
+        return out
+
+    def reset(self, start: ArrayLike | None = None) -> None:
+        """Back to rest at ``start`` (default :attr:`start_position`), time 0."""
+        p = self.start_position if start is None else np.asarray(start, dtype=np.float64)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:3] = p
+        self.data.ctrl[:3] = p
+        self._dirty = True
+
+    def set_target(self, p: ArrayLike) -> None:
+        """Set the TCP target position (world, metres): the position actuators' setpoints."""
+        target = np.asarray(p, dtype=np.float64)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise SimulationError(f"TCP target must be 3 finite numbers, got {p!r}")
+        self.data.ctrl[:3] = target
+
+    @property
+    def target(self) -> FloatArray:
+        """The current TCP target."""
+        return self.data.ctrl[:3].copy()
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` MuJoCo steps."""
+        if n < 0:
+            raise SimulationError(f"cannot step a negative number of steps ({n})")
+        if n == 0:
+            return
+        mujoco.mj_step(self.model, self.data, nstep=n)
+        self._dirty = True
+        if (
+            not np.all(np.isfinite(self.data.qpos))
+            or self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        ):
+            raise SimulationError(f"the simulation became unstable at t = {self.data.time:.4f} s")
+
+    @property
+    def time(self) -> float:
+        """Simulated seconds."""
+        return float(self.data.time)
+
+    @property
+    def timestep(self) -> float:
+        """Seconds per :meth:`step`."""
+        return float(self.model.opt.timestep)
+
+    # --- sensors --------------------------------------------------------------
+
+    def _sync(self) -> None:
+        if self._dirty:
+            mujoco.mj_forward(self.model, self.data)
+            self._dirty = False
+
+    def sensor(self, name: str) -> FloatArray:
+        """The raw values of sensor ``name`` (``tcp_pos``, ``force``, ``depth``)."""
+        self._sync()
+        adr, dim = self._sensors[name]
+        return self.data.sensordata[adr : adr + dim].copy()
+
+    @property
+    def tcp_position(self) -> FloatArray:
+        """The TCP position (world, metres)."""
+        return self.sensor("tcp_pos")
+
+    @property
+    def force_along_l(self) -> float:
+        """Force (N) with which the part pushes along ``l`` into what it touches; 0 in free air."""
+        return float(self.sensor("force")[2])
+
+    @property
+    def insertion_depth(self) -> float:
+        """Depth (m) of the pin-pattern centre at the tip plane below the board top, along ``l``."""
+        return float(self.sensor("depth")[2])
+
+    @property
+    def inserted(self) -> bool:
+        """Whether the pins are in their holes (depth beyond half the board thickness)."""
+        return self.insertion_depth > INSERTED_FRACTION * self.card.hole.board_thickness
+
+    @property
+    def contact_count(self) -> int:
+        """Active contacts (diagnostics)."""
+        self._sync()
+        return int(self.data.ncon)
+
+    # --- truth and beliefs ----------------------------------------------------
+
+    @property
+    def l(self) -> FloatArray:  # noqa: E743 - the paper's name
+        """Insertion direction (world, unit)."""
+        return L_DIRECTION.copy()
+
+    @property
+    def true_hole(self) -> FloatArray:
+        """Simulator truth: the hole-pattern centre on the board top (evaluation only)."""
+        b = self.variation.board_offset
+        return NOMINAL_HOLE + np.array([b[0], b[1], 0.0])
+
+    @property
+    def true_success_tcp(self) -> FloatArray:
+        """Simulator truth: the TCP position over ``true_hole`` at which the pins are centred.
+
+        The true hole minus the grasp offset minus the mean bent-pin tip
+        deflection, at the board top surface (evaluation only).
+        """
+        g = np.asarray(self.variation.grasp_offset)
+        tips = self.variation.mean_tip_deflection
+        off = np.array([g[0] + tips[0], g[1] + tips[1], 0.0])
+        out: FloatArray = self.true_hole - off
+        return out
+
+    @property
+    def nominal_hole(self) -> FloatArray:
+        """The hole position ``h`` the cell believes."""
+        return NOMINAL_HOLE.copy()
+
+    @property
+    def nominal_cameras(self) -> tuple[Camera, ...]:
+        """The calibration the servo uses (no calibration error)."""
+        return self._nominal_cameras
+
+    @property
+    def true_cameras(self) -> tuple[Camera, ...]:
+        """The cameras as they render (with the calibration error of the variation)."""
+        self._sync()
+        w, h = self.card.cameras.image_size
+        return tuple(camera_from_mujoco(self.model, self.data, n, w, h) for n in self._names)
+
+    # --- images ---------------------------------------------------------------
+
+    def _renderer_for(self) -> SceneRenderer:
+        if self._renderer is None:
+            w, h = self.card.cameras.image_size
+            self._renderer = SceneRenderer(self.model, w, h, shadows=self.card.cameras.shadows)
+        return self._renderer
+
+    def render(self) -> list[NDArray[np.uint8]]:
+        """Every camera's full image ``uint8 [H, W, 3]`` (true cameras)."""
+        self._sync()
+        renderer = self._renderer_for()
+        return [renderer.render(self.data, n) for n in self._names]
+
+    def crops(self) -> NDArray[np.uint8]:
+        """Crops ``uint8 [cams, r, r, 3]`` around the nominal ``h`` with the nominal calibration."""
+        return self._crops.extract(self.render())
+
+    def render_camera(self, camera: str, width: int, height: int) -> NDArray[np.uint8]:
+        """An image of any model camera (e.g. ``overview``) at another size (pictures only)."""
+        self._sync()
+        renderer = SceneRenderer(self.model, width, height, shadows=self.card.cameras.shadows)
+        try:
+            return renderer.render(self.data, camera)
+        finally:
+            renderer.close()
+
+    def close(self) -> None:
+        """Free the renderer's GL context (the plant stays usable)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- state ----------------------------------------------------------------
+
+    def get_state(self) -> bytes:
+        """The full integration state (``mj_getState`` with :data:`STATE_SPEC`) as float64 bytes."""
+        size = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        state = np.empty(size, dtype=np.float64)
+        mujoco.mj_getState(self.model, self.data, state, STATE_SPEC)
+        return state.tobytes()
+
+    def set_state(self, state: bytes) -> None:
+        """Restore a state saved by :meth:`get_state` of a plant of the same card."""
+        size = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        values = np.frombuffer(state, dtype=np.float64)
+        if values.size != size:
+            raise SimulationError(f"state has {values.size} values, this plant's state has {size}")
+        mujoco.mj_setState(self.model, self.data, values.copy(), STATE_SPEC)
+        self._dirty = True
+
+    # --- metadata -------------------------------------------------------------
+
+    def dataset_info(self, source: str = "sim", extra: dict[str, Any] | None = None) -> Any:
+        """The :class:`vsdata.DatasetInfo` of data collected on this plant (nominal calibration)."""
+        from vsdata import DatasetInfo  # type: ignore[attr-defined,unused-ignore]
+
+        cams = self.card.cameras
+        meta = {
+            "card": self.card.name,
+            "timestep": self.timestep,
+            "inserted_fraction": INSERTED_FRACTION,
+            "tcp_reference": "pin-pattern centre at the pin-tip plane",
+        }
+        meta.update(extra or {})
+        return DatasetInfo(
+            component=self.card.name,
+            cameras=self._nominal_cameras,
+            l=self.l,
+            h=self.nominal_hole,
+            resolution=cams.resolution,
+            crop_side=cams.crop_side,
+            source=source,
+            card_fingerprint=self.card.fingerprint(),
+            extra=meta,
+        )
