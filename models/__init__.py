@@ -1,1 +1,111 @@
-"""models: the model zoo of pegvs — regressor architectures, training, registry and export."""
+"""models: the model zoo of pegvs — regressor architectures, training, registry and export.
+
+from models import Registry, train, load_regressor
+
+result = train("data/LED", card="LED")              # early stopping on the insertion split
+Registry("zoo").publish(result)                     # LED/1, alias candidate
+Registry("zoo").promote("LED/1", "deployed")        # the deploy gate (force=True records it)
+regressor = load_regressor("LED", registry="zoo")   # LED@deployed, sha256-checked
+y = regressor(crops)                                # uint8 [cams, r, r, 3] -> y [cams]
+e = regressor.in_plane_error(crops)                 # least squares over the cameras
+"""
+
+from __future__ import annotations
+
+import os
+
+from models.architectures import (
+    ARCHITECTURES,
+    Architecture,
+    DeployModule,
+    RegressorNet,
+    architecture_names,
+    build_model,
+    count_parameters,
+    get_architecture,
+    load_torchvision_checkpoint,
+    model_config,
+    model_from_config,
+)
+from models.augment import AugmentConfig, Augmenter
+from models.errors import (
+    ArchitectureError,
+    CheckpointError,
+    ExportError,
+    GateError,
+    InputError,
+    IntegrityError,
+    ModelRefError,
+    ModelsError,
+    RegistryError,
+    TrainingError,
+)
+from models.export import load_torchscript, onnx_bytes, to_torchscript, torchscript_bytes
+from models.preprocess import Preprocessing
+from models.registry import DEPLOYED, ENV_VAR, ModelRef, Registry, default_root
+from models.regressor import Regressor
+from models.train import TrainConfig, TrainResult, train
+
+
+def load_regressor(
+    ref: str, registry: str | os.PathLike[str] | None = None, form: str = "torchscript"
+) -> Regressor:
+    """The sha256-checked deployable regressor ``ref`` names (``LED`` = ``LED@deployed``)."""
+    return Registry(registry).load(ref, form=form)
+
+
+def regressor_from_training(result: TrainResult) -> Regressor:
+    """A :class:`Regressor` of a model straight from :func:`train` (not published)."""
+    from models.regressor import geometry_record
+
+    info = result.info
+    meta = {
+        "component": result.component,
+        "arch": result.config.arch,
+        "metrics": result.metrics,
+        "geometry": geometry_record(info.U, info.f, info.z, info.l, info.h),
+    }
+    return Regressor(result.deploy_module(), result.preprocessing, meta)
+
+
+__all__ = [
+    "ARCHITECTURES",
+    "DEPLOYED",
+    "ENV_VAR",
+    "Architecture",
+    "ArchitectureError",
+    "AugmentConfig",
+    "Augmenter",
+    "CheckpointError",
+    "DeployModule",
+    "ExportError",
+    "GateError",
+    "InputError",
+    "IntegrityError",
+    "ModelRef",
+    "ModelRefError",
+    "ModelsError",
+    "Preprocessing",
+    "Registry",
+    "RegistryError",
+    "Regressor",
+    "RegressorNet",
+    "TrainConfig",
+    "TrainResult",
+    "TrainingError",
+    "architecture_names",
+    "build_model",
+    "count_parameters",
+    "default_root",
+    "get_architecture",
+    "load_regressor",
+    "load_torchscript",
+    "load_torchvision_checkpoint",
+    "model_config",
+    "model_from_config",
+    "onnx_bytes",
+    "regressor_from_training",
+    "to_torchscript",
+    "torchscript_bytes",
+    "train",
+]

@@ -1,26 +1,328 @@
-"""The `vszoo` command line (commands arrive with their issues)."""
+"""The ``vszoo`` command line: train, list, show, promote, verify and export regressors.
+
+Exit codes: 0 ok, 1 a problem found (``verify`` found damage; ``train
+--deploy`` trained a model that fails the gate), 2 bad usage or input (one line
+``vszoo: error: ...``, never a traceback).  ``--json`` writes JSON on stdout
+only; progress goes to stderr.  The registry is ``--registry DIR``, else
+``$PEGVS_REGISTRY``, else ``~/.local/share/pegvs/registry``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from typing import Any, NoReturn
+
+from models.errors import ModelsError
+from vsdata.errors import VsdataError
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (``prog: error: ...``) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _registry_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--registry",
+        metavar="DIR",
+        default=None,
+        help="registry directory (default: $PEGVS_REGISTRY, else ~/.local/share/pegvs/registry)",
+    )
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of `vszoo`."""
-    parser = argparse.ArgumentParser(prog="vszoo", description=__doc__)
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    """The argument parser of ``vszoo``."""
+    parser = _Parser(prog="vszoo", description="The model zoo of pegvs: in-plane error regressors.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    t = sub.add_parser("train", help="train a component's regressor and publish it")
+    t.add_argument("--data", required=True, metavar="DIR", help="dataset directory (vsdata format)")
+    t.add_argument(
+        "--card", default=None, help="card name or file (default: the dataset's component)"
+    )
+    t.add_argument(
+        "--arch", default=None, help="architecture (default: the card's; see vszoo archs)"
+    )
+    _registry_arg(t)
+    t.add_argument("--epochs", type=_positive_int, default=None, help="max epochs (default: card)")
+    t.add_argument("--lr", type=_positive_float, default=None, help="learning rate (default: card)")
+    t.add_argument(
+        "--batch-size", type=_positive_int, default=None, help="batch size (default: card)"
+    )
+    t.add_argument("--patience", type=_positive_int, default=None, help="early-stopping patience")
+    t.add_argument("--seed", type=int, default=None, help="random seed (default: card)")
+    t.add_argument("--max-seconds", type=_positive_float, default=None, help="wall-clock budget")
+    t.add_argument(
+        "--pretrained",
+        default=None,
+        metavar="FILE",
+        help="local torchvision-format ImageNet checkpoint for a ResNet backbone",
+    )
+    t.add_argument("--no-augment", action="store_true", help="turn the card's augmentation off")
+    t.add_argument(
+        "--no-leaky-contrast",
+        action="store_true",
+        help="skip the contrast run on a random (leaky) split",
+    )
+    t.add_argument(
+        "--refresh",
+        action="store_true",
+        help="pick up insertions a collector appends while training",
+    )
+    t.add_argument(
+        "--alias", default="candidate", help="alias set on the new version (default: candidate)"
+    )
+    t.add_argument(
+        "--deploy",
+        action="store_true",
+        help="also promote to 'deployed' if it passes the gate (exit 1 if not)",
+    )
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--json", action="store_true", help="JSON summary on stdout")
+
+    ls = sub.add_parser("list", help="list every version")
+    _registry_arg(ls)
+    ls.add_argument("--json", action="store_true", help="JSON on stdout")
+
+    sh = sub.add_parser("show", help="show one version: metadata, metrics, aliases")
+    sh.add_argument("ref", help="LED (= LED@deployed), LED@ALIAS, LED@latest or LED/3")
+    _registry_arg(sh)
+    sh.add_argument("--json", action="store_true", help="JSON on stdout")
+
+    pr = sub.add_parser("promote", help="point an alias at a version ('deployed' applies the gate)")
+    pr.add_argument("ref", help="the version: LED/3, LED@candidate, ...")
+    pr.add_argument("alias", help="alias to set, e.g. deployed or candidate")
+    pr.add_argument("--force", action="store_true", help="deploy despite the gate (recorded)")
+    pr.add_argument("--reason", default=None, help="why (recorded with the alias)")
+    _registry_arg(pr)
+    pr.add_argument("--json", action="store_true", help="JSON on stdout")
+
+    ve = sub.add_parser("verify", help="check every stored file's sha256 and the index")
+    _registry_arg(ve)
+    ve.add_argument("--json", action="store_true", help="JSON on stdout")
+
+    ex = sub.add_parser("export", help="write a version's deployment form")
+    ex.add_argument("ref", help="the version: LED, LED@candidate, LED/3")
+    ex.add_argument("--format", required=True, choices=("torchscript", "onnx"), dest="fmt")
+    ex.add_argument("--out", required=True, metavar="FILE", help="output file")
+    _registry_arg(ex)
+
+    ar = sub.add_parser("archs", help="list the architectures")
+    ar.add_argument("--json", action="store_true", help="JSON on stdout")
     return parser
 
 
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=1, sort_keys=True, default=str))
+
+
+def _mm(value: Any) -> str:
+    return f"{value:.4f}" if isinstance(value, int | float) else "-"
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from models.augment import AugmentConfig
+    from models.registry import DEPLOYED, Registry
+    from models.train import train
+
+    overrides: dict[str, Any] = {
+        "arch": args.arch,
+        "max_epochs": args.epochs,
+        "learning_rate": args.lr,
+        "batch_size": args.batch_size,
+        "patience": args.patience,
+        "seed": args.seed,
+        "max_seconds": args.max_seconds,
+        "pretrained": args.pretrained,
+        "leaky_contrast": False if args.no_leaky_contrast else None,
+        "refresh": True if args.refresh else None,
+        "augment": AugmentConfig() if args.no_augment else None,
+    }
+    registry = Registry(args.registry)
+    Registry.check_alias(args.alias)
+    result = train(args.data, card=args.card, progress=not args.quiet, **overrides)
+    row = registry.publish(result, alias=None if args.alias == DEPLOYED else args.alias)
+    deployed = None
+    code = 0
+    if args.deploy or args.alias == DEPLOYED:
+        if result.passes_gate:
+            deployed = registry.promote(row["ref"], DEPLOYED)
+        else:
+            code = 1
+    m = result.metrics
+    if args.json:
+        _print_json({"published": row, "deployed": deployed, "metrics": m})
+    else:
+        gate = "passes" if m["passes_gate"] else "fails"
+        print(
+            f"{row['ref']}: val in-plane RMSE {_mm(m['val_rmse_mm'])} mm "
+            f"(predict-zero {_mm(m['val_zero_rmse_mm'])} mm,"
+            f" leaky split {_mm(m.get('leaky_val_rmse_mm'))} mm); "
+            f"{gate} the gate {_mm(m['gate_threshold_mm'])} mm;"
+            f" aliases: {', '.join(row['aliases']) or '-'}" + ("; deployed" if deployed else "")
+        )
+    if code:
+        print(f"vszoo: {row['ref']} fails the deploy gate; not deployed", file=sys.stderr)
+    return code
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+
+    rows = Registry(args.registry).list_versions()
+    if args.json:
+        _print_json(rows)
+        return 0
+    if not rows:
+        print("(no versions)")
+        return 0
+    print(f"{'REF':<14} {'ARCH':<10} {'VAL mm':>8} {'GATE mm':>8}  {'ALIASES':<20} CREATED")
+    for r in rows:
+        print(
+            f"{r['ref']:<14} {r['arch'] or '-':<10} {_mm(r['val_rmse_mm']):>8} "
+            f"{_mm(r['gate_threshold_mm']):>8}  {','.join(r['aliases']) or '-':<20} {r['created']}"
+        )
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+
+    meta = Registry(args.registry).metadata(args.ref)
+    if args.json:
+        _print_json(meta)
+        return 0
+    m = meta["metrics"]
+    pre = meta["preprocessing"]
+    lines = [
+        f"{meta['component']}/{meta['version']}  ({', '.join(meta['aliases']) or 'no alias'})",
+        f"  architecture   {meta['arch']} ({m.get('parameters')} parameters)",
+        f"  created        {meta['created']}",
+        f"  input          {pre['n_cameras']} cameras x {pre['resolution']} px"
+        f" over {pre['crop_side'] * 1e3:.2f} mm",
+        f"  val error      {_mm(m.get('val_rmse_mm'))} mm"
+        f" (predict-zero {_mm(m.get('val_zero_rmse_mm'))} mm,"
+        f" leaky split {_mm(m.get('leaky_val_rmse_mm'))} mm)",
+        f"  gate           {_mm(m.get('gate_threshold_mm'))} mm:"
+        f" {'passes' if m.get('passes_gate') else 'fails'}",
+        f"  dataset        {meta['dataset']['fingerprint']} ({meta['dataset']['source']},"
+        f" {len(meta['dataset']['train'])} train / {len(meta['dataset']['val'])} val insertions)",
+    ]
+    for alias, rec in sorted(meta.get("alias_records", {}).items()):
+        forced = " FORCED past the gate" if rec.get("forced") else ""
+        lines.append(f"  alias {alias:<8} set {rec.get('set_at')}{forced}")
+    print("\n".join(lines))
+    return 0
+
+
+def _cmd_promote(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+
+    registry = Registry(args.registry)
+    record = registry.promote(args.ref, args.alias, force=args.force, reason=args.reason)
+    if args.json:
+        _print_json(record)
+    else:
+        forced = " (FORCED past the gate; recorded)" if record["forced"] else ""
+        print(f"{record['component']}@{args.alias} -> {record['ref']}{forced}")
+    return 0
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+
+    problems = Registry(args.registry).verify()
+    if args.json:
+        _print_json({"ok": not problems, "problems": problems})
+    else:
+        for line in problems:
+            print(line)
+        if not problems:
+            print("ok")
+    return 1 if problems else 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+
+    path = Registry(args.registry).export(args.ref, args.fmt, args.out)
+    print(path)
+    return 0
+
+
+def _cmd_archs(args: argparse.Namespace) -> int:
+    from models.architectures import ARCHITECTURES, build_model, count_parameters
+
+    rows = []
+    for name in sorted(ARCHITECTURES):
+        spec = ARCHITECTURES[name]
+        net, _ = build_model(name)
+        rows.append(
+            {
+                "name": name,
+                "description": spec.description,
+                "parameters": count_parameters(net),
+                "pretrained_format": spec.pretrained_format,
+            }
+        )
+    if args.json:
+        _print_json(rows)
+    else:
+        for r in rows:
+            print(f"{r['name']:<10} {r['parameters']:>10,d}  {r['description']}")
+    return 0
+
+
+COMMANDS = {
+    "train": _cmd_train,
+    "list": _cmd_list,
+    "show": _cmd_show,
+    "promote": _cmd_promote,
+    "verify": _cmd_verify,
+    "export": _cmd_export,
+    "archs": _cmd_archs,
+}
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of `vszoo`; returns the exit code."""
+    """Entry point of ``vszoo``; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    return 0
+    try:
+        return COMMANDS[args.command](args)
+    except (ModelsError, VsdataError) as exc:
+        print(f"vszoo: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vszoo: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,0 +1,68 @@
+"""Evaluation of a regressor on samples: RMSE of ``y`` and of the reconstructed in-plane error.
+
+The deploy figure is the RMSE, in millimetres, of the in-plane error that the
+servo would apply — reconstructed from the predicted ``y`` of all cameras by
+least squares (:func:`vsdata.labels.error_from_labels`) — against the true
+in-plane error of each sample (from its TCP offset).  The predict-zero
+baseline (no servoing) is the RMS of the true error itself.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from models._data import SampleSet
+from models.architectures import RegressorNet
+from vsdata import DatasetInfo, error_from_labels, error_from_offsets
+
+EVAL_BATCH = 512
+
+
+def predict_images(net: RegressorNet, crops: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """``y [S, cams]`` of crops ``uint8 [S, cams, r, r, 3]`` (eval mode, no gradients)."""
+    s, cams = crops.shape[:2]
+    flat = torch.from_numpy(np.ascontiguousarray(crops)).reshape(s * cams, *crops.shape[2:])
+    was_training = net.training
+    net.eval()
+    out = []
+    with torch.inference_mode():
+        for begin in range(0, s * cams, EVAL_BATCH):
+            chunk = flat[begin : begin + EVAL_BATCH].permute(0, 3, 1, 2).float().div_(255.0)
+            out.append(net(chunk))
+    net.train(was_training)
+    y = torch.cat(out) if out else torch.zeros(0)
+    result: NDArray[np.float32] = y.reshape(s, cams).numpy().astype(np.float32)
+    return result
+
+
+def in_plane_errors(y: NDArray[np.floating[Any]], info: DatasetInfo) -> NDArray[np.float64]:
+    """In-plane errors ``e [S, 3]`` (metres) reconstructed from labels ``y [S, cams]``."""
+    return error_from_labels(y, info.U, info.f, info.z, info.resolution)
+
+
+def evaluate(
+    y_pred: NDArray[np.float32], samples: SampleSet, info: DatasetInfo
+) -> dict[str, float]:
+    """RMSE of ``y``, RMSE (mm) of the reconstructed in-plane error, and the zero baseline."""
+    if len(samples) == 0:
+        return {}
+    e_true = error_from_offsets(samples.offsets, info.l)
+    e_pred = in_plane_errors(y_pred, info)
+    residual = np.linalg.norm(e_pred - e_true, axis=1)
+    per_insertion = [
+        float(np.linalg.norm((e_pred - e_true)[samples.insertion_of == k].mean(axis=0)) * 1e3)
+        for k in np.unique(samples.insertion_of)
+    ]
+    return {
+        "mse_y": float(np.mean((y_pred - samples.labels) ** 2)),
+        "rmse_y": float(np.sqrt(np.mean((y_pred - samples.labels) ** 2))),
+        "rmse_mm": float(np.sqrt(np.mean(residual**2)) * 1e3),
+        "p95_mm": float(np.percentile(residual, 95) * 1e3),
+        "zero_rmse_mm": float(np.sqrt(np.mean(np.sum(e_true**2, axis=1))) * 1e3),
+        "max_insertion_bias_mm": max(per_insertion),
+        "samples": float(len(samples)),
+    }

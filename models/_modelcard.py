@@ -1,0 +1,141 @@
+"""The model card of a registry version: Markdown with a metadata header.
+
+The header sits between ``---`` lines, one ``key: value`` per line with the
+value in JSON, so it reads like YAML front matter and parses without a YAML
+library (:func:`parse_header`).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from models.errors import RegistryError
+
+HEADER_KEYS = (
+    "component",
+    "version",
+    "architecture",
+    "parameters",
+    "created",
+    "dataset_fingerprint",
+    "dataset_source",
+    "card_fingerprint",
+    "val_rmse_mm",
+    "val_zero_rmse_mm",
+    "leaky_val_rmse_mm",
+    "gate_threshold_mm",
+    "passes_gate",
+    "resolution",
+    "n_cameras",
+)
+
+
+def _mm(value: Any) -> str:
+    return f"{value:.4f} mm" if isinstance(value, int | float) else "n/a"
+
+
+def render_model_card(meta: dict[str, Any]) -> str:
+    """The Markdown model card of a version's metadata record."""
+    m = meta["metrics"]
+    d = meta["dataset"]
+    t = meta["training"]
+    pre = meta["preprocessing"]
+    header = {
+        "component": meta["component"],
+        "version": meta["version"],
+        "architecture": meta["arch"],
+        "parameters": m.get("parameters"),
+        "created": meta["created"],
+        "dataset_fingerprint": d["fingerprint"],
+        "dataset_source": d["source"],
+        "card_fingerprint": meta["card"]["fingerprint"],
+        "val_rmse_mm": m.get("val_rmse_mm"),
+        "val_zero_rmse_mm": m.get("val_zero_rmse_mm"),
+        "leaky_val_rmse_mm": m.get("leaky_val_rmse_mm"),
+        "gate_threshold_mm": m.get("gate_threshold_mm"),
+        "passes_gate": m.get("passes_gate"),
+        "resolution": pre["resolution"],
+        "n_cameras": pre["n_cameras"],
+    }
+    lines = ["---", *(f"{k}: {json.dumps(header[k])}" for k in HEADER_KEYS), "---", ""]
+    leaky = m.get("leaky_val_rmse_mm")
+    lines += [
+        f"# {meta['component']}/{meta['version']} — in-plane error regressor ({meta['arch']})",
+        "",
+        "## Intended use",
+        "",
+        f"Visual servoing of the {meta['component']} insertion (Haugaard et al., Algorithm 1): "
+        f"given the crops of all {pre['n_cameras']} cameras around the nominal hole position "
+        f"(uint8 RGB, {pre['resolution']} x {pre['resolution']} px spanning "
+        f"{pre['crop_side'] * 1e3:.2f} mm, u along +x), predict each camera's label y; the servo "
+        "reconstructs the in-plane correction by least squares over the cameras and moves by it, "
+        "then a spiral search of the search tolerance finishes the insertion.",
+        "",
+        "## Data",
+        "",
+        f"- dataset fingerprint (manifest sha256): `{d['fingerprint']}` (source: {d['source']})",
+        f"- split ({d['split_source']}): {len(d['train'])} train insertions, "
+        f"{len(d['val'])} val insertions" + (f", {len(d['test'])} test" if d.get("test") else ""),
+        f"- samples: {m.get('train_samples')} train, {m.get('val_samples')} val",
+        "",
+        "## Metrics (validation insertions never seen in training)",
+        "",
+        f"- in-plane error RMSE: **{_mm(m.get('val_rmse_mm'))}** (the deploy figure); "
+        f"95th percentile {_mm(m.get('val_p95_mm'))}",
+        f"- predict-zero baseline (no servoing): {_mm(m.get('val_zero_rmse_mm'))}",
+        f"- RMSE of y: {m.get('val_rmse_y', float('nan')):.5f}",
+        f"- largest mean error of one val insertion: {_mm(m.get('val_max_insertion_bias_mm'))}",
+        f"- deploy gate: below {_mm(m.get('gate_threshold_mm'))} "
+        f"({meta['card']['gate_fraction']} x clearance {meta['card']['clearance_m'] * 1e3:.3f} mm)"
+        f" — {'passes' if m.get('passes_gate') else 'does not pass'}",
+    ]
+    if leaky is not None:
+        lines.append(
+            f"- contrast, random (leaky) split of the samples: {_mm(leaky)} — optimistic, since "
+            "every insertion lies on both sides"
+        )
+    lines += [
+        "",
+        "## Training",
+        "",
+        f"- architecture `{meta['arch']}`, {m.get('parameters')} parameters, "
+        f"{t['optimizer']} lr {t['learning_rate']:g}, batch {t['batch_size']}, "
+        f"best epoch {m.get('best_epoch')} of {m.get('epochs')} ({m.get('stop_reason')}), "
+        f"{m.get('train_seconds', 0):.0f} s",
+        f"- augmentation: translate {t['augment']['translate'] * 1e3:.2f} mm, "
+        f"mirror {t['augment']['mirror']}, colour gain {t['augment']['colour_gain']}",
+        f"- seed {t['seed']}; pretrained: {t.get('pretrained') or 'none (from scratch)'}",
+        "",
+        "## Limits",
+        "",
+        "- Valid only for this component, this camera placement and crop geometry: other crops, "
+        "cameras or resolutions give meaningless y.",
+        "- The labels come from where spiral search succeeded, so the error is measured against "
+        "those positions, up to the search tolerance — not against the true hole.",
+        "- Trained on the variation the dataset covers (lighting, grasp, board, bent pins); a "
+        "change of supplier, background, lighting or calibration needs new data: monitor the "
+        "deployed error.",
+        "- The validation figure rests on few insertions; it estimates, not guarantees, the error "
+        "on new insertions.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def parse_header(text: str) -> dict[str, Any]:
+    """The metadata header of a model card."""
+    lines = text.splitlines()
+    if not lines or lines[0] != "---" or "---" not in lines[1:]:
+        raise RegistryError("model card has no metadata header")
+    end = lines.index("---", 1)
+    out: dict[str, Any] = {}
+    for line in lines[1:end]:
+        key, sep, value = line.partition(": ")
+        if not sep:
+            raise RegistryError(f"model card header line {line!r} is not 'key: value'")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            raise RegistryError(f"model card header {key!r}: value is not JSON") from None
+    return out

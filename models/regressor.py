@@ -1,0 +1,143 @@
+"""The deployable regressor: uint8 crops of all cameras -> ``y`` in one batched forward pass.
+
+What the servo loop holds.  ``regressor(crops)`` takes the crops of one
+iteration ``[cams, r, r, 3]`` (or a batch ``[B, cams, r, r, 3]``), as
+:func:`vsdata.crop.extract_crop` makes them, and returns ``y`` ``[cams]``
+(or ``[B, cams]``).  :meth:`Regressor.in_plane_error` goes on to the in-plane
+correction ``e`` with the calibration the model was trained with (or one the
+caller passes), by least squares over the cameras.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from models.errors import InputError
+from models.preprocess import Preprocessing
+from vsdata.labels import error_from_labels
+
+
+class Regressor:
+    """A loaded model with its preprocessing and metadata (component, version, metrics, ...)."""
+
+    def __init__(
+        self, module: torch.nn.Module, preprocessing: Preprocessing, metadata: dict[str, Any]
+    ) -> None:
+        self.module = module.eval()
+        self.preprocessing = preprocessing
+        self.metadata = metadata
+
+    # --- identity and figures -------------------------------------------------
+    @property
+    def component(self) -> str:
+        """The component (card name) the model regresses."""
+        return str(self.metadata.get("component", ""))
+
+    @property
+    def version(self) -> int | None:
+        """Registry version, or None for a model that was never published."""
+        v = self.metadata.get("version")
+        return int(v) if v is not None else None
+
+    @property
+    def ref(self) -> str:
+        """``COMPONENT/VERSION`` (or the component alone before publishing)."""
+        return f"{self.component}/{self.version}" if self.version is not None else self.component
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """Validation metrics recorded at training (``val_rmse_mm`` is the deploy figure)."""
+        return dict(self.metadata.get("metrics", {}))
+
+    @property
+    def n_cameras(self) -> int:
+        """Cameras per sample the model expects."""
+        return self.preprocessing.n_cameras
+
+    @property
+    def resolution(self) -> int:
+        """Crop side in pixels the model expects."""
+        return self.preprocessing.resolution
+
+    # --- inference --------------------------------------------------------------
+    def _check(self, crops: ArrayLike) -> tuple[NDArray[np.uint8], bool]:
+        arr = np.asarray(crops)
+        if arr.dtype != np.uint8:
+            raise InputError(f"crops must be uint8 (as extracted), got {arr.dtype}")
+        single = arr.ndim == 4
+        if single:
+            arr = arr[None]
+        p = self.preprocessing
+        want = (p.n_cameras, p.resolution, p.resolution, 3)
+        if arr.ndim != 5 or arr.shape[1:] != want:
+            raise InputError(
+                "crops must have shape [cams, r, r, 3] or [B, cams, r, r, 3]"
+                f" = [B, {', '.join(map(str, want))}], got {list(np.shape(crops))}"
+            )
+        if not arr.flags.c_contiguous or not arr.flags.writeable:
+            arr = np.array(
+                arr, order="C"
+            )  # torch wants writable memory (crops may be memory-mapped)
+        return arr, single
+
+    def predict(self, crops: ArrayLike) -> NDArray[np.float32]:
+        """Labels ``y`` of every camera's crop, all in one forward pass."""
+        arr, single = self._check(crops)
+        with torch.inference_mode():
+            y = self.module(torch.from_numpy(arr))
+        out: NDArray[np.float32] = y.numpy().astype(np.float32, copy=False)
+        return out[0] if single else out
+
+    __call__ = predict
+
+    def in_plane_error(
+        self,
+        crops: ArrayLike,
+        *,
+        U: ArrayLike | None = None,
+        f: ArrayLike | None = None,
+        z: ArrayLike | None = None,
+    ) -> NDArray[np.float64]:
+        """The in-plane correction ``e`` ``[3]`` (or ``[B, 3]``, metres) the servo should apply.
+
+        ``U``, ``f``, ``z`` default to the training dataset's nominal geometry.
+        """
+        geometry = self.metadata.get("geometry", {})
+        try:
+            U_ = np.asarray(U if U is not None else geometry["U"], dtype=np.float64)
+            f_ = np.asarray(f if f is not None else geometry["f"], dtype=np.float64)
+            z_ = np.asarray(z if z is not None else geometry["z"], dtype=np.float64)
+        except KeyError:
+            raise InputError("this model records no camera geometry; pass U, f and z") from None
+        if U_.shape != (self.n_cameras, 3) or f_.shape != (self.n_cameras,) or z_.shape != f_.shape:
+            raise InputError(
+                f"geometry must be U [{self.n_cameras}, 3], f and z [{self.n_cameras}];"
+                f" got {U_.shape}, {f_.shape}, {z_.shape}"
+            )
+        return error_from_labels(self.predict(crops), U_, f_, z_, self.resolution)
+
+    def __repr__(self) -> str:
+        mm = self.metrics.get("val_rmse_mm")
+        figure = f", val {mm:.3f} mm" if isinstance(mm, float) else ""
+        return f"Regressor({self.ref}, {self.metadata.get('arch', '?')}{figure})"
+
+
+def geometry_record(
+    U: ArrayLike,
+    f: ArrayLike,
+    z: ArrayLike,
+    l: ArrayLike,  # noqa: E741
+    h: ArrayLike,
+) -> dict[str, Any]:
+    """The camera geometry a regressor was trained with, JSON-ready."""
+    return {
+        "U": np.asarray(U, dtype=np.float64).tolist(),
+        "f": np.asarray(f, dtype=np.float64).tolist(),
+        "z": np.asarray(z, dtype=np.float64).tolist(),
+        "l": np.asarray(l, dtype=np.float64).tolist(),
+        "h": np.asarray(h, dtype=np.float64).tolist(),
+    }

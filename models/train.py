@@ -1,0 +1,460 @@
+"""Training a component's regressor: MSE on ``y``, early stopping on the insertion split.
+
+``train(dataset_dir, card="LED")`` reads a snapshot of the dataset, trains on
+the ``train`` insertions of its stored split, validates on the ``val``
+insertions after every epoch, stops when the val loss has not improved for
+``patience`` epochs, and keeps the best checkpoint.  Settings come from the
+card's ``[training]`` section; keyword overrides win.
+
+While a collector keeps appending insertions to the same dataset, pass
+``refresh=True``: before each epoch the snapshot moves forward and new
+insertions join the training set (the validation set stays fixed for the run,
+so early stopping compares like with like; insertions the stored split puts in
+``val``/``test`` stay out).
+
+Metrics: val RMSE of ``y``; val RMSE (mm) of the in-plane error reconstructed
+from all cameras (the deploy figure, compared with the card's gate); the
+predict-zero baseline; and, as a contrast, the same figure for a model trained
+and validated on a random *leaky* split of the samples, which mixes every
+insertion into both sides and so flatters the model.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from models._data import SampleSet, choose_split, joins_training, leaky_rows, load_samples
+from models._metrics import evaluate, predict_images
+from models.architectures import DeployModule, RegressorNet, build_model, count_parameters
+from models.augment import AugmentConfig, Augmenter
+from models.errors import TrainingError
+from models.preprocess import IMAGENET_MEAN, IMAGENET_STD, Preprocessing
+from vsdata import Card, Dataset, DatasetInfo, load_card
+from vsdata.errors import VsdataError
+from vsdata.progress import Progress
+
+OPTIMIZERS = ("adamw", "adam")
+SCHEDULES = ("cosine", "constant")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every setting of a training run (recorded with the model)."""
+
+    arch: str = "compact"
+    arch_options: dict[str, Any] = field(default_factory=dict)
+    learning_rate: float = 1e-3
+    optimizer: str = "adamw"
+    weight_decay: float = 1e-4
+    schedule: str = "cosine"  # over max_epochs, or over max_seconds if that binds first
+    batch_size: int = 64
+    max_epochs: int = 60
+    patience: int = 12
+    val_fraction: float = 0.2  # only when the dataset stores no split
+    seed: int = 0
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    pretrained: str | None = None  # local torchvision-format checkpoint (ResNet archs)
+    max_seconds: float | None = None  # wall-clock budget of the main run
+    leaky_contrast: bool = True
+    refresh: bool = False
+    threads: int | None = None  # torch threads; None: min(2, cpu count)
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (self.learning_rate > 0):
+            problems.append(f"learning_rate must be positive, got {self.learning_rate!r}")
+        if self.optimizer not in OPTIMIZERS:
+            problems.append(
+                f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}"
+            )
+        if self.schedule not in SCHEDULES:
+            problems.append(
+                f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}"
+            )
+        for name in ("batch_size", "max_epochs", "patience"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                problems.append(f"{name} must be a positive integer, got {value!r}")
+        if not (0 < self.val_fraction < 1):
+            problems.append(f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
+        if self.max_seconds is not None and not (self.max_seconds > 0):
+            problems.append(f"max_seconds must be positive, got {self.max_seconds!r}")
+        if self.weight_decay < 0:
+            problems.append(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if problems:
+            raise TrainingError("bad training config: " + "; ".join(problems))
+
+    @classmethod
+    def from_card(cls, card: Card, **overrides: Any) -> TrainConfig:
+        """The card's ``[training]`` settings with ``overrides`` (None values are ignored)."""
+        t = card.training
+        values: dict[str, Any] = {
+            "arch": t.arch,
+            "learning_rate": t.learning_rate,
+            "batch_size": t.batch_size,
+            "max_epochs": t.max_epochs,
+            "patience": t.patience,
+            "val_fraction": t.val_fraction,
+            "seed": t.seed,
+            "augment": AugmentConfig(
+                translate=t.augment.translate,
+                mirror=t.augment.mirror,
+                colour_gain=t.augment.colour_gain,
+            ),
+        }
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise TrainingError(f"unknown training setting {unknown[0]!r}")
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        out = dataclasses.asdict(self)
+        out["augment"] = self.augment.to_dict()
+        return out
+
+
+@dataclass
+class TrainResult:
+    """A trained model (best checkpoint, eval mode) and everything recorded about its training."""
+
+    model: RegressorNet
+    model_config: dict[str, Any]
+    config: TrainConfig
+    preprocessing: Preprocessing
+    info: DatasetInfo
+    component: str
+    card: dict[str, Any]  # name, path, fingerprint, clearance_m, gate_threshold_m
+    dataset: dict[str, Any]  # root, fingerprints, split, insertions used
+    metrics: dict[str, Any]
+    history: list[dict[str, float]]
+
+    @property
+    def gate_threshold(self) -> float:
+        """The card's deploy-gate threshold, metres."""
+        return float(self.card["gate_threshold_m"])
+
+    @property
+    def passes_gate(self) -> bool:
+        """Whether the val in-plane RMSE is below the card's threshold."""
+        return float(self.metrics["val_rmse_mm"]) < self.gate_threshold * 1e3
+
+    def deploy_module(self) -> DeployModule:
+        """The deployment form of the model (a copy, eval mode)."""
+        return DeployModule(copy.deepcopy(self.model)).eval()
+
+
+@contextmanager
+def _threads(count: int | None) -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(count or max(1, min(2, os.cpu_count() or 1)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _resolve_card(card: Card | str | os.PathLike[str] | None, info: DatasetInfo) -> Card:
+    try:
+        resolved = card if isinstance(card, Card) else load_card(card or info.component)
+    except VsdataError as exc:
+        hint = "" if card else " (pass the card explicitly: --card NAME|FILE)"
+        raise TrainingError(f"no card for component {info.component!r}: {exc}{hint}") from None
+    if resolved.name != info.component:
+        raise TrainingError(
+            f"the dataset is of component {info.component!r} but the card is {resolved.name!r}"
+        )
+    return resolved
+
+
+class _Run:
+    """One optimisation run with early stopping (the main run, or the leaky contrast)."""
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        info: DatasetInfo,
+        train: SampleSet,
+        val: SampleSet,
+        label: str,
+        progress: bool,
+        gate_mm: float | None = None,
+    ) -> None:
+        self.cfg, self.info, self.label, self.progress = cfg, info, label, progress
+        self.gate_mm = gate_mm
+        self.train_set, self.val_set = train, val
+        labels = train.labels.astype(np.float64)
+        y_scale = float(np.sqrt(np.mean(labels**2))) if labels.size else 1.0
+        self.net, self.model_config = build_model(
+            cfg.arch,
+            cfg.arch_options,
+            y_scale=y_scale if y_scale > 0 else 1.0,
+            pretrained=cfg.pretrained,
+        )
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.augmenter = (
+            Augmenter(cfg.augment, info.crop_side, self.gen) if cfg.augment.enabled else None
+        )
+
+    def _images(self, samples: SampleSet) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-crop uint8 images ``[S*cams, 3, r, r]`` and labels ``[S*cams]``."""
+        crops = torch.from_numpy(np.ascontiguousarray(samples.crops))
+        s, c, r = crops.shape[0], crops.shape[1], crops.shape[2]
+        images = crops.reshape(s * c, r, r, 3).permute(0, 3, 1, 2).contiguous()
+        return images, torch.from_numpy(samples.labels.reshape(-1).copy())
+
+    def add_training(self, extra: SampleSet) -> None:
+        """Grow the training set (insertions appended while training)."""
+        self.train_set = self.train_set.concat(extra)
+        self.images, self.labels = self._images(self.train_set)
+
+    def run(self, refresh: Any = None) -> dict[str, Any]:
+        """Train to early stopping; returns the run's record (best epoch, history, timing)."""
+        cfg, net = self.cfg, self.net
+        torch.manual_seed(cfg.seed)
+        self.images, self.labels = self._images(self.train_set)
+        opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
+        optimizer = opt_cls(net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        scale = float(net.y_scale)
+        history: list[dict[str, float]] = []
+        best_loss, best_epoch, stale = math.inf, -1, 0
+        best_state = copy.deepcopy(net.state_dict())
+        start = time.monotonic()
+        train_seconds, images_seen, stop_reason = 0.0, 0, "max_epochs"
+        steps_per_epoch = max(1, math.ceil(len(self.labels) / cfg.batch_size))
+        total_steps, step = cfg.max_epochs * steps_per_epoch, 0
+        gate_seconds: float | None = None
+        with Progress(cfg.max_epochs, self.label, unit="epoch", enabled=self.progress) as bar:
+            for epoch in range(cfg.max_epochs):
+                if refresh is not None and epoch > 0:
+                    refresh(self)
+                    steps_per_epoch = max(1, math.ceil(len(self.labels) / cfg.batch_size))
+                net.train()
+                t0 = time.monotonic()
+                order = torch.randperm(len(self.labels), generator=self.gen)
+                running, count = 0.0, 0
+                for begin in range(0, len(order), cfg.batch_size):
+                    idx = order[begin : begin + cfg.batch_size]
+                    if len(idx) < 2:  # BatchNorm needs two examples
+                        continue
+                    x = self.images[idx].float().div_(255.0)
+                    y = self.labels[idx]
+                    if self.augmenter is not None:
+                        x, y = self.augmenter(x, y)
+                    if cfg.schedule == "cosine":
+                        frac = step / total_steps
+                        if cfg.max_seconds:
+                            frac = max(frac, (time.monotonic() - start) / cfg.max_seconds)
+                        for group in optimizer.param_groups:
+                            group["lr"] = (
+                                cfg.learning_rate * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+                            )
+                    loss = nn.functional.mse_loss(net(x) / scale, y / scale)
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    step += 1
+                    running += loss.item() * len(idx) * scale * scale
+                    count += len(idx)
+                train_seconds += time.monotonic() - t0
+                images_seen += count
+                y_val = predict_images(net, self.val_set.crops)
+                val = evaluate(y_val, self.val_set, self.info)
+                record = {
+                    "epoch": epoch + 1,
+                    "train_mse_y": running / max(count, 1),
+                    "val_mse_y": val["mse_y"],
+                    "val_rmse_mm": val["rmse_mm"],
+                    "seconds": time.monotonic() - start,
+                    "train_insertions": len(self.train_set.insertion_ids),
+                }
+                history.append(record)
+                if val["mse_y"] < best_loss:
+                    best_loss, best_epoch, stale = val["mse_y"], epoch + 1, 0
+                    best_state = copy.deepcopy(net.state_dict())
+                else:
+                    stale += 1
+                bar.update(
+                    1,
+                    epoch=epoch + 1,
+                    train=record["train_mse_y"],
+                    val=val["mse_y"],
+                    val_mm=val["rmse_mm"],
+                )
+                if gate_seconds is None and self.gate_mm and val["rmse_mm"] < self.gate_mm:
+                    gate_seconds = record["seconds"]
+                if stale >= cfg.patience:
+                    stop_reason = "early_stopping"
+                    break
+                if cfg.max_seconds and time.monotonic() - start >= cfg.max_seconds:
+                    stop_reason = "max_seconds"
+                    break
+        net.load_state_dict(best_state)
+        net.eval()
+        return {
+            "history": history,
+            "best_epoch": best_epoch,
+            "epochs": len(history),
+            "stop_reason": stop_reason,
+            "seconds": time.monotonic() - start,
+            "train_images_per_second": images_seen / train_seconds if train_seconds > 0 else 0.0,
+            "seconds_to_gate": gate_seconds,
+        }
+
+
+def train(
+    data: str | os.PathLike[str] | Dataset,
+    *,
+    card: Card | str | os.PathLike[str] | None = None,
+    config: TrainConfig | None = None,
+    progress: bool = True,
+    **overrides: Any,
+) -> TrainResult:
+    """Train the regressor of the dataset's component; see the module docstring.
+
+    ``card`` defaults to the dataset's component; ``config`` defaults to the
+    card's training settings with ``overrides`` (``arch=``, ``max_epochs=``,
+    ``max_seconds=``, ``leaky_contrast=``, ``refresh=``, ...).
+    """
+    try:
+        dataset = data if isinstance(data, Dataset) else Dataset.open(data)
+    except VsdataError as exc:
+        raise TrainingError(f"cannot open the dataset: {exc}") from None
+    info = dataset.info
+    resolved = _resolve_card(card, info)
+    cfg = config if config is not None else TrainConfig.from_card(resolved, **overrides)
+    fingerprint_start = dataset.fingerprint()
+    split = choose_split(dataset, cfg.val_fraction, cfg.seed)
+    if not split.val:
+        raise TrainingError(f"{dataset.root}: the split has no validation insertion")
+    with _threads(cfg.threads):
+        train_set = load_samples(dataset, split.train)
+        val_set = load_samples(dataset, split.val)
+        if len(train_set) < 2 or len(val_set) < 1:
+            raise TrainingError(
+                f"{dataset.root}: {len(train_set)} train and {len(val_set)} val samples; too few"
+            )
+        main = _Run(
+            cfg,
+            info,
+            train_set,
+            val_set,
+            f"train {info.component}",
+            progress,
+            gate_mm=resolved.gate_threshold * 1e3,
+        )
+        known = set(dataset.insertion_ids)
+        added: list[str] = []
+
+        def refresh(run: _Run) -> None:
+            try:
+                dataset.refresh()
+            except VsdataError:
+                return  # a transient read problem: keep the current snapshot
+            new = [i for i in dataset.insertion_ids if joins_training(i, dataset, known)]
+            known.update(dataset.insertion_ids)
+            if new:
+                run.add_training(load_samples(dataset, new))
+                added.extend(new)
+
+        record = main.run(refresh if cfg.refresh else None)
+        model = main.net
+        val_metrics = evaluate(predict_images(model, val_set.crops), val_set, info)
+        train_metrics = evaluate(predict_images(model, main.train_set.crops), main.train_set, info)
+        metrics: dict[str, Any] = {
+            "val_mse_y": val_metrics["mse_y"],
+            "val_rmse_y": val_metrics["rmse_y"],
+            "val_rmse_mm": val_metrics["rmse_mm"],
+            "val_p95_mm": val_metrics["p95_mm"],
+            "val_max_insertion_bias_mm": val_metrics["max_insertion_bias_mm"],
+            "val_zero_rmse_mm": val_metrics["zero_rmse_mm"],
+            "train_rmse_mm": train_metrics["rmse_mm"],
+            "val_samples": len(val_set),
+            "train_samples": len(main.train_set),
+            "best_epoch": record["best_epoch"],
+            "epochs": record["epochs"],
+            "stop_reason": record["stop_reason"],
+            "train_seconds": record["seconds"],
+            "train_images_per_second": record["train_images_per_second"],
+            "seconds_to_gate": record["seconds_to_gate"],
+            "parameters": count_parameters(model),
+        }
+        if split.test:
+            test_set = load_samples(dataset, split.test)
+            test = evaluate(predict_images(model, test_set.crops), test_set, info)
+            metrics.update(test_rmse_mm=test["rmse_mm"], test_zero_rmse_mm=test["zero_rmse_mm"])
+        if cfg.leaky_contrast:
+            metrics.update(_leaky_contrast(cfg, info, train_set.concat(val_set), progress))
+    gate = resolved.gate_threshold
+    metrics["gate_threshold_mm"] = gate * 1e3
+    metrics["passes_gate"] = metrics["val_rmse_mm"] < gate * 1e3
+    return TrainResult(
+        model=model,
+        model_config=main.model_config,
+        config=cfg,
+        preprocessing=Preprocessing(
+            resolution=info.resolution,
+            n_cameras=info.n_cameras,
+            crop_side=info.crop_side,
+            mean=IMAGENET_MEAN,
+            std=IMAGENET_STD,
+        ),
+        info=info,
+        component=info.component,
+        card={
+            "name": resolved.name,
+            "path": str(resolved.path),
+            "fingerprint": resolved.fingerprint(),
+            "clearance_m": resolved.clearance,
+            "gate_threshold_m": gate,
+            "gate_fraction": resolved.deploy.gate_fraction,
+        },
+        dataset={
+            "root": str(Path(dataset.root).resolve()),
+            "fingerprint": fingerprint_start,
+            "fingerprint_after": dataset.fingerprint(),
+            "source": info.source,
+            "split_source": split.source,
+            "train": list(split.train) + added,
+            "val": list(split.val),
+            "test": list(split.test),
+            "appended_during_training": added,
+        },
+        metrics=metrics,
+        history=record["history"],
+    )
+
+
+def _leaky_contrast(
+    cfg: TrainConfig, info: DatasetInfo, pool: SampleSet, progress: bool
+) -> dict[str, Any]:
+    """Train and validate on a random split of all samples (every insertion on both sides)."""
+    train_rows, val_rows = leaky_rows(len(pool), cfg.val_fraction, cfg.seed)
+    leaky_cfg = dataclasses.replace(cfg, refresh=False, pretrained=cfg.pretrained)
+    run = _Run(
+        leaky_cfg, info, pool.subset(train_rows), pool.subset(val_rows), "leaky contrast", progress
+    )
+    record = run.run()
+    val_set = pool.subset(val_rows)
+    result = evaluate(predict_images(run.net, val_set.crops), val_set, info)
+    return {
+        "leaky_val_rmse_mm": result["rmse_mm"],
+        "leaky_val_rmse_y": result["rmse_y"],
+        "leaky_best_epoch": record["best_epoch"],
+        "leaky_seconds": record["seconds"],
+    }
