@@ -3,6 +3,7 @@
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION, DatasetInfo
 from vsdata._loader import SampleIndex
 from vsdata._reader import Dataset, Insertion
+from vsdata._verify import verify_dataset
 from vsdata._writer import DatasetWriter
 from vsdata.camera import Camera, look_at
 from vsdata.cards import Card, load_card
@@ -58,4 +59,5 @@ __all__ = [
     "scalar_errors_from_labels",
     "split_by_ids",
     "split_by_insertion",
+    "verify_dataset",
 ]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +30,17 @@ def unlisted_insertions(root: Path, manifest: dict[str, Any]) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name not in manifest["insertions"])
 
 
-def verify_dataset(root: Path, progress: bool = False) -> list[str]:
-    """All problems of the dataset at ``root``; ``[]`` when it is clean."""
+def verify_dataset(root: str | os.PathLike[str], progress: bool = False) -> list[str]:
+    """All problems of the dataset at ``root``; ``[]`` when it is clean.
+
+    Works on a dataset too damaged for :meth:`Dataset.open` (e.g. a corrupt
+    ``info.json``); a directory that is not a dataset at all raises DatasetError.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such dataset directory")
+    if not (root / _store.MANIFEST).exists():
+        raise DatasetError(f"{root}: not a pegvs dataset (no {_store.MANIFEST})")
     problems: list[str] = []
     try:
         raw = (root / _store.MANIFEST).read_bytes()
@@ -61,14 +71,16 @@ def _check_info(root: Path, manifest: dict[str, Any], problems: list[str]) -> Da
     except OSError as exc:
         problems.append(f"{_store.INFO}: cannot read: {exc.strerror}")
         return None
-    if hashlib.sha256(data).hexdigest() != entry.get("sha256") or len(data) != entry.get("size"):
+    changed = hashlib.sha256(data).hexdigest() != entry.get("sha256") or len(data) != entry.get(
+        "size"
+    )
+    if changed:
         problems.append(f"{_store.INFO}: sha256/size differ from the manifest (file changed)")
     try:
         return DatasetInfo.from_dict(json.loads(data), _store.INFO)
-    except ValueError as exc:
-        problems.append(f"{_store.INFO}: not valid JSON: {exc}")
-    except DatasetError as exc:
-        problems.append(str(exc))
+    except (ValueError, DatasetError) as exc:
+        if not changed:  # a changed file's parse failure is the same problem
+            problems.append(f"{_store.INFO}: unusable: {exc}")
     return None
 
 

@@ -328,7 +328,10 @@ class DatasetWriter:
             if not isinstance(extras, dict):
                 raise SchemaError(f"{where}: extras: expected a dict of arrays")
             for name, value in extras.items():
-                key = _store.check_extra_name(name)
+                try:
+                    key = _store.check_extra_name(name)
+                except SchemaError as exc:
+                    raise SchemaError(f"{where}: {exc}") from None
                 if not isinstance(value, np.ndarray) or value.dtype.kind not in "biuf":
                     raise SchemaError(
                         f"{where}: extras[{key!r}]: expected a numeric array,"

@@ -42,9 +42,10 @@ class Camera:
             raise CalibrationError(f"{where}: rotation must be 3x3 and position 3-vector")
         if not (np.all(np.isfinite(rotation)) and np.all(np.isfinite(position))):
             raise CalibrationError(f"{where}: extrinsics contain NaN or inf")
-        if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6) or np.linalg.det(
-            rotation
-        ) <= 0:
+        if (
+            not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6)
+            or np.linalg.det(rotation) <= 0
+        ):
             raise CalibrationError(f"{where}: rotation is not a proper rotation matrix")
         for key in ("fx", "fy", "cx", "cy"):
             value = getattr(self, key)
@@ -56,7 +57,7 @@ class Camera:
             raise CalibrationError(f"{where}: image size must be positive")
 
     @property
-    def K(self) -> FloatArray:  # noqa: N802 - the conventional name
+    def K(self) -> FloatArray:
         """The 3x3 intrinsic matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
@@ -121,7 +122,7 @@ def look_at(
     fovy: float,
     up: ArrayLike = (0.0, 0.0, 1.0),
 ) -> Camera:
-    """A zero-roll camera at ``position`` looking at ``target`` with vertical field of view ``fovy`` (rad)."""
+    """A zero-roll camera at ``position`` looking at ``target``; ``fovy`` vertical, radians."""
     pos = np.asarray(position, dtype=np.float64)
     forward = np.asarray(target, dtype=np.float64) - pos
     forward /= np.linalg.norm(forward)

@@ -205,7 +205,8 @@ def _quantity(dimension: str, positive: bool = True, allow_zero: bool = False) -
         if not math.isfinite(number):
             raise ValueError("must be finite")
         if positive and (number < 0 or (number == 0 and not allow_zero)):
-            raise ValueError(f"must be {'non-negative' if allow_zero else 'positive'}, got {value!r}")
+            sign = "non-negative" if allow_zero else "positive"
+            raise ValueError(f"must be {sign}, got {value!r}")
         return number
 
     return parse

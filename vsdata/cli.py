@@ -168,23 +168,24 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    dataset = _open(args.dir)
-    problems = dataset.verify(progress=not args.quiet)
+    from vsdata._verify import verify_dataset
+
+    problems = verify_dataset(args.dir, progress=not args.quiet)
     if args.json:
-        _print_json(
-            {
-                "path": str(args.dir),
-                "ok": not problems,
-                "problems": problems,
-                "insertions": len(dataset),
-                "samples": dataset.num_samples(),
-                "fingerprint": dataset.fingerprint(),
-            }
-        )
+        report: dict[str, Any] = {"path": str(args.dir), "ok": not problems, "problems": problems}
+        if not problems:
+            dataset = _open(args.dir)
+            report.update(
+                insertions=len(dataset),
+                samples=dataset.num_samples(),
+                fingerprint=dataset.fingerprint(),
+            )
+        _print_json(report)
     else:
         for line in problems:
             print(line)
         if not problems:
+            dataset = _open(args.dir)
             print(
                 f"ok: {args.dir}: {len(dataset)} insertions, {dataset.num_samples()} samples,"
                 f" every file matches its sha256"

@@ -55,9 +55,7 @@ def error_from_offsets(offsets: ArrayLike, l: ArrayLike) -> FloatArray:  # noqa:
     return -project_to_plane(offsets, l)
 
 
-def labels_from_error(
-    e: ArrayLike, U: ArrayLike, f: ArrayLike, z: ArrayLike, r: int  # noqa: N803
-) -> FloatArray:
+def labels_from_error(e: ArrayLike, U: ArrayLike, f: ArrayLike, z: ArrayLike, r: int) -> FloatArray:
     """Labels ``y [..., n_cams] = (e . u_j) f_j / (r z_j)`` for errors ``e [..., 3]``."""
     q = np.asarray(e, dtype=np.float64) @ np.asarray(U, dtype=np.float64).T
     out: FloatArray = q * np.asarray(f, dtype=np.float64) / (r * np.asarray(z, dtype=np.float64))
@@ -72,9 +70,7 @@ def scalar_errors_from_labels(y: ArrayLike, f: ArrayLike, z: ArrayLike, r: int) 
     return out
 
 
-def error_from_labels(
-    y: ArrayLike, U: ArrayLike, f: ArrayLike, z: ArrayLike, r: int  # noqa: N803
-) -> FloatArray:
+def error_from_labels(y: ArrayLike, U: ArrayLike, f: ArrayLike, z: ArrayLike, r: int) -> FloatArray:
     """The in-plane error ``e [..., 3]`` solving ``U e = q`` by least squares (minimum norm).
 
     With every ``u_j`` orthogonal to ``l`` the minimum-norm solution lies in the
