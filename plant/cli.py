@@ -12,7 +12,9 @@ import importlib
 import sys
 
 # One entry per subcommand module; each adds its own parser(s).
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = (
+    "plant.commands.experiment",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

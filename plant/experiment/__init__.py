@@ -1,4 +1,4 @@
-"""The Table I / Fig. 7 experiment in simulation: trials with and without servoing, and the report."""
+"""The Table I / Fig. 7 experiment in simulation: trials with and without servoing, report."""
 
 from plant.experiment._records import PAPER_TABLE_I, Summary, Trial, summarise, summarise_all
 from plant.experiment._report import plot_fig7, table_markdown, write_report
