@@ -1,0 +1,250 @@
+"""The FMU's variables: names, value references, types and ranges (one table for all uses).
+
+The value references are fixed by the C core (``plant/fmu/c/pegvs_fmu.h``); the
+model description, the exported configuration and the co-simulation master
+all read this table.  The variation parameters follow the C core's layout:
+grasp offset, board offset, each pin's tip deflection, the lighting gain,
+each camera's position error, each camera's rotation error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant.variation import Variation
+from vsdata.cards import Card
+
+VR_TIME = 0
+VR_TARGET = (1, 2, 3)
+VR_START = (4, 5, 6)
+VR_TCP = (11, 12, 13)
+VR_FORCE = 14
+VR_DEPTH = 15
+VR_INSERTED = 16
+VR_TRUE_HOLE = (17, 18, 19)
+VR_SIM_TIME = 20
+VR_STEPS = 21
+VR_SEED = 100
+VR_VARIATION0 = 101
+VR_CROP0 = 1000
+VR_CROP_BINARY0 = 2000
+
+WORKSPACE_MIN = (-0.05, -0.05, -0.02)
+WORKSPACE_MAX = (0.05, 0.05, 0.10)
+"""The box (world, metres) TCP targets and start positions must lie in; others are rejected."""
+
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMU variable."""
+
+    name: str
+    vr: int
+    type: str  # "Real" (FMI 2) / "Float64" (FMI 3), "Integer"/"Int32", "Int64", "Boolean", "UInt8", "Binary"
+    causality: str  # input, output, parameter, independent
+    variability: str  # continuous, discrete, fixed
+    description: str
+    start: float | int | bool | None = None
+    min: float | None = None
+    max: float | None = None
+    unit: str | None = None
+    dims: tuple[int, ...] = ()  # array dimensions (FMI 3 only)
+    evaluation_only: bool = False
+    fmi3_only: bool = False
+
+
+def variation_names(card: Card) -> list[tuple[str, str, float, float]]:
+    """``(name, unit, min, max)`` of every variation parameter, in the C core's order."""
+    v = card.variation
+    out: list[tuple[str, str, float, float]] = []
+    for axis in "xy":
+        out.append((f"variation.grasp_offset.{axis}", "m", -v.grasp_offset, v.grasp_offset))
+    for axis in "xy":
+        out.append((f"variation.board_offset.{axis}", "m", -v.board_offset, v.board_offset))
+    for k in range(card.pins.count):
+        for axis in "xy":
+            out.append((f"variation.pin{k}.tip.{axis}", "m", -v.bent_pin, v.bent_pin))
+    out.append(("variation.light_gain", "1", v.light_gain[0], v.light_gain[1]))
+    n = card.cameras.count
+    rp, rr = v.camera_position_error, v.camera_rotation_error
+    for j in range(n):
+        for axis in AXES:
+            out.append((f"variation.cam{j}.position_error.{axis}", "m", -rp, rp))
+    for j in range(n):
+        for axis in AXES:
+            out.append((f"variation.cam{j}.rotation_error.{axis}", "rad", -rr, rr))
+    return out
+
+
+def variation_vector(variation: Variation) -> list[float]:
+    """The variation as the C core's parameter vector (same order as :func:`variation_names`)."""
+    values = [*variation.grasp_offset, *variation.board_offset]
+    for tip in variation.pin_tips:
+        values += list(tip)
+    values.append(variation.light_gain)
+    for p in variation.camera_position_errors:
+        values += list(p)
+    for r in variation.camera_rotation_errors:
+        values += list(r)
+    return [float(x) for x in values]
+
+
+def variation_from_vector(card: Card, values: list[float], seed: int | None = None) -> Variation:
+    """Inverse of :func:`variation_vector` for ``card``."""
+    it = iter(float(x) for x in values)
+
+    def take(n: int) -> tuple[float, ...]:
+        return tuple(next(it) for _ in range(n))
+
+    grasp = take(2)
+    board = take(2)
+    tips = tuple(take(2) for _ in range(card.pins.count))
+    gain = next(it)
+    n = card.cameras.count
+    pos = tuple(take(3) for _ in range(n))
+    rot = tuple(take(3) for _ in range(n))
+    return Variation(grasp, board, tips, gain, pos, rot, seed=seed)  # type: ignore[arg-type]
+
+
+def fmu_variables(
+    card: Card, variation: Variation, seed: int, start_position: np.ndarray, fmi_version: int
+) -> list[Var]:
+    """Every variable of the FMU for ``card``, with the start values of ``variation``."""
+    out: list[Var] = []
+    if fmi_version == 3:
+        out.append(Var("time", VR_TIME, "Real", "independent", "continuous", "Simulation time"))
+    for k, axis in enumerate(AXES):
+        out.append(
+            Var(
+                f"target.{axis}",
+                VR_TARGET[k],
+                "Real",
+                "input",
+                "continuous",
+                f"TCP target position {axis} (world): the position actuators' setpoint",
+                start=float(start_position[k]),
+                min=WORKSPACE_MIN[k],
+                max=WORKSPACE_MAX[k],
+                unit="m",
+            )
+        )
+    for k, axis in enumerate(AXES):
+        out.append(
+            Var(
+                f"start.{axis}",
+                VR_START[k],
+                "Real",
+                "parameter",
+                "fixed",
+                f"TCP position {axis} at rest at the start time (world); the target follows it"
+                " unless set",
+                start=float(start_position[k]),
+                min=WORKSPACE_MIN[k],
+                max=WORKSPACE_MAX[k],
+                unit="m",
+            )
+        )
+    for k, axis in enumerate(AXES):
+        out.append(
+            Var(f"tcp.{axis}", VR_TCP[k], "Real", "output", "continuous",
+                f"Measured TCP position {axis} (world)", unit="m")
+        )
+    out.append(
+        Var("force", VR_FORCE, "Real", "output", "continuous",
+            "Force along the insertion direction l with which the part pushes into the board",
+            unit="N")
+    )
+    out.append(
+        Var("depth", VR_DEPTH, "Real", "output", "continuous",
+            "Depth of the pin tips below the board top surface along l", unit="m")
+    )
+    out.append(
+        Var("inserted", VR_INSERTED, "Boolean", "output", "discrete",
+            "Pins in their holes: depth beyond half the board thickness")
+    )
+    for k, axis in enumerate(AXES):
+        out.append(
+            Var(
+                f"true_hole_offset.{axis}",
+                VR_TRUE_HOLE[k],
+                "Real",
+                "output",
+                "continuous",
+                f"EVALUATION ONLY (simulator truth, never for control): true hole position minus"
+                f" the nominal hole, {axis}",
+                unit="m",
+                evaluation_only=True,
+            )
+        )
+    out.append(
+        Var("sim_time", VR_SIM_TIME, "Real", "output", "continuous",
+            "MuJoCo's time (whole physics steps; within half a step of the master's time)",
+            unit="s")
+    )
+    out.append(
+        Var("steps", VR_STEPS, "Integer" if fmi_version == 2 else "Int64", "output", "discrete",
+            "MuJoCo steps taken since the start")
+    )
+    out.append(
+        Var(
+            "seed",
+            VR_SEED,
+            "Integer",
+            "parameter",
+            "fixed",
+            "Per-insertion variation: a seed >= 0 takes the values plant.variation.sample_variation"
+            " drew for it (the FMU's seed table); -1 takes the variation.* parameters",
+            start=int(seed),
+            min=-1,
+            max=2147483647,
+        )
+    )
+    values = variation_vector(variation)
+    for i, (name, unit, lo, hi) in enumerate(variation_names(card)):
+        out.append(
+            Var(
+                name,
+                VR_VARIATION0 + i,
+                "Real",
+                "parameter",
+                "fixed",
+                "Per-insertion variation value (used when seed = -1)",
+                start=values[i],
+                min=lo,
+                max=hi,
+                unit=None if unit == "1" else unit,
+            )
+        )
+    if fmi_version == 3:
+        r = card.cameras.resolution
+        for j in range(card.cameras.count):
+            out.append(
+                Var(
+                    f"camera.cam{j}.crop",
+                    VR_CROP0 + j,
+                    "UInt8",
+                    "output",
+                    "discrete",
+                    f"Crop of camera cam{j} around the nominal hole, [row, column, RGB], rows"
+                    " top-down, u along +column; rendered on demand",
+                    dims=(r, r, 3),
+                    fmi3_only=True,
+                )
+            )
+        for j in range(card.cameras.count):
+            out.append(
+                Var(
+                    f"camera.cam{j}.crop_bytes",
+                    VR_CROP_BINARY0 + j,
+                    "Binary",
+                    "output",
+                    "discrete",
+                    f"The same crop of cam{j} as {r * r * 3} raw bytes (one Binary value)",
+                    fmi3_only=True,
+                )
+            )
+    return out

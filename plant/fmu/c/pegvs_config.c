@@ -1,0 +1,228 @@
+/* Parser of resources/pegvs.cfg: one "key value..." entry per line, '#' starts a comment.
+ * The file is written by plant/fmu/export.py from the card and the compiled MJCF. */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "pegvs_internal.h"
+
+#define MAX_TOKENS 64
+
+static int tokenize(char* line, char** tok) {
+  int n = 0;
+  char* hash = strchr(line, '#');
+  if (hash) *hash = 0;
+  for (char* p = strtok(line, " \t\r\n"); p && n < MAX_TOKENS; p = strtok(NULL, " \t\r\n")) {
+    tok[n++] = p;
+  }
+  return n;
+}
+
+static int parse_double(const char* s, double* out) {
+  char* end = NULL;
+  errno = 0;
+  *out = strtod(s, &end);
+  return errno == 0 && end && *end == 0 && end != s;
+}
+
+static int parse_int(const char* s, int64_t* out) {
+  char* end = NULL;
+  errno = 0;
+  *out = strtoll(s, &end, 10);
+  return errno == 0 && end && *end == 0 && end != s;
+}
+
+static void copy_name(char* dst, const char* src) {
+  snprintf(dst, PV_NAME, "%s", src);
+}
+
+static int find_param(const pv_config* cfg, const char* name) {
+  for (int i = 0; i < cfg->nparam; i++) {
+    if (strcmp(cfg->param[i].name, name) == 0) return i;
+  }
+  return -1;
+}
+
+#define FAIL(...)                                                             \
+  do {                                                                        \
+    char why_[512];                                                           \
+    snprintf(why_, sizeof(why_), __VA_ARGS__);                                \
+    pv_log(inst, PV_ERROR, "logError", "%s:%d: %s", path, lineno, why_);      \
+    goto fail;                                                                \
+  } while (0)
+
+#define NEED(count)                                                                 \
+  do {                                                                              \
+    if (n != (count)) FAIL("'%s' takes %d values, got %d", key, (count) - 1, n - 1); \
+  } while (0)
+
+#define DOUBLE(i, dst)                                                       \
+  do {                                                                       \
+    if (!parse_double(tok[i], &(dst))) FAIL("'%s': not a number: %s", key, tok[i]); \
+  } while (0)
+
+int pv_config_load(pv_instance* inst, const char* path) {
+  pv_config* cfg = &inst->cfg;
+  memset(cfg, 0, sizeof(*cfg));
+  cfg->crop_oversample = 1;
+  FILE* f = fopen(path, "r");
+  if (!f) {
+    pv_log(inst, PV_ERROR, "logError", "cannot open %s: %s", path, strerror(errno));
+    return PV_ERROR;
+  }
+  char line[8192];
+  char* tok[MAX_TOKENS];
+  int lineno = 0, have_version = 0, seed_rows = 0;
+  while (fgets(line, sizeof(line), f)) {
+    lineno++;
+    int n = tokenize(line, tok);
+    if (n == 0) continue;
+    const char* key = tok[0];
+    if (strcmp(key, "pegvs_config") == 0) {
+      NEED(2);
+      if (strcmp(tok[1], "1") != 0) FAIL("unsupported config version %s", tok[1]);
+      have_version = 1;
+    } else if (strcmp(key, "guid") == 0) {
+      NEED(2);
+      copy_name(cfg->guid, tok[1]);
+    } else if (strcmp(key, "model") == 0) {
+      NEED(2);
+      copy_name(cfg->model_file, tok[1]);
+    } else if (strcmp(key, "actuators") == 0) {
+      NEED(4);
+      for (int k = 0; k < 3; k++) copy_name(cfg->actuator[k], tok[1 + k]);
+    } else if (strcmp(key, "target_min") == 0 || strcmp(key, "target_max") == 0 ||
+               strcmp(key, "start_position") == 0 || strcmp(key, "nominal_hole") == 0) {
+      NEED(4);
+      double* dst = strcmp(key, "target_min") == 0   ? cfg->target_min
+                    : strcmp(key, "target_max") == 0 ? cfg->target_max
+                    : strcmp(key, "start_position") == 0 ? cfg->start_position
+                                                       : cfg->nominal_hole;
+      for (int k = 0; k < 3; k++) DOUBLE(1 + k, dst[k]);
+    } else if (strcmp(key, "sensor_tcp") == 0) {
+      NEED(2);
+      copy_name(cfg->sensor_tcp, tok[1]);
+    } else if (strcmp(key, "sensor_force") == 0 || strcmp(key, "sensor_depth") == 0) {
+      /* sensor_force NAME COMPONENT: the output is sensordata[adr + COMPONENT] */
+      NEED(3);
+      int force = strcmp(key, "sensor_force") == 0;
+      int64_t comp;
+      if (!parse_int(tok[2], &comp) || comp < 0 || comp > 2) FAIL("bad component %s", tok[2]);
+      copy_name(force ? cfg->sensor_force : cfg->sensor_depth, tok[1]);
+      if (force) cfg->force_component = (int)comp;
+      else cfg->depth_component = (int)comp;
+    } else if (strcmp(key, "inserted_depth") == 0) {
+      NEED(2);
+      DOUBLE(1, cfg->inserted_depth);
+    } else if (strcmp(key, "hole_site") == 0) {
+      NEED(2);
+      copy_name(cfg->hole_site, tok[1]);
+    } else if (strcmp(key, "forward_before_output") == 0) {
+      NEED(2);
+      cfg->forward_before_output = strcmp(tok[1], "0") != 0;
+    } else if (strcmp(key, "param") == 0) {
+      /* param NAME START MIN MAX */
+      NEED(5);
+      if (cfg->nparam >= PV_MAX_VARIATION) FAIL("too many variation parameters");
+      if (find_param(cfg, tok[1]) >= 0) FAIL("duplicate parameter %s", tok[1]);
+      pv_param* p = &cfg->param[cfg->nparam];
+      copy_name(p->name, tok[1]);
+      DOUBLE(2, p->start);
+      DOUBLE(3, p->min);
+      DOUBLE(4, p->max);
+      cfg->nparam++;
+    } else if (strcmp(key, "variation_bodies") == 0) {
+      /* variation_bodies PART BOARD */
+      NEED(3);
+      copy_name(cfg->part_body, tok[1]);
+      copy_name(cfg->board_body, tok[2]);
+    } else if (strcmp(key, "variation_pins") == 0) {
+      NEED(2);
+      int64_t np;
+      if (!parse_int(tok[1], &np) || np < 0 || np > PV_MAX_PINS) FAIL("bad pin count %s", tok[1]);
+      cfg->npins = (int)np;
+    } else if (strcmp(key, "variation_lights") == 0) {
+      if (n - 1 > PV_MAX_LIGHTS) FAIL("too many lights");
+      cfg->nlights = n - 1;
+      for (int k = 1; k < n; k++) copy_name(cfg->light[k - 1], tok[k]);
+    } else if (strcmp(key, "seed_start") == 0) {
+      NEED(2);
+      if (!parse_int(tok[1], &cfg->seed_start)) FAIL("bad seed %s", tok[1]);
+    } else if (strcmp(key, "seed_table") == 0) {
+      NEED(2);
+      int64_t rows;
+      if (!parse_int(tok[1], &rows) || rows < 0 || rows > PV_MAX_SEEDS) FAIL("bad seed table size");
+      if (cfg->nparam == 0 && rows > 0) FAIL("seed_table before the parameters");
+      cfg->nseed = (int)rows;
+      free(cfg->seed_ids);
+      free(cfg->seed_values);
+      cfg->seed_ids = calloc((size_t)rows + 1, sizeof(int64_t));
+      cfg->seed_values = calloc(((size_t)rows + 1) * (size_t)cfg->nparam, sizeof(double));
+      if (!cfg->seed_ids || !cfg->seed_values) FAIL("out of memory");
+    } else if (strcmp(key, "seed") == 0) {
+      /* seed S V1 .. VK */
+      NEED(2 + cfg->nparam);
+      if (seed_rows >= cfg->nseed) FAIL("more seed rows than seed_table announced");
+      if (!parse_int(tok[1], &cfg->seed_ids[seed_rows])) FAIL("bad seed %s", tok[1]);
+      for (int k = 0; k < cfg->nparam; k++) {
+        DOUBLE(2 + k, cfg->seed_values[(size_t)seed_rows * (size_t)cfg->nparam + (size_t)k]);
+      }
+      seed_rows++;
+    } else if (strcmp(key, "camera") == 0) {
+      /* camera NAME WIDTH HEIGHT H00 .. H22 */
+      NEED(13);
+      if (cfg->ncam >= PV_MAX_CAMERAS) FAIL("too many cameras");
+      pv_camera_cfg* c = &cfg->cam[cfg->ncam];
+      copy_name(c->name, tok[1]);
+      int64_t w, h;
+      if (!parse_int(tok[2], &w) || !parse_int(tok[3], &h) || w <= 0 || h <= 0 || w > 8192 ||
+          h > 8192)
+        FAIL("bad camera image size");
+      c->width = (int)w;
+      c->height = (int)h;
+      for (int k = 0; k < 9; k++) DOUBLE(4 + k, c->homography[k]);
+      cfg->ncam++;
+    } else if (strcmp(key, "crop") == 0) {
+      /* crop RESOLUTION OVERSAMPLE */
+      NEED(3);
+      int64_t r, o;
+      if (!parse_int(tok[1], &r) || !parse_int(tok[2], &o) || r <= 0 || r > 2048 || o <= 0 ||
+          o > 8)
+        FAIL("bad crop resolution/oversample");
+      cfg->crop_r = (int)r;
+      cfg->crop_oversample = (int)o;
+    } else {
+      FAIL("unknown key '%s'", key);
+    }
+  }
+  fclose(f);
+  f = NULL;
+  lineno = 0;
+  if (!have_version) FAIL("missing 'pegvs_config 1'");
+  if (!cfg->model_file[0] || !cfg->actuator[0][0] || !cfg->sensor_tcp[0] ||
+      !cfg->sensor_force[0] || !cfg->sensor_depth[0] || !cfg->hole_site[0] || !cfg->guid[0] ||
+      !cfg->part_body[0])
+    FAIL("incomplete: guid, model, actuators, sensors, hole_site, variation_bodies are required");
+  if (cfg->nparam != 4 + 2 * cfg->npins + 1 + 6 * cfg->ncam)
+    FAIL("%d variation parameters given; %d pins and %d cameras need %d", cfg->nparam, cfg->npins,
+         cfg->ncam, 4 + 2 * cfg->npins + 1 + 6 * cfg->ncam);
+  if (seed_rows != cfg->nseed) FAIL("seed table has %d rows, announced %d", seed_rows, cfg->nseed);
+  if (cfg->ncam > 0 && cfg->crop_r <= 0) FAIL("cameras given without 'crop'");
+  for (int k = 0; k < 3; k++) {
+    if (!(cfg->target_min[k] < cfg->target_max[k])) FAIL("target_min must be below target_max");
+  }
+  return PV_OK;
+fail:
+  if (f) fclose(f);
+  pv_config_free(cfg);
+  return PV_ERROR;
+}
+
+void pv_config_free(pv_config* cfg) {
+  free(cfg->seed_ids);
+  free(cfg->seed_values);
+  cfg->seed_ids = NULL;
+  cfg->seed_values = NULL;
+  cfg->nseed = 0;
+}

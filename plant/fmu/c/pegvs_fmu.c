@@ -1,0 +1,726 @@
+/* pegvs plant core: model loading, variation writes, stepping, variables and state.
+ * See pegvs_fmu.h for the contract and the step-size rule. */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "pegvs_internal.h"
+
+/* ------------------------------------------------------------------ logging */
+
+void pv_log(const pv_instance* inst, int status, const char* category, const char* fmt, ...) {
+  if (!inst || !inst->log) return;
+  if (status == PV_OK && !inst->debug) return;
+  char buf[2048];
+  va_list ap;
+  va_start(ap, fmt);
+  vsnprintf(buf, sizeof(buf), fmt, ap);
+  va_end(ap);
+  inst->log(inst->log_env, inst->name, status, category, buf);
+}
+
+/* ------------------------------------------------------------ error guard
+ * MuJoCo reports errors through its log handler and, when a handler returns,
+ * goes on after the error; the default handler ends the process and writes
+ * MUJOCO_LOG.TXT.  While a guarded call runs, our handler is installed: an
+ * error jumps back to pv_guarded (which returns PV_ERROR), a warning is
+ * logged.  The previous handler (the host's: it may have loaded libmujoco
+ * itself, e.g. Python's mujoco bindings) is restored on the way out. */
+
+static __thread pv_instance* g_active = NULL;
+
+static void pv_log_handler(const mjLogMessage* msg) {
+  pv_instance* inst = g_active;
+  if (!inst) return;
+  if (msg->level >= mjLOG_ERROR) {
+    snprintf(inst->mj_error, sizeof(inst->mj_error), "%s", msg->subject);
+    if (inst->armed) {
+      inst->armed = 0;
+      longjmp(inst->jmp, 1);
+    }
+  } else if (msg->level == mjLOG_WARNING) {
+    pv_log(inst, PV_WARNING, "logWarning", "MuJoCo: %s", msg->subject);
+  }
+}
+
+int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg) {
+  pv_instance* volatile previous_active = g_active;
+  volatile mjfLogHandler previous = mju_setLogHandler(pv_log_handler);
+  volatile int was_armed = inst->armed;
+  volatile int status;
+  g_active = inst;
+  inst->mj_error[0] = 0;
+  if (setjmp(inst->jmp) == 0) {
+    inst->armed = 1;
+    status = fn(inst, arg);
+  } else {
+    pv_log(inst, PV_ERROR, "logError", "MuJoCo error: %s", inst->mj_error);
+    inst->mode = PV_MODE_ERROR;
+    status = PV_ERROR;
+  }
+  inst->armed = was_armed;
+  g_active = previous_active;
+  mju_setLogHandler(previous);
+  return status;
+}
+
+/* ------------------------------------------------------- variation writes
+ * The model-field writes of plant/variation.py, operation for operation, so that the
+ * same parameter values give bit-identical models.  Parameter vector layout:
+ *   [0,1] grasp offset x y          [2,3] board offset x y
+ *   [4 + 2k, 5 + 2k] tip deflection of pin k
+ *   [4 + 2P] light gain
+ *   [5 + 2P + 3j ..] position error of camera j (world)
+ *   [5 + 2P + 3C + 3j ..] rotation-vector error of camera j (camera frame)
+ * numpy's norm of a short float64 vector is a chain of fused multiply-adds from 0
+ * (OpenBLAS ddot on this CPU); pv_norm does the same. */
+
+static double pv_norm(const double* v, int n) {
+  double s = 0.0;
+  for (int i = 0; i < n; i++) s = fma(v[i], v[i], s);
+  return sqrt(s);
+}
+
+static int pv_apply_variation(pv_instance* inst, const double* var) {
+  const pv_config* cfg = &inst->cfg;
+  mjModel* m = inst->m;
+  mj_copyModel(m, inst->m0);
+  const int P = cfg->npins, C = cfg->ncam;
+  mjtNum* bp = m->body_pos;
+  bp[3 * inst->part_id + 0] = var[0];
+  bp[3 * inst->part_id + 1] = var[1];
+  bp[3 * inst->part_id + 2] = 0.0;
+  bp[3 * inst->board_id + 0] = var[2];
+  bp[3 * inst->board_id + 1] = var[3];
+  bp[3 * inst->board_id + 2] = 0.0;
+  for (int k = 0; k < P; k++) {
+    double dx = var[4 + 2 * k], dy = var[5 + 2 * k];
+    double length = 2.0 * m->geom_size[3 * inst->pin_geom[k] + 1];
+    if (dx * dx + dy * dy >= length * length) {
+      pv_log(inst, PV_ERROR, "logError", "pin %d: tip deflection exceeds the pin length", k);
+      return PV_ERROR;
+    }
+    double c = sqrt(length * length - dx * dx - dy * dy);
+    double q[4] = {1.0 + c / length, dy / length, -dx / length, 0.0};
+    double nq = pv_norm(q, 4);
+    for (int i = 0; i < 4; i++) m->body_quat[4 * inst->pin_body[k] + i] = q[i] / nq;
+  }
+  const float gain = (float)var[4 + 2 * P];
+  for (int i = 0; i < cfg->nlights; i++) {
+    float* diffuse = &m->light_diffuse[3 * inst->light_id[i]];
+    for (int c = 0; c < 3; c++) diffuse[c] = gain * diffuse[c];
+  }
+  for (int j = 0; j < C; j++) {
+    const double* dp = &var[5 + 2 * P + 3 * j];
+    const double* w = &var[5 + 2 * P + 3 * C + 3 * j];
+    int id = inst->cam_id[j];
+    for (int c = 0; c < 3; c++) m->cam_pos[3 * id + c] = m->cam_pos[3 * id + c] + dp[c];
+    double theta = pv_norm(w, 3);
+    double dq[4] = {1.0, 0.0, 0.0, 0.0};
+    if (theta > 0.0) {
+      double s = sin(theta / 2);
+      dq[0] = cos(theta / 2);
+      for (int c = 0; c < 3; c++) dq[1 + c] = s * w[c] / theta;
+    }
+    double nominal[4], q[4];
+    for (int c = 0; c < 4; c++) nominal[c] = m->cam_quat[4 * id + c];
+    mju_mulQuat(q, nominal, dq);
+    double nq = pv_norm(q, 4);
+    for (int c = 0; c < 4; c++) m->cam_quat[4 * id + c] = q[c] / nq;
+  }
+  memcpy(inst->applied_var, var, sizeof(double) * (size_t)cfg->nparam);
+  return PV_OK;
+}
+
+/* ---------------------------------------------------------------- physics */
+
+static void pv_compute_outputs(pv_instance* inst) {
+  if (inst->cfg.forward_before_output) mj_forward(inst->m, inst->d);
+}
+
+/* Reset data to the initial state of the (varied) model, targets at their start. */
+static int pv_reset_physics(pv_instance* inst) {
+  mj_resetData(inst->m, inst->d);
+  for (int k = 0; k < 3; k++) {
+    inst->d->qpos[inst->act_qpos[k]] = inst->start[k];
+    inst->d->ctrl[inst->act_id[k]] = inst->target[k];
+  }
+  mj_forward(inst->m, inst->d);
+  inst->steps_done = 0;
+  inst->warned_bits = 0;
+  inst->generation++;
+  return PV_OK;
+}
+
+static int pv_check_warnings(pv_instance* inst, const int* before) {
+  const mjData* d = inst->d;
+  static const char* what[] = {"near-singular inertia", "contact buffer full",
+                               "constraint buffer full", "bad qpos", "bad qvel",
+                               "bad qacc (simulation unstable)", "bad ctrl"};
+  int status = PV_OK;
+  for (int w = 0; w < mjNWARNING; w++) {
+    if (d->warning[w].number == before[w]) continue;
+    const char* name = (w < (int)(sizeof(what) / sizeof(what[0])) && what[w]) ? what[w] : "warning";
+    if (w == mjWARN_BADQPOS || w == mjWARN_BADQVEL || w == mjWARN_BADQACC || w == mjWARN_BADCTRL) {
+      /* MuJoCo has reset the data; the trajectory is lost. */
+      pv_log(inst, PV_ERROR, "logError",
+             "MuJoCo: %s at t=%.6f s (index %d); the simulation cannot continue", name,
+             d->time, d->warning[w].lastinfo);
+      return PV_ERROR;
+    }
+    if (!(inst->warned_bits & (1ULL << w))) {
+      pv_log(inst, PV_WARNING, "logWarning", "MuJoCo: %s at t=%.6f s", name, d->time);
+      inst->warned_bits |= 1ULL << w;
+    }
+    status = PV_WARNING;
+  }
+  return status;
+}
+
+typedef struct {
+  double t, h;
+} pv_step_args;
+
+static int pv_do_step_impl(pv_instance* inst, void* arg) {
+  pv_step_args* a = (pv_step_args*)arg;
+  const double dt = inst->m->opt.timestep;
+  const double t_end = a->t + a->h;
+  const int64_t target_steps = (int64_t)llround((t_end - inst->t_start) / dt);
+  int64_t n = target_steps - inst->steps_done;
+  for (int k = 0; k < 3; k++) inst->d->ctrl[inst->act_id[k]] = inst->target[k];
+  int before[mjNWARNING];
+  for (int w = 0; w < mjNWARNING; w++) before[w] = inst->d->warning[w].number;
+  int status = PV_OK;
+  for (int64_t i = 0; i < n; i++) {
+    mj_step(inst->m, inst->d);
+    inst->steps_done++;
+  }
+  if (n > 0) {
+    status = pv_check_warnings(inst, before);
+    if (status == PV_ERROR) {
+      inst->mode = PV_MODE_ERROR;
+      return status;
+    }
+    pv_compute_outputs(inst);
+    inst->generation++;
+  }
+  inst->t_master = t_end;
+  return status;
+}
+
+int pv_do_step(pv_instance* inst, double t, double h) {
+  if (inst->mode != PV_MODE_STEP) {
+    pv_log(inst, PV_ERROR, "logError", "doStep called outside step mode");
+    return PV_ERROR;
+  }
+  if (!isfinite(t) || !isfinite(h) || h < 0) {
+    pv_log(inst, PV_ERROR, "logError", "doStep: bad step t=%g h=%g", t, h);
+    return PV_ERROR;
+  }
+  double dt = inst->m->opt.timestep;
+  if (fabs(t - inst->t_master) > 1e-9 * fmax(1.0, fabs(t)) + 1e-12) {
+    pv_log(inst, PV_ERROR, "logError",
+           "doStep: communication point %.12g does not continue from %.12g", t, inst->t_master);
+    return PV_ERROR;
+  }
+  if (h > 0 && fabs(h / dt - nearbyint(h / dt)) > 1e-6 && inst->debug) {
+    pv_log(inst, PV_OK, "logInfo",
+           "step %.9g is not a multiple of the timestep %.9g: the remainder is carried", h, dt);
+  }
+  pv_step_args a = {t, h};
+  return pv_guarded(inst, pv_do_step_impl, &a);
+}
+
+double pv_master_time(const pv_instance* inst) { return inst->t_master; }
+
+/* ---------------------------------------------------------------- life cycle */
+
+static int pv_find_ids(pv_instance* inst) {
+  const mjModel* m = inst->m0;
+  const pv_config* cfg = &inst->cfg;
+  for (int k = 0; k < 3; k++) {
+    inst->act_id[k] = mj_name2id(m, mjOBJ_ACTUATOR, cfg->actuator[k]);
+    if (inst->act_id[k] < 0 || m->actuator_trntype[inst->act_id[k]] != mjTRN_JOINT) {
+      pv_log(inst, PV_ERROR, "logError", "model has no joint actuator '%s'", cfg->actuator[k]);
+      return PV_ERROR;
+    }
+    inst->act_qpos[k] = m->jnt_qposadr[m->actuator_trnid[2 * inst->act_id[k]]];
+  }
+  struct {
+    int type;
+    const char* name;
+    int* id;
+  } named[2 + 2 * PV_MAX_PINS + PV_MAX_LIGHTS + PV_MAX_CAMERAS];
+  char pin_names[PV_MAX_PINS][32];
+  int nn = 0;
+  named[nn++] = (__typeof__(named[0])){mjOBJ_BODY, cfg->part_body, &inst->part_id};
+  named[nn++] = (__typeof__(named[0])){mjOBJ_BODY, cfg->board_body, &inst->board_id};
+  for (int k = 0; k < cfg->npins; k++) {
+    snprintf(pin_names[k], sizeof(pin_names[k]), "pin%d", k);
+    named[nn++] = (__typeof__(named[0])){mjOBJ_BODY, pin_names[k], &inst->pin_body[k]};
+    named[nn++] = (__typeof__(named[0])){mjOBJ_GEOM, pin_names[k], &inst->pin_geom[k]};
+  }
+  for (int i = 0; i < cfg->nlights; i++) {
+    named[nn++] = (__typeof__(named[0])){mjOBJ_LIGHT, cfg->light[i], &inst->light_id[i]};
+  }
+  for (int j = 0; j < cfg->ncam; j++) {
+    named[nn++] = (__typeof__(named[0])){mjOBJ_CAMERA, cfg->cam[j].name, &inst->cam_id[j]};
+  }
+  for (int i = 0; i < nn; i++) {
+    *named[i].id = mj_name2id(m, named[i].type, named[i].name);
+    if (*named[i].id < 0) {
+      pv_log(inst, PV_ERROR, "logError", "model has no %s '%s'", mju_type2Str(named[i].type),
+             named[i].name);
+      return PV_ERROR;
+    }
+  }
+  struct {
+    const char* name;
+    int dim;
+    int* adr;
+  } sensors[3] = {{cfg->sensor_tcp, 3, &inst->tcp_adr},
+                  {cfg->sensor_force, 3, &inst->force_adr},
+                  {cfg->sensor_depth, 3, &inst->depth_adr}};
+  for (int i = 0; i < 3; i++) {
+    int id = mj_name2id(m, mjOBJ_SENSOR, sensors[i].name);
+    if (id < 0 || m->sensor_dim[id] != sensors[i].dim) {
+      pv_log(inst, PV_ERROR, "logError", "model has no %d-dimensional sensor '%s'",
+             sensors[i].dim, sensors[i].name);
+      return PV_ERROR;
+    }
+    *sensors[i].adr = m->sensor_adr[id];
+  }
+  inst->force_adr += cfg->force_component;
+  inst->depth_adr += cfg->depth_component;
+  inst->hole_site = mj_name2id(m, mjOBJ_SITE, cfg->hole_site);
+  if (inst->hole_site < 0) {
+    pv_log(inst, PV_ERROR, "logError", "model has no site '%s'", cfg->hole_site);
+    return PV_ERROR;
+  }
+  return PV_OK;
+}
+
+typedef struct {
+  const char* xml_path;
+} pv_load_args;
+
+static int pv_load_impl(pv_instance* inst, void* arg) {
+  pv_load_args* a = (pv_load_args*)arg;
+  char err[1024] = "";
+  inst->m0 = mj_loadXML(a->xml_path, NULL, err, sizeof(err));
+  if (!inst->m0) {
+    pv_log(inst, PV_ERROR, "logError", "cannot load %s: %s", a->xml_path, err);
+    return PV_ERROR;
+  }
+  if (pv_find_ids(inst) != PV_OK) return PV_ERROR;
+  inst->m = mj_copyModel(NULL, inst->m0);
+  if (!inst->m) return PV_ERROR;
+  inst->d = mj_makeData(inst->m);
+  if (!inst->d) return PV_ERROR;
+  if (pv_apply_variation(inst, inst->var) != PV_OK) return PV_ERROR;
+  return pv_reset_physics(inst);
+}
+
+static void pv_set_defaults(pv_instance* inst) {
+  const pv_config* cfg = &inst->cfg;
+  for (int k = 0; k < 3; k++) inst->target[k] = inst->start[k] = cfg->start_position[k];
+  inst->target_set = 0;
+  inst->seed = cfg->seed_start;
+  for (int i = 0; i < cfg->nparam; i++) inst->var[i] = cfg->param[i].start;
+  inst->t_start = 0.0;
+  inst->t_master = 0.0;
+}
+
+pv_instance* pv_new(const char* instance_name, const char* resource_dir, int want_render,
+                    pv_log_fn log, void* log_env) {
+  pv_instance* inst = calloc(1, sizeof(pv_instance));
+  if (!inst) return NULL;
+  snprintf(inst->name, sizeof(inst->name), "%s", instance_name ? instance_name : "pegvs");
+  inst->log = log;
+  inst->log_env = log_env;
+  inst->want_render = want_render;
+  inst->mode = PV_MODE_INSTANTIATED;
+  if (!resource_dir || !resource_dir[0]) {
+    pv_log(inst, PV_ERROR, "logError", "no resource location given");
+    free(inst);
+    return NULL;
+  }
+  size_t len = strlen(resource_dir);
+  snprintf(inst->resource_dir, sizeof(inst->resource_dir), "%s%s", resource_dir,
+           resource_dir[len - 1] == '/' ? "" : "/");
+  char path[4400];
+  snprintf(path, sizeof(path), "%spegvs.cfg", inst->resource_dir);
+  if (pv_config_load(inst, path) != PV_OK) {
+    free(inst);
+    return NULL;
+  }
+  pv_set_defaults(inst);
+  snprintf(path, sizeof(path), "%s%s", inst->resource_dir, inst->cfg.model_file);
+  pv_load_args a = {path};
+  if (pv_guarded(inst, pv_load_impl, &a) != PV_OK) {
+    pv_free(inst);
+    return NULL;
+  }
+  inst->mode = PV_MODE_INSTANTIATED;
+  return inst;
+}
+
+void pv_free(pv_instance* inst) {
+  if (!inst) return;
+  pv_render_free(inst);
+  if (inst->d) mj_deleteData(inst->d);
+  if (inst->m) mj_deleteModel(inst->m);
+  if (inst->m0) mj_deleteModel(inst->m0);
+  pv_config_free(&inst->cfg);
+  free(inst);
+}
+
+void pv_set_debug_logging(pv_instance* inst, int on) { inst->debug = on; }
+
+const char* pv_guid(const pv_instance* inst) { return inst->cfg.guid; }
+
+int pv_enter_initialization(pv_instance* inst, double start_time) {
+  if (inst->mode != PV_MODE_INSTANTIATED) {
+    pv_log(inst, PV_ERROR, "logError", "enterInitializationMode called twice");
+    return PV_ERROR;
+  }
+  if (!isfinite(start_time)) {
+    pv_log(inst, PV_ERROR, "logError", "start time is not finite");
+    return PV_ERROR;
+  }
+  inst->t_start = start_time;
+  inst->t_master = start_time;
+  inst->mode = PV_MODE_INIT;
+  return PV_OK;
+}
+
+/* The variation values a seed selects, or NULL when the explicit parameters apply. */
+static const double* pv_seed_row(pv_instance* inst, int* status) {
+  const pv_config* cfg = &inst->cfg;
+  *status = PV_OK;
+  if (inst->seed < 0) return NULL;
+  for (int i = 0; i < cfg->nseed; i++) {
+    if (cfg->seed_ids[i] == inst->seed) return &cfg->seed_values[(size_t)i * (size_t)cfg->nparam];
+  }
+  pv_log(inst, PV_ERROR, "logError",
+         "seed %lld is not in this FMU's seed table (%d seeds exported); set seed = -1 and the "
+         "variation parameters instead",
+         (long long)inst->seed, cfg->nseed);
+  *status = PV_ERROR;
+  return NULL;
+}
+
+static int pv_exit_init_impl(pv_instance* inst, void* arg) {
+  (void)arg;
+  int status;
+  const double* row = pv_seed_row(inst, &status);
+  if (status != PV_OK) return status;
+  if (row) memcpy(inst->var, row, sizeof(double) * (size_t)inst->cfg.nparam);
+  /* a target never given follows the start: the TCP rests where it starts */
+  if (!inst->target_set) memcpy(inst->target, inst->start, sizeof(inst->target));
+  if (memcmp(inst->var, inst->applied_var, sizeof(double) * (size_t)inst->cfg.nparam) != 0) {
+    if (pv_apply_variation(inst, inst->var) != PV_OK) return PV_ERROR;
+  }
+  return pv_reset_physics(inst);
+}
+
+int pv_exit_initialization(pv_instance* inst) {
+  if (inst->mode != PV_MODE_INIT) {
+    pv_log(inst, PV_ERROR, "logError", "exitInitializationMode outside initialization mode");
+    return PV_ERROR;
+  }
+  int status = pv_guarded(inst, pv_exit_init_impl, NULL);
+  if (status == PV_OK) inst->mode = PV_MODE_STEP;
+  return status;
+}
+
+static int pv_reset_impl(pv_instance* inst, void* arg) {
+  (void)arg;
+  pv_set_defaults(inst);
+  if (pv_apply_variation(inst, inst->var) != PV_OK) return PV_ERROR;
+  return pv_reset_physics(inst);
+}
+
+int pv_reset(pv_instance* inst) {
+  inst->mode = PV_MODE_INSTANTIATED;
+  int status = pv_guarded(inst, pv_reset_impl, NULL);
+  if (status != PV_OK) inst->mode = PV_MODE_ERROR;
+  else inst->mode = PV_MODE_INSTANTIATED;
+  return status;
+}
+
+int pv_terminate(pv_instance* inst) {
+  inst->mode = PV_MODE_TERMINATED;
+  return PV_OK;
+}
+
+/* ---------------------------------------------------------------- variables */
+
+int pv_num_cameras(const pv_instance* inst) { return inst->cfg.ncam; }
+int pv_num_variation(const pv_instance* inst) { return inst->cfg.nparam; }
+
+static int pv_is_variation(const pv_instance* inst, uint32_t vr) {
+  return vr >= PV_VR_VARIATION0 && vr < (uint32_t)(PV_VR_VARIATION0 + inst->cfg.nparam);
+}
+
+int pv_get_real(pv_instance* inst, uint32_t vr, double* value) {
+  const mjData* d = inst->d;
+  switch (vr) {
+    case PV_VR_TIME:
+      *value = inst->t_master;
+      return PV_OK;
+    case PV_VR_TARGET_X: case PV_VR_TARGET_Y: case PV_VR_TARGET_Z:
+      *value = inst->target[vr - PV_VR_TARGET_X];
+      return PV_OK;
+    case PV_VR_START_X: case PV_VR_START_Y: case PV_VR_START_Z:
+      *value = inst->start[vr - PV_VR_START_X];
+      return PV_OK;
+    case PV_VR_TCP_X: case PV_VR_TCP_Y: case PV_VR_TCP_Z:
+      *value = d->sensordata[inst->tcp_adr + (int)(vr - PV_VR_TCP_X)];
+      return PV_OK;
+    case PV_VR_FORCE:
+      *value = d->sensordata[inst->force_adr];
+      return PV_OK;
+    case PV_VR_DEPTH:
+      *value = d->sensordata[inst->depth_adr];
+      return PV_OK;
+    case PV_VR_TRUE_HOLE_X: case PV_VR_TRUE_HOLE_Y: case PV_VR_TRUE_HOLE_Z: {
+      int k = (int)(vr - PV_VR_TRUE_HOLE_X);
+      *value = d->site_xpos[3 * inst->hole_site + k] - inst->cfg.nominal_hole[k];
+      return PV_OK;
+    }
+    case PV_VR_SIM_TIME:
+      *value = d->time;
+      return PV_OK;
+    default:
+      break;
+  }
+  if (pv_is_variation(inst, vr)) {
+    *value = inst->var[vr - PV_VR_VARIATION0];
+    return PV_OK;
+  }
+  pv_log(inst, PV_ERROR, "logError", "no Real variable with value reference %u", vr);
+  return PV_ERROR;
+}
+
+int pv_set_real(pv_instance* inst, uint32_t vr, double value) {
+  const pv_config* cfg = &inst->cfg;
+  if (vr >= PV_VR_TARGET_X && vr <= PV_VR_START_Z) {
+    int is_start = vr >= PV_VR_START_X;
+    int k = (int)(vr - (is_start ? PV_VR_START_X : PV_VR_TARGET_X));
+    const char* what = is_start ? "start" : "target";
+    static const char axis[3] = {'x', 'y', 'z'};
+    if (is_start && inst->mode != PV_MODE_INSTANTIATED && inst->mode != PV_MODE_INIT) {
+      pv_log(inst, PV_ERROR, "logError", "start.%c can only be set before initialization ends",
+             axis[k]);
+      return PV_ERROR;
+    }
+    if (!isfinite(value)) {
+      pv_log(inst, PV_ERROR, "logError", "%s.%c = %g rejected: not a finite number", what,
+             axis[k], value);
+      return PV_ERROR;
+    }
+    if (value < cfg->target_min[k] || value > cfg->target_max[k]) {
+      pv_log(inst, PV_ERROR, "logError",
+             "%s.%c = %.9g m rejected: outside the workspace [%.9g, %.9g] m", what, axis[k],
+             value, cfg->target_min[k], cfg->target_max[k]);
+      return PV_ERROR;
+    }
+    if (is_start) {
+      inst->start[k] = value;
+    } else {
+      inst->target[k] = value;
+      inst->target_set = 1;
+    }
+    return PV_OK;
+  }
+  if (pv_is_variation(inst, vr)) {
+    const pv_param* p = &cfg->param[vr - PV_VR_VARIATION0];
+    if (inst->mode != PV_MODE_INSTANTIATED && inst->mode != PV_MODE_INIT) {
+      pv_log(inst, PV_ERROR, "logError", "parameter %s can only be set before initialization ends",
+             p->name);
+      return PV_ERROR;
+    }
+    if (!isfinite(value) || value < p->min || value > p->max) {
+      pv_log(inst, PV_ERROR, "logError", "parameter %s = %g rejected: outside [%g, %g]", p->name,
+             value, p->min, p->max);
+      return PV_ERROR;
+    }
+    inst->var[vr - PV_VR_VARIATION0] = value;
+    return PV_OK;
+  }
+  pv_log(inst, PV_ERROR, "logError", "no settable Real variable with value reference %u", vr);
+  return PV_ERROR;
+}
+
+int pv_get_int(pv_instance* inst, uint32_t vr, int64_t* value) {
+  if (vr == PV_VR_SEED) {
+    *value = inst->seed;
+    return PV_OK;
+  }
+  if (vr == PV_VR_STEPS) {
+    *value = inst->steps_done;
+    return PV_OK;
+  }
+  pv_log(inst, PV_ERROR, "logError", "no Integer variable with value reference %u", vr);
+  return PV_ERROR;
+}
+
+int pv_set_int(pv_instance* inst, uint32_t vr, int64_t value) {
+  if (vr != PV_VR_SEED) {
+    pv_log(inst, PV_ERROR, "logError", "no settable Integer variable with value reference %u", vr);
+    return PV_ERROR;
+  }
+  if (inst->mode != PV_MODE_INSTANTIATED && inst->mode != PV_MODE_INIT) {
+    pv_log(inst, PV_ERROR, "logError", "seed can only be set before initialization ends");
+    return PV_ERROR;
+  }
+  if (value < -1 || value > 2147483647LL) {
+    pv_log(inst, PV_ERROR, "logError", "seed = %lld rejected: must be -1 or a seed >= 0",
+           (long long)value);
+    return PV_ERROR;
+  }
+  inst->seed = value;
+  return PV_OK;
+}
+
+int pv_get_bool(pv_instance* inst, uint32_t vr, int* value) {
+  if (vr == PV_VR_INSERTED) {
+    *value = inst->d->sensordata[inst->depth_adr] > inst->cfg.inserted_depth;
+    return PV_OK;
+  }
+  pv_log(inst, PV_ERROR, "logError", "no Boolean variable with value reference %u", vr);
+  return PV_ERROR;
+}
+
+int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* nbytes) {
+  int j;
+  if (vr >= PV_VR_CROP0 && vr < (uint32_t)(PV_VR_CROP0 + inst->cfg.ncam)) j = (int)(vr - PV_VR_CROP0);
+  else if (vr >= PV_VR_CROP_BINARY0 && vr < (uint32_t)(PV_VR_CROP_BINARY0 + inst->cfg.ncam))
+    j = (int)(vr - PV_VR_CROP_BINARY0);
+  else {
+    pv_log(inst, PV_ERROR, "logError", "no camera crop with value reference %u", vr);
+    return PV_ERROR;
+  }
+  if (!inst->want_render) {
+    pv_log(inst, PV_ERROR, "logError", "this instance was created without cameras");
+    return PV_ERROR;
+  }
+  return pv_render_crop(inst, j, bytes, nbytes);
+}
+
+/* ---------------------------------------------------------------- FMU state
+ * Layout (native byte order, this machine only):
+ *   magic "PVST" | u32 version | u32 nparam | u32 nstate | u64 state signature
+ *   f64 t_start | f64 t_master | i64 steps_done | i64 seed | u64 warned_bits
+ *   i64 target_set | f64 target[3] | f64 start[3] | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
+ * The sensor values are kept so that the outputs after a restore are exactly those seen
+ * when the state was taken (MuJoCo computes them before the last integration). */
+
+#define PV_STATE_SIG mjSTATE_INTEGRATION
+#define PV_STATE_VERSION 1u
+
+typedef struct {
+  char magic[4];
+  uint32_t version, nparam, nstate, nsensordata, pad;
+  uint64_t sig;
+  double t_start, t_master;
+  int64_t steps_done, seed;
+  uint64_t warned_bits;
+  int64_t target_set;
+  double target[3], start[3];
+} pv_state_header;
+
+size_t pv_state_size(const pv_instance* inst) {
+  size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
+  return sizeof(pv_state_header) +
+         sizeof(double) * ((size_t)inst->cfg.nparam + nstate + (size_t)inst->m->nsensordata);
+}
+
+int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
+  if (size < pv_state_size(inst)) {
+    pv_log(inst, PV_ERROR, "logError", "state buffer too small");
+    return PV_ERROR;
+  }
+  pv_state_header h;
+  memset(&h, 0, sizeof(h));
+  memcpy(h.magic, "PVST", 4);
+  h.version = PV_STATE_VERSION;
+  h.nparam = (uint32_t)inst->cfg.nparam;
+  h.nstate = (uint32_t)mj_stateSize(inst->m, PV_STATE_SIG);
+  h.sig = PV_STATE_SIG;
+  h.nsensordata = (uint32_t)inst->m->nsensordata;
+  h.t_start = inst->t_start;
+  h.t_master = inst->t_master;
+  h.steps_done = inst->steps_done;
+  h.seed = inst->seed;
+  h.warned_bits = inst->warned_bits;
+  h.target_set = inst->target_set;
+  memcpy(h.target, inst->target, sizeof(h.target));
+  memcpy(h.start, inst->start, sizeof(h.start));
+  memcpy(buffer, &h, sizeof(h));
+  double* p = (double*)(void*)(buffer + sizeof(h));
+  memcpy(p, inst->applied_var, sizeof(double) * h.nparam);
+  mj_getState(inst->m, inst->d, p + h.nparam, PV_STATE_SIG);
+  memcpy(p + h.nparam + h.nstate, inst->d->sensordata, sizeof(double) * h.nsensordata);
+  return PV_OK;
+}
+
+typedef struct {
+  const pv_state_header* h;
+  const double* var;
+  const double* mjstate;
+  const double* sensordata;
+} pv_set_state_args;
+
+static int pv_state_set_impl(pv_instance* inst, void* arg) {
+  pv_set_state_args* a = (pv_set_state_args*)arg;
+  size_t nvar = (size_t)inst->cfg.nparam;
+  if (memcmp(a->var, inst->applied_var, sizeof(double) * nvar) != 0) {
+    if (pv_apply_variation(inst, a->var) != PV_OK) return PV_ERROR;
+  }
+  memcpy(inst->var, a->var, sizeof(double) * nvar);
+  mj_resetData(inst->m, inst->d);
+  mj_setState(inst->m, inst->d, a->mjstate, PV_STATE_SIG);
+  mj_forward(inst->m, inst->d);
+  memcpy(inst->d->sensordata, a->sensordata, sizeof(double) * (size_t)inst->m->nsensordata);
+  inst->t_start = a->h->t_start;
+  inst->t_master = a->h->t_master;
+  inst->steps_done = a->h->steps_done;
+  inst->seed = a->h->seed;
+  inst->warned_bits = a->h->warned_bits;
+  inst->target_set = (int)a->h->target_set;
+  memcpy(inst->target, a->h->target, sizeof(inst->target));
+  memcpy(inst->start, a->h->start, sizeof(inst->start));
+  inst->generation++;
+  return PV_OK;
+}
+
+int pv_state_set(pv_instance* inst, const uint8_t* buffer, size_t size) {
+  pv_state_header h;
+  if (size < sizeof(h)) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state too short (%zu bytes)", size);
+    return PV_ERROR;
+  }
+  memcpy(&h, buffer, sizeof(h));
+  size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
+  if (memcmp(h.magic, "PVST", 4) != 0 || h.version != PV_STATE_VERSION ||
+      h.nparam != (uint32_t)inst->cfg.nparam || h.nstate != nstate || h.sig != PV_STATE_SIG ||
+      h.nsensordata != (uint32_t)inst->m->nsensordata ||
+      size != pv_state_size(inst)) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state does not belong to this FMU (%zu bytes)", size);
+    return PV_ERROR;
+  }
+  /* copy out of the (possibly unaligned) buffer */
+  size_t nd = (size_t)h.nparam + nstate + h.nsensordata;
+  double* vals = malloc(sizeof(double) * (nd ? nd : 1));
+  if (!vals) return PV_ERROR;
+  memcpy(vals, buffer + sizeof(h), sizeof(double) * nd);
+  pv_set_state_args a = {&h, vals, vals + h.nparam, vals + h.nparam + nstate};
+  int status = pv_guarded(inst, pv_state_set_impl, &a);
+  free(vals);
+  if (status == PV_OK) inst->mode = PV_MODE_STEP;
+  return status;
+}

@@ -1,0 +1,95 @@
+/* pegvs plant core: the MuJoCo insertion cell behind the FMI 2.0 and 3.0 wrappers.
+ *
+ * The core knows nothing of FMI.  It loads resources/model.xml (the MJCF the
+ * Python plant uses) and resources/pegvs.cfg (names, ranges, the variation
+ * write program, camera crop homographies), applies the per-insertion
+ * variation as model-field writes, steps MuJoCo, answers value references and
+ * renders camera crops.  Every call that enters MuJoCo is guarded: a MuJoCo
+ * error is turned into PV_ERROR with a logged message instead of ending the
+ * host process.
+ *
+ * Step-size rule: the physics advances in whole MuJoCo steps.  After a
+ * communication step ending at master time t, the number of MuJoCo steps done
+ * since the start is round((t - t_start) / timestep); the physics therefore
+ * never lags or leads the master by more than half a timestep, and the
+ * remainder is carried to the next communication step instead of being lost.
+ */
+#ifndef PEGVS_FMU_H
+#define PEGVS_FMU_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+enum { PV_OK = 0, PV_WARNING = 1, PV_DISCARD = 2, PV_ERROR = 3, PV_FATAL = 4 };
+
+/* Value references (fixed; the model description is generated with the same numbers). */
+enum {
+  PV_VR_TIME = 0,              /* the master's time (FMI 3.0's independent variable) */
+  PV_VR_TARGET_X = 1, PV_VR_TARGET_Y = 2, PV_VR_TARGET_Z = 3,
+  PV_VR_START_X = 4, PV_VR_START_Y = 5, PV_VR_START_Z = 6,
+  PV_VR_TCP_X = 11, PV_VR_TCP_Y = 12, PV_VR_TCP_Z = 13,
+  PV_VR_FORCE = 14, PV_VR_DEPTH = 15, PV_VR_INSERTED = 16,
+  PV_VR_TRUE_HOLE_X = 17, PV_VR_TRUE_HOLE_Y = 18, PV_VR_TRUE_HOLE_Z = 19,
+  PV_VR_SIM_TIME = 20, PV_VR_STEPS = 21,
+  PV_VR_SEED = 100,
+  PV_VR_VARIATION0 = 101,      /* 101 .. 101 + nvariation - 1 */
+  PV_VR_CROP0 = 1000,          /* UInt8 array [r, r, 3] of camera j at 1000 + j (FMI 3.0) */
+  PV_VR_CROP_BINARY0 = 2000    /* same bytes as one Binary value at 2000 + j (FMI 3.0) */
+};
+
+#define PV_MAX_VARIATION 64
+#define PV_MAX_CAMERAS 8
+
+/* Log sink: status is one of PV_*, category e.g. "logError", "logWarning", "logInfo". */
+typedef void (*pv_log_fn)(void* env, const char* instance_name, int status, const char* category,
+                          const char* message);
+
+typedef struct pv_instance pv_instance;
+
+/* Create an instance from an unpacked resources directory (a plain path).
+ * Returns NULL on failure after logging why.  want_render enables the cameras. */
+pv_instance* pv_new(const char* instance_name, const char* resource_dir, int want_render,
+                    pv_log_fn log, void* log_env);
+void pv_free(pv_instance* inst);
+/* The instantiation token (GUID) the resources were exported with. */
+const char* pv_guid(const pv_instance* inst);
+void pv_set_debug_logging(pv_instance* inst, int on);
+
+/* Life cycle. */
+int pv_enter_initialization(pv_instance* inst, double start_time);
+int pv_exit_initialization(pv_instance* inst);
+int pv_reset(pv_instance* inst);
+int pv_terminate(pv_instance* inst);
+
+/* Advance from master time t by h (the step-size rule above). */
+int pv_do_step(pv_instance* inst, double t, double h);
+double pv_master_time(const pv_instance* inst);
+
+/* Variable access by value reference. */
+int pv_get_real(pv_instance* inst, uint32_t vr, double* value);
+int pv_set_real(pv_instance* inst, uint32_t vr, double value);
+int pv_get_int(pv_instance* inst, uint32_t vr, int64_t* value);
+int pv_set_int(pv_instance* inst, uint32_t vr, int64_t value);
+int pv_get_bool(pv_instance* inst, uint32_t vr, int* value);
+/* The crop of camera j ([r, r, 3] bytes, row-major, rows top-down), rendered when stale. */
+int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* nbytes);
+int pv_num_cameras(const pv_instance* inst);
+int pv_num_variation(const pv_instance* inst);
+
+/* FMU state: an opaque, self-contained byte buffer (also the serialized form). */
+size_t pv_state_size(const pv_instance* inst);
+int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size);
+int pv_state_set(pv_instance* inst, const uint8_t* buffer, size_t size);
+
+/* Log through the instance's sink (used by the wrappers). */
+void pv_log(const pv_instance* inst, int status, const char* category, const char* fmt, ...)
+    __attribute__((format(printf, 4, 5)));
+
+#ifdef __cplusplus
+}
+#endif
+#endif

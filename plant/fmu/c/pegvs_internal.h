@@ -1,0 +1,115 @@
+/* Internal structures of the pegvs FMU core, shared by pegvs_fmu.c, pegvs_config.c and
+ * pegvs_render.c.  Not part of any public interface. */
+#ifndef PEGVS_INTERNAL_H
+#define PEGVS_INTERNAL_H
+
+#include <setjmp.h>
+#include <stdint.h>
+
+#include <mujoco/mujoco.h>
+
+#include "pegvs_fmu.h"
+
+#define PV_NAME 128
+#define PV_MAX_PINS 32
+#define PV_MAX_LIGHTS 8
+#define PV_MAX_SEEDS 4096
+
+typedef struct {
+  char name[PV_NAME];
+  double start, min, max;
+} pv_param;
+
+typedef struct {
+  char name[PV_NAME];    /* MuJoCo camera name */
+  int width, height;
+  double homography[9];  /* image pixel -> oversampled crop pixel (cv2.getPerspectiveTransform) */
+} pv_camera_cfg;
+
+typedef struct {
+  char guid[PV_NAME];         /* instantiation token of the model description */
+  char model_file[PV_NAME];
+  char actuator[3][PV_NAME];
+  double target_min[3], target_max[3], start_position[3];
+  char sensor_tcp[PV_NAME], sensor_force[PV_NAME], sensor_depth[PV_NAME];
+  int force_component, depth_component;  /* which value of the 3-vector sensors */
+  double inserted_depth;      /* inserted when depth > this (metres) */
+  char hole_site[PV_NAME];    /* world position of this site is the true hole */
+  double nominal_hole[3];
+  int forward_before_output;  /* call mj_forward after stepping, before outputs/rendering */
+  int nparam;
+  pv_param param[PV_MAX_VARIATION];
+  /* the variation's model-field writes (plant/variation.py documents them) */
+  char part_body[PV_NAME], board_body[PV_NAME];
+  int npins;                  /* bodies and geoms pin0 .. pin{npins-1} */
+  int nlights;
+  char light[PV_MAX_LIGHTS][PV_NAME];
+  int64_t seed_start;
+  int nseed;                  /* rows of the seed table: seed s -> variation values */
+  int64_t *seed_ids;          /* [nseed] */
+  double *seed_values;        /* [nseed * nparam] */
+  int ncam;
+  pv_camera_cfg cam[PV_MAX_CAMERAS];
+  int crop_r, crop_oversample;
+} pv_config;
+
+typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINATED,
+               PV_MODE_ERROR } pv_mode;
+
+struct pv_render;  /* pegvs_render.c */
+
+struct pv_instance {
+  char name[PV_NAME];
+  char resource_dir[4096];
+  pv_log_fn log;
+  void* log_env;
+  int debug;
+  int want_render;
+  pv_config cfg;
+
+  mjModel* m0;   /* the model as compiled, never written */
+  mjModel* m;    /* m0 plus the variation writes */
+  mjData* d;
+
+  int act_id[3];
+  int act_qpos[3];            /* qpos address of the joint each actuator drives */
+  int part_id, board_id, pin_body[PV_MAX_PINS], pin_geom[PV_MAX_PINS];
+  int light_id[PV_MAX_LIGHTS], cam_id[PV_MAX_CAMERAS];
+  int tcp_adr, force_adr, depth_adr, hole_site;
+
+  /* variables */
+  double target[3];
+  double start[3];            /* where the TCP rests at time 0 */
+  int target_set;             /* target given since instantiation/reset */
+  int64_t seed;
+  double var[PV_MAX_VARIATION];
+  double applied_var[PV_MAX_VARIATION];  /* what the model currently has */
+
+  /* time */
+  double t_start, t_master;
+  int64_t steps_done;
+  uint64_t generation;      /* bumped whenever the physics state changes */
+
+  pv_mode mode;
+  uint64_t warned_bits;     /* MuJoCo warnings already logged once */
+
+  /* error guard */
+  jmp_buf jmp;
+  int armed;
+  char mj_error[1024];
+
+  struct pv_render* render;
+};
+
+/* pegvs_config.c */
+int pv_config_load(pv_instance* inst, const char* path);
+void pv_config_free(pv_config* cfg);
+
+/* pegvs_render.c */
+int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n);
+void pv_render_free(pv_instance* inst);
+
+/* pegvs_fmu.c: run fn(inst, arg) with MuJoCo errors turned into PV_ERROR. */
+int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg);
+
+#endif

@@ -1,0 +1,439 @@
+/* Camera crops rendered inside the FMU: an offscreen OpenGL context (EGL on a device
+ * display, falling back to OSMesa), MuJoCo's renderer, and the crop extraction of
+ * vsdata/crop.py re-implemented: the homography of the crop square onto the image,
+ * bilinear sampling at oversample x r pixels with edge replication, then an area
+ * average down to r x r.
+ *
+ * The GL libraries are opened with dlopen when a crop is first asked for, so an FMU
+ * whose cameras are never read needs no GL at all.  The host may have its own GL
+ * context current (e.g. Python's mujoco.Renderer in the same process): ours is made
+ * current on every call and the previous one restored afterwards. */
+#include <dlfcn.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The few EGL declarations used here (Khronos egl.h / eglext.h values), so that the build
+ * needs no EGL development headers; the library itself is opened at run time. */
+typedef void* EGLDisplay;
+typedef void* EGLContext;
+typedef void* EGLSurface;
+typedef void* EGLConfig;
+typedef void* EGLDeviceEXT;
+typedef int32_t EGLint;
+typedef unsigned int EGLBoolean;
+typedef unsigned int EGLenum;
+typedef void (*PV_EGLproc)(void);
+typedef PV_EGLproc (*PFNEGLGETPROCADDRESSPROC)(const char*);
+typedef EGLBoolean (*PFNEGLQUERYDEVICESEXTPROC)(EGLint, EGLDeviceEXT*, EGLint*);
+typedef EGLDisplay (*PFNEGLGETPLATFORMDISPLAYEXTPROC)(EGLenum, void*, const EGLint*);
+#define EGL_NO_CONTEXT ((EGLContext)0)
+#define EGL_NO_DISPLAY ((EGLDisplay)0)
+#define EGL_NO_SURFACE ((EGLSurface)0)
+#define EGL_TRUE 1
+#define EGL_NONE 0x3038
+#define EGL_ALPHA_SIZE 0x3021
+#define EGL_BLUE_SIZE 0x3022
+#define EGL_GREEN_SIZE 0x3023
+#define EGL_RED_SIZE 0x3024
+#define EGL_DEPTH_SIZE 0x3025
+#define EGL_STENCIL_SIZE 0x3026
+#define EGL_SURFACE_TYPE 0x3033
+#define EGL_COLOR_BUFFER_TYPE 0x303F
+#define EGL_RENDERABLE_TYPE 0x3040
+#define EGL_DRAW 0x3059
+#define EGL_READ 0x305A
+#define EGL_RGB_BUFFER 0x308E
+#define EGL_OPENGL_API 0x30A2
+#define EGL_PBUFFER_BIT 0x0001
+#define EGL_OPENGL_BIT 0x0008
+#define EGL_PLATFORM_DEVICE_EXT 0x313F
+
+#include "pegvs_internal.h"
+
+/* ---------------------------------------------------------------- EGL by dlopen */
+
+typedef struct {
+  void* lib;
+  PFNEGLGETPROCADDRESSPROC GetProcAddress;
+  EGLBoolean (*Initialize)(EGLDisplay, EGLint*, EGLint*);
+  EGLBoolean (*ChooseConfig)(EGLDisplay, const EGLint*, EGLConfig*, EGLint, EGLint*);
+  EGLBoolean (*BindAPI)(EGLenum);
+  EGLContext (*CreateContext)(EGLDisplay, EGLConfig, EGLContext, const EGLint*);
+  EGLBoolean (*DestroyContext)(EGLDisplay, EGLContext);
+  EGLBoolean (*MakeCurrent)(EGLDisplay, EGLSurface, EGLSurface, EGLContext);
+  EGLContext (*GetCurrentContext)(void);
+  EGLDisplay (*GetCurrentDisplay)(void);
+  EGLSurface (*GetCurrentSurface)(EGLint);
+  EGLint (*GetError)(void);
+  EGLenum (*QueryAPI)(void);
+  PFNEGLQUERYDEVICESEXTPROC QueryDevicesEXT;
+  PFNEGLGETPLATFORMDISPLAYEXTPROC GetPlatformDisplayEXT;
+  EGLDisplay display;
+} pv_egl;
+
+static pv_egl g_egl;
+static int g_egl_state = 0; /* 0 untried, 1 ready, -1 unavailable */
+
+/* OSMesa, declared here so that no OSMesa header is needed to build. */
+typedef void* OSMesaContext;
+#define PV_OSMESA_RGBA 0x1908
+#define PV_GL_UNSIGNED_BYTE 0x1401
+typedef struct {
+  void* lib;
+  OSMesaContext (*CreateContextExt)(unsigned, int, int, int, OSMesaContext);
+  void (*DestroyContext)(OSMesaContext);
+  unsigned char (*MakeCurrent)(OSMesaContext, void*, unsigned, int, int);
+  OSMesaContext (*GetCurrentContext)(void);
+} pv_osmesa;
+
+static pv_osmesa g_osm;
+static int g_osm_state = 0;
+
+static int pv_egl_load(char* why, size_t nwhy) {
+  if (g_egl_state) return g_egl_state > 0;
+  g_egl_state = -1;
+  pv_egl* e = &g_egl;
+  e->lib = dlopen("libEGL.so.1", RTLD_NOW | RTLD_LOCAL);
+  if (!e->lib) {
+    snprintf(why, nwhy, "libEGL.so.1 not found (%s)", dlerror());
+    return 0;
+  }
+#define SYM(field, name)                                      \
+  do {                                                        \
+    *(void**)(&e->field) = dlsym(e->lib, name);               \
+    if (!e->field) {                                          \
+      snprintf(why, nwhy, "libEGL lacks %s", name);           \
+      return 0;                                               \
+    }                                                         \
+  } while (0)
+  SYM(GetProcAddress, "eglGetProcAddress");
+  SYM(Initialize, "eglInitialize");
+  SYM(ChooseConfig, "eglChooseConfig");
+  SYM(BindAPI, "eglBindAPI");
+  SYM(CreateContext, "eglCreateContext");
+  SYM(DestroyContext, "eglDestroyContext");
+  SYM(MakeCurrent, "eglMakeCurrent");
+  SYM(GetCurrentContext, "eglGetCurrentContext");
+  SYM(GetCurrentDisplay, "eglGetCurrentDisplay");
+  SYM(GetCurrentSurface, "eglGetCurrentSurface");
+  SYM(GetError, "eglGetError");
+  SYM(QueryAPI, "eglQueryAPI");
+#undef SYM
+  e->QueryDevicesEXT = (PFNEGLQUERYDEVICESEXTPROC)e->GetProcAddress("eglQueryDevicesEXT");
+  e->GetPlatformDisplayEXT =
+      (PFNEGLGETPLATFORMDISPLAYEXTPROC)e->GetProcAddress("eglGetPlatformDisplayEXT");
+  if (!e->QueryDevicesEXT || !e->GetPlatformDisplayEXT) {
+    snprintf(why, nwhy, "EGL lacks the device platform extension");
+    return 0;
+  }
+  EGLDeviceEXT devices[16];
+  EGLint ndev = 0;
+  if (!e->QueryDevicesEXT(16, devices, &ndev) || ndev < 1) {
+    snprintf(why, nwhy, "EGL reports no device");
+    return 0;
+  }
+  e->display = EGL_NO_DISPLAY;
+  for (int i = 0; i < ndev; i++) {
+    EGLDisplay dpy = e->GetPlatformDisplayEXT(EGL_PLATFORM_DEVICE_EXT, devices[i], NULL);
+    if (dpy != EGL_NO_DISPLAY && e->Initialize(dpy, NULL, NULL)) {
+      e->display = dpy;
+      break;
+    }
+  }
+  if (e->display == EGL_NO_DISPLAY) {
+    snprintf(why, nwhy, "no EGL device display could be initialized");
+    return 0;
+  }
+  g_egl_state = 1;
+  return 1;
+}
+
+static int pv_osmesa_load(char* why, size_t nwhy) {
+  if (g_osm_state) return g_osm_state > 0;
+  g_osm_state = -1;
+  pv_osmesa* o = &g_osm;
+  const char* names[] = {"libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so"};
+  for (size_t i = 0; i < sizeof(names) / sizeof(names[0]) && !o->lib; i++) {
+    o->lib = dlopen(names[i], RTLD_NOW | RTLD_LOCAL);
+  }
+  if (!o->lib) {
+    snprintf(why, nwhy, "libOSMesa not found (Debian package libosmesa6)");
+    return 0;
+  }
+  *(void**)(&o->CreateContextExt) = dlsym(o->lib, "OSMesaCreateContextExt");
+  *(void**)(&o->DestroyContext) = dlsym(o->lib, "OSMesaDestroyContext");
+  *(void**)(&o->MakeCurrent) = dlsym(o->lib, "OSMesaMakeCurrent");
+  *(void**)(&o->GetCurrentContext) = dlsym(o->lib, "OSMesaGetCurrentContext");
+  if (!o->CreateContextExt || !o->DestroyContext || !o->MakeCurrent || !o->GetCurrentContext) {
+    snprintf(why, nwhy, "libOSMesa lacks the context functions");
+    return 0;
+  }
+  g_osm_state = 1;
+  return 1;
+}
+
+/* ---------------------------------------------------------------- per instance */
+
+typedef struct pv_render {
+  int backend; /* 1 EGL, 2 OSMesa */
+  EGLContext egl_ctx;
+  OSMesaContext osm_ctx;
+  void* osm_buffer;
+  int osm_w, osm_h;
+  /* previous context, restored after each call */
+  EGLDisplay prev_dpy;
+  EGLSurface prev_draw, prev_read;
+  EGLContext prev_ctx;
+  EGLenum prev_api;
+  OSMesaContext prev_osm;
+
+  mjvScene scn;
+  mjvOption opt;
+  mjvCamera cam;
+  mjrContext con;
+  int have_mjr;
+  int cam_id[PV_MAX_CAMERAS];
+  uint64_t crop_gen[PV_MAX_CAMERAS]; /* generation each crop was rendered at, 0 = never */
+  uint8_t* crop[PV_MAX_CAMERAS];
+  uint8_t* rgb;   /* raw read-back, bottom-up rows */
+  uint8_t* big;   /* oversampled crop */
+  int max_w, max_h;
+} pv_render;
+
+static int pv_make_current(pv_render* r) {
+  if (r->backend == 1) {
+    r->prev_api = g_egl.QueryAPI();
+    r->prev_ctx = g_egl.GetCurrentContext();
+    r->prev_dpy = g_egl.GetCurrentDisplay();
+    r->prev_draw = g_egl.GetCurrentSurface(EGL_DRAW);
+    r->prev_read = g_egl.GetCurrentSurface(EGL_READ);
+    if (r->prev_api != EGL_OPENGL_API) g_egl.BindAPI(EGL_OPENGL_API);
+    return g_egl.MakeCurrent(g_egl.display, EGL_NO_SURFACE, EGL_NO_SURFACE, r->egl_ctx) ==
+           EGL_TRUE;
+  }
+  r->prev_osm = g_osm.GetCurrentContext();
+  return g_osm.MakeCurrent(r->osm_ctx, r->osm_buffer, PV_GL_UNSIGNED_BYTE, r->osm_w, r->osm_h);
+}
+
+static void pv_restore_current(pv_render* r) {
+  if (r->backend == 1) {
+    if (r->prev_ctx != EGL_NO_CONTEXT && r->prev_ctx != r->egl_ctx) {
+      g_egl.MakeCurrent(r->prev_dpy, r->prev_draw, r->prev_read, r->prev_ctx);
+    } else if (r->prev_ctx == EGL_NO_CONTEXT) {
+      g_egl.MakeCurrent(g_egl.display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
+    }
+    if (r->prev_api != EGL_OPENGL_API && r->prev_api != EGL_NONE) g_egl.BindAPI(r->prev_api);
+  }
+  /* OSMesa has no "release"; a host using OSMesa makes its own context current itself. */
+}
+
+static int pv_render_create(pv_instance* inst) {
+  const pv_config* cfg = &inst->cfg;
+  pv_render* r = calloc(1, sizeof(pv_render));
+  if (!r) return PV_ERROR;
+  inst->render = r;
+  r->max_w = inst->m0->vis.global.offwidth;
+  r->max_h = inst->m0->vis.global.offheight;
+  for (int j = 0; j < cfg->ncam; j++) {
+    if (cfg->cam[j].width > r->max_w || cfg->cam[j].height > r->max_h) {
+      pv_log(inst, PV_ERROR, "logError",
+             "camera %s image %dx%d exceeds the offscreen buffer %dx%d of the model",
+             cfg->cam[j].name, cfg->cam[j].width, cfg->cam[j].height, r->max_w, r->max_h);
+      return PV_ERROR;
+    }
+    r->cam_id[j] = mj_name2id(inst->m0, mjOBJ_CAMERA, cfg->cam[j].name);
+  }
+  char why_egl[256] = "", why_osm[256] = "";
+  if (pv_egl_load(why_egl, sizeof(why_egl))) {
+    static const EGLint attr[] = {EGL_RED_SIZE, 8, EGL_GREEN_SIZE, 8, EGL_BLUE_SIZE, 8,
+                                  EGL_ALPHA_SIZE, 8, EGL_DEPTH_SIZE, 24, EGL_STENCIL_SIZE, 8,
+                                  EGL_COLOR_BUFFER_TYPE, EGL_RGB_BUFFER, EGL_SURFACE_TYPE,
+                                  EGL_PBUFFER_BIT, EGL_RENDERABLE_TYPE, EGL_OPENGL_BIT, EGL_NONE};
+    EGLConfig config;
+    EGLint nconfig = 0;
+    EGLenum api = g_egl.QueryAPI();
+    if (g_egl.ChooseConfig(g_egl.display, attr, &config, 1, &nconfig) && nconfig > 0 &&
+        g_egl.BindAPI(EGL_OPENGL_API)) {
+      r->egl_ctx = g_egl.CreateContext(g_egl.display, config, EGL_NO_CONTEXT, NULL);
+      if (r->egl_ctx != EGL_NO_CONTEXT) r->backend = 1;
+      else snprintf(why_egl, sizeof(why_egl), "eglCreateContext failed (0x%x)", g_egl.GetError());
+    } else {
+      snprintf(why_egl, sizeof(why_egl), "no suitable EGL config");
+    }
+    if (api != EGL_OPENGL_API && api != EGL_NONE) g_egl.BindAPI(api);
+  }
+  if (!r->backend && pv_osmesa_load(why_osm, sizeof(why_osm))) {
+    r->osm_ctx = g_osm.CreateContextExt(PV_OSMESA_RGBA, 24, 8, 0, NULL);
+    r->osm_w = r->max_w;
+    r->osm_h = r->max_h;
+    r->osm_buffer = malloc((size_t)r->osm_w * (size_t)r->osm_h * 4);
+    if (r->osm_ctx && r->osm_buffer) r->backend = 2;
+    else snprintf(why_osm, sizeof(why_osm), "OSMesaCreateContextExt failed");
+  }
+  if (!r->backend) {
+    pv_log(inst, PV_ERROR, "logError", "no offscreen OpenGL: EGL: %s; OSMesa: %s", why_egl,
+           why_osm);
+    return PV_ERROR;
+  }
+  if (!pv_make_current(r)) {
+    pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
+    return PV_ERROR;
+  }
+  mjv_defaultScene(&r->scn);
+  mjv_defaultOption(&r->opt);
+  mjv_defaultCamera(&r->cam);
+  mjr_defaultContext(&r->con);
+  mjv_makeScene(inst->m, &r->scn, 10000);
+  mjr_makeContext(inst->m, &r->con, mjFONTSCALE_150);
+  r->have_mjr = 1;
+  mjr_setBuffer(mjFB_OFFSCREEN, &r->con);
+  pv_restore_current(r);
+  if (r->con.currentBuffer != mjFB_OFFSCREEN) {
+    pv_log(inst, PV_ERROR, "logError", "MuJoCo could not create its offscreen framebuffer");
+    return PV_ERROR;
+  }
+  size_t big = (size_t)cfg->crop_r * (size_t)cfg->crop_oversample;
+  r->rgb = malloc((size_t)r->max_w * (size_t)r->max_h * 3);
+  r->big = malloc(big * big * 3);
+  for (int j = 0; j < cfg->ncam; j++) {
+    r->crop[j] = malloc((size_t)cfg->crop_r * (size_t)cfg->crop_r * 3);
+    if (!r->crop[j]) return PV_ERROR;
+  }
+  if (!r->rgb || !r->big) return PV_ERROR;
+  pv_log(inst, PV_OK, "logInfo", "rendering with %s", r->backend == 1 ? "EGL" : "OSMesa");
+  return PV_OK;
+}
+
+void pv_render_free(pv_instance* inst) {
+  pv_render* r = inst->render;
+  if (!r) return;
+  if (r->have_mjr && pv_make_current(r)) {
+    mjr_freeContext(&r->con);
+    mjv_freeScene(&r->scn);
+    pv_restore_current(r);
+  } else if (r->have_mjr) {
+    mjv_freeScene(&r->scn);
+  }
+  if (r->backend == 1) {
+    if (g_egl.GetCurrentContext() == r->egl_ctx) {
+      g_egl.MakeCurrent(g_egl.display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
+    }
+    g_egl.DestroyContext(g_egl.display, r->egl_ctx);
+  } else if (r->backend == 2) {
+    g_osm.DestroyContext(r->osm_ctx);
+  }
+  free(r->osm_buffer);
+  free(r->rgb);
+  free(r->big);
+  for (int j = 0; j < PV_MAX_CAMERAS; j++) free(r->crop[j]);
+  free(r);
+  inst->render = NULL;
+}
+
+/* ---------------------------------------------------------------- crop extraction
+ * What cv2.warpPerspective(INTER_LINEAR, BORDER_REPLICATE) does for 8-bit images in
+ * the OpenCV the Python plant uses (5.x, universal-intrinsics kernels): the inverse map
+ * (crop pixel -> image pixel) in float32 with fused multiply-adds, floor for the tap,
+ * float bilinear weights, round-to-nearest-even on store; then resize(INTER_AREA) by an
+ * integer factor, the rounded box mean.  `inv` maps big-crop pixel centres to image
+ * pixel centres of the top-down image; `raw` holds bottom-up rows (glReadPixels order). */
+
+static inline int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+static void pv_warp(const uint8_t* raw, int w, int h, const double* inv, int big, uint8_t* out) {
+  float M[9];
+  for (int i = 0; i < 9; i++) M[i] = (float)inv[i];
+  for (int y = 0; y < big; y++) {
+    const float mx = fmaf((float)y, M[1], M[2]);
+    const float my = fmaf((float)y, M[4], M[5]);
+    const float mw = fmaf((float)y, M[7], M[8]);
+    for (int x = 0; x < big; x++) {
+      const float fx = (float)x;
+      float sw = fmaf(M[6], fx, mw);
+      float sx = fmaf(M[0], fx, mx) / sw;
+      float sy = fmaf(M[3], fx, my) / sw;
+      int ix = (int)floorf(sx), iy = (int)floorf(sy);
+      float ax = sx - (float)ix, ay = sy - (float)iy;
+      int x0 = clampi(ix, 0, w - 1), x1 = clampi(ix + 1, 0, w - 1);
+      int y0 = clampi(iy, 0, h - 1), y1 = clampi(iy + 1, 0, h - 1);
+      const uint8_t* p00 = raw + ((size_t)(h - 1 - y0) * (size_t)w + (size_t)x0) * 3;
+      const uint8_t* p01 = raw + ((size_t)(h - 1 - y0) * (size_t)w + (size_t)x1) * 3;
+      const uint8_t* p10 = raw + ((size_t)(h - 1 - y1) * (size_t)w + (size_t)x0) * 3;
+      const uint8_t* p11 = raw + ((size_t)(h - 1 - y1) * (size_t)w + (size_t)x1) * 3;
+      uint8_t* o = out + ((size_t)y * (size_t)big + (size_t)x) * 3;
+      for (int ch = 0; ch < 3; ch++) {
+        float a = p00[ch], b = p01[ch], c = p10[ch], d = p11[ch];
+        float v0 = fmaf(ax, b - a, a);
+        float v1 = fmaf(ax, d - c, c);
+        float v = fmaf(ay, v1 - v0, v0);
+        o[ch] = (uint8_t)clampi((int)lrintf(v), 0, 255);
+      }
+    }
+  }
+}
+
+static void pv_area_down(const uint8_t* big, int r, int s, uint8_t* out) {
+  const int nb = r * s, area = s * s;
+  for (int y = 0; y < r; y++) {
+    for (int x = 0; x < r; x++) {
+      for (int ch = 0; ch < 3; ch++) {
+        int sum = 0;
+        for (int dy = 0; dy < s; dy++) {
+          const uint8_t* row = big + ((size_t)(y * s + dy) * (size_t)nb + (size_t)(x * s)) * 3;
+          for (int dx = 0; dx < s; dx++) sum += row[dx * 3 + ch];
+        }
+        out[((size_t)y * (size_t)r + (size_t)x) * 3 + ch] = (uint8_t)((sum + area / 2) / area);
+      }
+    }
+  }
+}
+
+typedef struct {
+  int cam;
+} pv_render_args;
+
+static int pv_render_impl(pv_instance* inst, void* arg) {
+  int j = ((pv_render_args*)arg)->cam;
+  const pv_config* cfg = &inst->cfg;
+  if (!inst->render && pv_render_create(inst) != PV_OK) {
+    pv_render_free(inst);
+    return PV_ERROR;
+  }
+  pv_render* r = inst->render;
+  const pv_camera_cfg* c = &cfg->cam[j];
+  if (!pv_make_current(r)) {
+    pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
+    return PV_ERROR;
+  }
+  r->cam.type = mjCAMERA_FIXED;
+  r->cam.fixedcamid = r->cam_id[j];
+  mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
+  mjrRect rect = {0, 0, c->width, c->height};
+  mjr_render(rect, &r->scn, &r->con);
+  mjr_readPixels(r->rgb, NULL, rect, &r->con);
+  pv_restore_current(r);
+  int s = cfg->crop_oversample, big = cfg->crop_r * s;
+  if (s == 1) {
+    pv_warp(r->rgb, c->width, c->height, c->homography, big, r->crop[j]);
+  } else {
+    pv_warp(r->rgb, c->width, c->height, c->homography, big, r->big);
+    pv_area_down(r->big, cfg->crop_r, s, r->crop[j]);
+  }
+  r->crop_gen[j] = inst->generation;
+  return PV_OK;
+}
+
+int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n) {
+  pv_render* r = inst->render;
+  if (!r || r->crop_gen[cam] != inst->generation) {
+    pv_render_args a = {cam};
+    int status = pv_guarded(inst, pv_render_impl, &a);
+    if (status != PV_OK) return status;
+    r = inst->render;
+  }
+  *bytes = r->crop[cam];
+  *n = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+  return PV_OK;
+}

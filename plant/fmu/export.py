@@ -1,0 +1,259 @@
+"""Export the plant of a card as a co-simulation FMU (FMI 2.0 or 3.0), written atomically.
+
+The FMU holds:
+
+* ``binaries/<platform>/pegvs_plant.so`` (C, no Python) and the wheel's
+  ``libmujoco.so.*`` beside it (found through rpath ``$ORIGIN``);
+* ``resources/model.xml`` — :func:`plant.mjcf.build_mjcf` of the card, the
+  very text the Python plant compiles; ``resources/pegvs.cfg`` — names,
+  ranges, the variation parameters and the seed table (seed ``s`` ->
+  :func:`plant.variation.sample_variation` of the card and ``s``), the camera
+  crop homographies; ``resources/card.toml`` — the card itself;
+  ``resources/variations.json`` — the seed table, readable;
+* ``sources/`` — the C sources (and FMI 3.0's ``buildDescription.xml``).
+
+Step-size rule (also in ``pegvs_fmu.h``): MuJoCo advances in whole steps;
+after a communication step ending at master time ``t`` the FMU has taken
+``round((t - t_start) / timestep)`` steps in all, so a step size that is not a
+multiple of the timestep carries its remainder to the next step and the
+physics never drifts more than half a timestep from the master.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import uuid
+import zipfile
+from pathlib import Path
+
+import cv2
+import mujoco
+import numpy as np
+
+from plant.errors import FmuBuildError
+from plant.fmu._build import (
+    C_DIR,
+    CORE_SOURCES,
+    HEADERS,
+    MODEL_IDENTIFIER,
+    PLATFORM_DIRS,
+    WRAPPERS,
+    Toolchain,
+    build_binary,
+    find_toolchain,
+)
+from plant.fmu._description import (
+    build_description_fmi3,
+    model_description_fmi2,
+    model_description_fmi3,
+)
+from plant.fmu._variables import (
+    WORKSPACE_MAX,
+    WORKSPACE_MIN,
+    fmu_variables,
+    variation_names,
+    variation_vector,
+)
+from plant.mjcf import LIGHTS, build_mjcf, sensor_layout
+from plant.physics import INSERTED_FRACTION, L_DIRECTION, NOMINAL_HOLE, Plant
+from plant.variation import sample_variation
+from vsdata.cards import Card
+from vsdata.crop import crop_geometry
+
+DEFAULT_SEEDS = 100
+"""Seeds 0 .. DEFAULT_SEEDS-1 get a row in the FMU's seed table."""
+
+
+def _g(x: float) -> str:
+    return repr(float(x))
+
+
+def crop_inverse_maps(plant: Plant) -> list[np.ndarray]:
+    """Per camera, the map big-crop pixel -> image pixel that ``cv2.warpPerspective`` applies.
+
+    Built exactly like :func:`vsdata.crop.extract_crop` (float32 corners,
+    ``cv2.getPerspectiveTransform``) and inverted like OpenCV does (LU).
+    """
+    cams = plant.card.cameras
+    big = cams.resolution * cams.oversample
+    lo, hi = -0.5, big - 0.5
+    dst = np.array([[lo, lo], [hi, lo], [hi, hi], [lo, hi]], dtype=np.float32)
+    out = []
+    for cam in plant.nominal_cameras:
+        geo = crop_geometry(cam, plant.nominal_hole, plant.l, cams.crop_side, cams.resolution)
+        h = cv2.getPerspectiveTransform(geo.corners_px.astype(np.float32), dst)
+        ok, inv = cv2.invert(h, flags=cv2.DECOMP_LU)
+        if not ok:
+            raise FmuBuildError(f"camera {cam.name}: the crop homography is singular")
+        out.append(np.asarray(inv, dtype=np.float64))
+    return out
+
+
+def config_text(card: Card, guid: str, seed: int, seeds: list[int], plant: Plant) -> str:
+    """``resources/pegvs.cfg`` for ``card`` (parsed by ``pegvs_config.c``)."""
+    model = plant.model
+    layout = sensor_layout()
+    for name in ("tcp_pos", "force", "depth"):
+        if layout[name][1] != 3:
+            raise FmuBuildError(f"sensor {name} is expected to have 3 values")
+    start = plant.start_position
+    lines = [
+        "# pegvs FMU configuration, written by plant.fmu.export; read by pegvs_config.c",
+        "pegvs_config 1",
+        f"guid {guid}",
+        "model model.xml",
+        "actuators tcp_x tcp_y tcp_z",
+        "target_min " + " ".join(_g(v) for v in WORKSPACE_MIN),
+        "target_max " + " ".join(_g(v) for v in WORKSPACE_MAX),
+        "start_position " + " ".join(_g(v) for v in start),
+        "sensor_tcp tcp_pos",
+        "sensor_force force 2",
+        "sensor_depth depth 2",
+        f"inserted_depth {_g(INSERTED_FRACTION * card.hole.board_thickness)}",
+        "hole_site board_top",
+        "nominal_hole " + " ".join(_g(v) for v in NOMINAL_HOLE),
+        # Plant._sync: sensors and renders describe the state at the current time.
+        "forward_before_output 1",
+        "variation_bodies part board",
+        f"variation_pins {card.pins.count}",
+        "variation_lights " + " ".join(LIGHTS),
+        f"crop {card.cameras.resolution} {card.cameras.oversample}",
+    ]
+    w, h = card.cameras.image_size
+    for j, inv in enumerate(crop_inverse_maps(plant)):
+        lines.append(f"camera cam{j} {w} {h} " + " ".join(_g(v) for v in inv.ravel()))
+    names = variation_names(card)
+    start_values = variation_vector(plant.variation)
+    for (name, _unit, lo, hi), value in zip(names, start_values, strict=True):
+        lines.append(f"param {name} {_g(value)} {_g(lo)} {_g(hi)}")
+    lines.append(f"seed_start {int(seed)}")
+    lines.append(f"seed_table {len(seeds)}")
+    for s in seeds:
+        row = variation_vector(sample_variation(card, s))
+        lines.append(f"seed {s} " + " ".join(_g(v) for v in row))
+    if not np.isclose(model.opt.timestep, plant.timestep):
+        raise FmuBuildError("inconsistent timestep")  # pragma: no cover
+    return "\n".join(lines) + "\n"
+
+
+def _guid(*parts: bytes) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(p)
+    return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=4)) + "}"
+
+
+def _check_seed(seed: int, n_seeds: int) -> list[int]:
+    if n_seeds < 1:
+        raise FmuBuildError(f"the seed table needs at least one seed, got {n_seeds}")
+    if seed < -1:
+        raise FmuBuildError(f"seed must be -1 or >= 0, got {seed}")
+    seeds = list(range(n_seeds))
+    if seed >= n_seeds:
+        seeds.append(seed)
+    return seeds
+
+
+def export_fmu(
+    card: Card,
+    fmi_version: int,
+    out: str | os.PathLike[str],
+    *,
+    seed: int = 0,
+    n_seeds: int = DEFAULT_SEEDS,
+    toolchain: Toolchain | None = None,
+) -> Path:
+    """Write the FMU of ``card`` for FMI ``fmi_version`` (2 or 3) to ``out``; return its path.
+
+    ``seed`` is the default of the FMU's ``seed`` parameter (its variation
+    values are the start values of the ``variation.*`` parameters); the seed
+    table holds seeds ``0 .. n_seeds-1`` (and ``seed``).  Nothing is written
+    at ``out`` unless the whole FMU could be built.
+    """
+    if fmi_version not in WRAPPERS:
+        raise FmuBuildError(f"FMI version must be 2 or 3, got {fmi_version!r}")
+    out_path = Path(out)
+    if out_path.suffix.lower() != ".fmu":
+        raise FmuBuildError(f"the output must end in .fmu, got {out_path}")
+    if out_path.is_dir():
+        raise FmuBuildError(f"{out_path} is a directory")
+    if not out_path.parent.is_dir():
+        raise FmuBuildError(f"directory {out_path.parent} does not exist")
+    seeds = _check_seed(seed, n_seeds)
+    tc = toolchain or find_toolchain()
+    binary = build_binary(fmi_version, tc)
+
+    xml = build_mjcf(card)
+    variation = sample_variation(card, seed if seed >= 0 else 0)
+    plant = Plant(card, variation=variation, seed=max(seed, 0))
+    try:
+        if plant.mjcf != xml:
+            raise FmuBuildError("plant.mjcf.build_mjcf is not deterministic")  # pragma: no cover
+        card_bytes = card.path.read_bytes()
+        guid = _guid(xml.encode(), card_bytes, str(fmi_version).encode(), binary.read_bytes(),
+                     str(seed).encode(), str(n_seeds).encode())
+        cfg = config_text(card, guid, seed, seeds, plant)
+        variables = fmu_variables(card, variation, seed, plant.start_position, fmi_version)
+        timestep = plant.timestep
+    finally:
+        plant.close()
+
+    sources = [*CORE_SOURCES, WRAPPERS[fmi_version], *HEADERS]
+    model_name = f"pegvs_{card.name}"
+    description = (
+        f"pegvs insertion plant for {card.name} ({card.description}): MuJoCo "
+        f"{mujoco.__version__} physics, TCP position targets in, TCP/force/depth out"
+    )
+    if fmi_version == 2:
+        md = model_description_fmi2(
+            model_name=model_name, guid=guid, description=description, variables=variables,
+            timestep=timestep, source_files=sources,
+        )
+    else:
+        md = model_description_fmi3(
+            model_name=model_name, guid=guid, description=description, variables=variables,
+            timestep=timestep,
+        )
+    table = {
+        "card": card.name,
+        "seed_start": seed,
+        "parameters": [n for n, *_ in variation_names(card)],
+        "seeds": {str(s): variation_vector(sample_variation(card, s)) for s in seeds},
+    }
+    platform = PLATFORM_DIRS[fmi_version]
+    files: list[tuple[str, bytes]] = [
+        ("modelDescription.xml", md.encode()),
+        (f"binaries/{platform}/{MODEL_IDENTIFIER}.so", binary.read_bytes()),
+        (f"binaries/{platform}/{tc.mujoco_soname}", tc.mujoco_library.read_bytes()),
+        ("resources/model.xml", xml.encode()),
+        ("resources/pegvs.cfg", cfg.encode()),
+        ("resources/card.toml", card_bytes),
+        ("resources/variations.json", (json.dumps(table, indent=1) + "\n").encode()),
+    ]
+    files += [(f"sources/{name}", (C_DIR / name).read_bytes()) for name in sources]
+    if fmi_version == 3:
+        files.append(
+            ("sources/buildDescription.xml",
+             build_description_fmi3(sources, tc.mujoco_soname).encode())
+        )
+    _write_zip_atomically(out_path, files)
+    return out_path
+
+
+def _write_zip_atomically(out: Path, files: list[tuple[str, bytes]]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
+            for name, data in files:
+                info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = (0o755 if name.endswith(".so") or ".so." in name else 0o644) << 16
+                zf.writestr(info, data)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
