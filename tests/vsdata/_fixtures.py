@@ -88,11 +88,15 @@ def run_cli(
 
 
 def assert_clean_error(proc: subprocess.CompletedProcess[str], *needles: str) -> None:
-    """Exit 2, one ``vsdata...: error:`` line on stderr containing ``needles``, no traceback."""
+    """Exit 2, one ``vsdata...: error:`` line on stderr containing ``needles``, no traceback.
+
+    Progress-bar lines drawn before the error are allowed; the error line is the last one.
+    """
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, proc.stderr
-    assert "error:" in lines[0]
+    errors = [ln for ln in lines if "error:" in ln]
+    assert len(errors) == 1 and lines[-1] == errors[0], proc.stderr
+    assert errors[0].startswith("vsdata"), errors[0]
     for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
+        assert needle in errors[0], (needle, errors[0])
