@@ -37,7 +37,7 @@ def test_broken_source_fails_only_when_selected() -> None:
         SourceError, match=r"source 'broken' \(no_such_module_for_pegvs:Source\) cannot"
     ):
         broken.load()
-    with pytest.raises(SourceError, match="unknown source 'nope' \\(available: .*pngdir"):
+    with pytest.raises(SourceError, match=r"unknown source .nope. \(available: .*pngdir"):
         load_source("nope")
 
 
