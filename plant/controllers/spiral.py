@@ -12,6 +12,10 @@ attempt moves above the node (``hop_height`` before the contact plane along
   surface; the robot brakes at its acceleration limit and retracts;
 - full depth is reached without either (after ``dwell_time``): a miss, retract.
 
+A following-error watchdog ends the search as failed (``jammed`` in the
+result) when the measured TCP is more than ``max_following_error`` from the
+setpoint — e.g. pins caught in the board — as a real arm's controller would.
+
 The success position is the measured TCP at detection, projected along ``l``
 onto the contact plane — what a real cell's encoders report, never the
 simulator's truth.  The first approach is charged to ``motion``, everything
@@ -37,6 +41,15 @@ FloatArray = NDArray[np.float64]
 
 _DESCENT = ("descend", "guarded", "brake", "dwell")
 
+DESCENT_SPEED = 3e-3
+"""Default speed of the guarded descent onto the surface (m/s).
+
+Tuned on the plant: at 3 mm/s the first contact peaks near 6 N and the
+force-triggered stop brakes within 10 um; at 10 mm/s the impact reaches 20 N.
+"""
+GUARD_HEIGHT = 0.2e-3
+"""Default height above the contact plane where the fast descent hands over to the guarded one."""
+
 
 @dataclass(frozen=True)
 class SearchResult:
@@ -48,6 +61,7 @@ class SearchResult:
     node_index: int | None  # index of the successful node in the visiting order
     contacts: int  # attempts that ended on the surface
     misses: int  # attempts that reached full depth with neither contact nor insertion
+    jammed: bool = False  # stopped by the following-error watchdog
 
     def info(self) -> dict[str, Any]:
         """JSON-ready form, with the result keys of :data:`plant.controllers.RESULT_KEYS`."""
@@ -60,6 +74,7 @@ class SearchResult:
             "node_index": self.node_index,
             "contacts": self.contacts,
             "misses": self.misses,
+            "jammed": self.jammed,
         }
 
 
@@ -67,10 +82,11 @@ class SpiralSearch:
     """Hex-grid spiral search around ``hole_estimate`` up to ``search_radius``.
 
     ``tolerance`` is the diameter of the largest empty circle of the grid
-    (0.1 mm in the paper).  Defaults derived from ``approach_height`` and the
-    motion limits: ``hop_height = approach_height``, ``guard_height =
-    approach_height / 3``, ``descent_depth = approach_height``,
-    ``descent_speed = max_speed / 5``.
+    (0.1 mm in the paper).  Defaults: ``hop_height = approach_height``,
+    ``descent_depth = approach_height`` (:meth:`from_card` uses the board
+    thickness, past the plant's insertion threshold), ``guard_height`` =
+    :data:`GUARD_HEIGHT` (at most the approach height), ``descent_speed`` =
+    :data:`DESCENT_SPEED` (at most the speed limit).
     """
 
     def __init__(
@@ -88,6 +104,7 @@ class SpiralSearch:
         descent_depth: float | None = None,
         hop_height: float | None = None,
         dwell_time: float = 0.02,
+        max_following_error: float = 0.5e-3,
     ) -> None:
         centre = np.array(hole_estimate, dtype=np.float64)
         if centre.shape != (3,) or not np.all(np.isfinite(centre)):
@@ -102,10 +119,12 @@ class SpiralSearch:
         self.approach_height = _positive("approach_height", approach_height)
         self.contact_force = _positive("contact_force", contact_force)
         self.descent_speed = _positive(
-            "descent_speed", motion.max_speed / 5 if descent_speed is None else descent_speed
+            "descent_speed",
+            min(DESCENT_SPEED, motion.max_speed) if descent_speed is None else descent_speed,
         )
         self.guard_height = _positive(
-            "guard_height", approach_height / 3 if guard_height is None else guard_height
+            "guard_height",
+            min(GUARD_HEIGHT, approach_height) if guard_height is None else guard_height,
         )
         self.descent_depth = _positive(
             "descent_depth", approach_height if descent_depth is None else descent_depth
@@ -116,6 +135,7 @@ class SpiralSearch:
         if not (math.isfinite(dwell_time) and dwell_time >= 0):
             raise ControllerError(f"dwell_time must be >= 0, got {dwell_time!r}")
         self.dwell_time = float(dwell_time)
+        self.max_following_error = _positive("max_following_error", max_following_error)
         if self.guard_height > min(self.approach_height, self.hop_height):
             raise ControllerError(
                 f"guard_height {self.guard_height!r} m exceeds the approach or hop height"
@@ -135,13 +155,18 @@ class SpiralSearch:
         l: ArrayLike = (0.0, 0.0, -1.0),  # noqa: E741
         **overrides: Any,
     ) -> SpiralSearch:
-        """A search with the card's tolerance, radius, motion limits, heights and contact force."""
+        """A search with the card's tolerance, radius, motion limits, heights and contact force.
+
+        It descends the board thickness past the contact plane, beyond the depth
+        at which the plant reports the pins inserted (half the board thickness).
+        """
         kwargs: dict[str, Any] = {
             "tolerance": card.collection.search_tolerance,
             "search_radius": card.collection.search_radius,
             "motion": MotionLimits.from_card(card),
             "approach_height": card.robot.approach_height,
             "contact_force": card.robot.contact_force,
+            "descent_depth": card.hole.board_thickness,
         }
         kwargs.update(overrides)
         return cls(hole_estimate, l, **kwargs)
@@ -207,6 +232,10 @@ class SpiralSearch:
             if self._final is not None:
                 return self._final
         target = self._segment.position(t - self._t0)
+        if float(np.linalg.norm(target - obs.tcp)) > self.max_following_error:
+            self._finish(None, None, obs.tcp, jammed=True)
+            assert self._final is not None
+            return self._final
         activity = "motion" if self._phase == "approach" else "search"
         return Command(
             target, activity=activity, info={"phase": self._phase, "attempt": self._attempts}
@@ -264,7 +293,13 @@ class SpiralSearch:
         assert self._final is not None
         return self._final
 
-    def _finish(self, position: FloatArray | None, node: int | None, hold: FloatArray) -> None:
+    def _finish(
+        self,
+        position: FloatArray | None,
+        node: int | None,
+        hold: FloatArray,
+        jammed: bool = False,
+    ) -> None:
         self._result = SearchResult(
             success=position is not None,
             attempts=self._attempts,
@@ -272,6 +307,7 @@ class SpiralSearch:
             node_index=node,
             contacts=self._contacts,
             misses=self._misses,
+            jammed=jammed,
         )
         self._phase = "done"
         info = self._result.info()

@@ -143,7 +143,7 @@ class _PointWithHole:
     pushes back with stiffness ``k``.
     """
 
-    def __init__(self, hole_xy: np.ndarray, radius: float, k: float = 5000.0) -> None:
+    def __init__(self, hole_xy: np.ndarray, radius: float, k: float = 5e4) -> None:
         self.hole_xy = hole_xy
         self.radius = radius
         self.k = k
@@ -223,7 +223,8 @@ def test_setpoints_respect_the_motion_limits() -> None:
     # (force threshold / stiffness, the braking distance, two ticks of detection latency)
     brake = 0.01**2 / (2 * LIMITS.max_acceleration)
     overshoot = search.contact_force / point.k + brake + 2 * 0.01 * dt
-    assert -targets[:, 2].min() <= overshoot
+    on_surface = [c.info["attempt"] < search.attempts for c in commands[:-1]]
+    assert -targets[:-1][on_surface, 2].min() <= overshoot
 
 
 def test_search_fails_cleanly_when_the_hole_lies_outside_the_radius() -> None:
@@ -247,16 +248,114 @@ def test_a_miss_at_full_depth_retracts_and_continues() -> None:
     assert final.info["misses"] == len(search.nodes)
 
 
+def test_a_jammed_tcp_stops_the_search() -> None:
+    search = _search()
+    start = np.array([0.0, 0.0, 1.5e-3])
+    search.reset(start)
+    stuck = Observation(t=0.0, tcp=start, force=0.0, inserted=False)
+    command = search.step(stuck)
+    t = 0.0
+    while not command.done:
+        t += 1e-3
+        command = search.step(Observation(t=t, tcp=start, force=0.0, inserted=False))
+        assert t < 1.0
+    assert command.info["jammed"] is True
+    assert command.info["success"] is False
+    # It stopped as soon as the setpoint ran away from the measured TCP: the setpoint
+    # accelerating at the limit needs sqrt(2 e / a) to get e away.
+    assert command.info["attempts"] == 1
+    assert t == pytest.approx(math.sqrt(2 * search.max_following_error / 0.5), abs=2e-3)
+
+
 def test_misuse_is_refused() -> None:
     search = _search()
     obs = Observation(t=0.0, tcp=np.zeros(3), force=0.0, inserted=False)
     with pytest.raises(ControllerError, match="before reset"):
         search.step(obs)
-    search.reset(np.array([0.0, 0.0, 1.5e-3]))
-    search.step(Observation(t=1.0, tcp=np.zeros(3), force=0.0, inserted=False))
+    start = np.array([0.0, 0.0, 1.5e-3])
+    search.reset(start)
+    search.step(Observation(t=1.0, tcp=start, force=0.0, inserted=False))
     with pytest.raises(ControllerError, match="backwards"):
         search.step(obs)
     with pytest.raises(ControllerError, match="guard_height"):
         _search(guard_height=2e-3)
     with pytest.raises(ControllerError, match="hole estimate"):
         SpiralSearch([0.0, np.nan, 0.0], L, EPS, 1e-3, LIMITS, 1e-3)
+
+
+# --- on the real plant ------------------------------------------------------------
+
+CARDS = ("PH", "LED", "C1", "DSUB", "C2")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CARDS)
+def test_a_part_within_the_search_radius_is_always_inserted(name: str) -> None:
+    from plant.cell import spiral_insert
+    from plant.physics import Plant
+    from vsdata.cards import load_card
+
+    card = load_card(name)
+    radius = 0.5e-3  # a smaller disc than the card's keeps the test short; the law is the same
+    rng = np.random.default_rng(list(CARDS).index(name))
+    for k, fraction in enumerate((0.35, 0.7, 1.0)):
+        plant = Plant(card, seed=100 + k)
+        truth = plant.true_success_tcp
+        phi = rng.uniform(0, 2 * np.pi)
+        error = fraction * radius * np.array([np.cos(phi), np.sin(phi), 0.0])
+        estimate = truth + error  # the cell believes the hole is |e| away from where it is
+        plant.reset(estimate + np.array([0.0, 0.0, card.robot.approach_height]))
+        outcome = spiral_insert(
+            plant, card, hole_estimate=estimate, search_radius=radius, record=True
+        )
+        assert outcome.success, (name, fraction, outcome.info)
+        assert plant.inserted
+        # The search stops at the first node of the spiral that inserts, within the clearance.
+        found = outcome.success_position
+        assert found is not None
+        assert np.linalg.norm((found - truth)[:2]) < card.clearance / 2
+        assert outcome.attempts <= attempts_bound(
+            card.collection.search_tolerance, fraction * radius
+        )
+        # The clock accounts for every simulated second, and nothing but the search is charged.
+        assert outcome.time.total == pytest.approx(plant.time, abs=1e-9)
+        assert outcome.time.search + outcome.time.motion == pytest.approx(outcome.time.total)
+        traj = outcome.trajectory
+        assert traj is not None and len(traj) > 10
+        # Every attempt that did not insert stood on the surface with about the contact force.
+        assert outcome.info["contacts"] == outcome.attempts - 1
+        assert traj.force.max() < 5 * card.robot.contact_force
+
+
+@pytest.mark.slow
+def test_a_part_at_the_full_card_radius_is_inserted() -> None:
+    from plant.cell import spiral_insert
+    from plant.physics import Plant
+    from vsdata.cards import load_card
+
+    card = load_card("PH")
+    plant = Plant(card, seed=7)
+    truth = plant.true_success_tcp
+    radius = card.collection.search_radius
+    estimate = truth + radius * np.array([np.cos(2.0), np.sin(2.0), 0.0])
+    outcome = spiral_insert(plant, card, hole_estimate=estimate, control_period=0.002)
+    assert outcome.success, outcome.info
+    assert np.linalg.norm((outcome.success_position - truth)[:2]) < card.clearance / 2
+
+
+@pytest.mark.slow
+def test_a_hole_outside_the_search_radius_is_not_found() -> None:
+    from plant.cell import spiral_insert
+    from plant.physics import Plant
+    from vsdata.cards import load_card
+
+    card = load_card("LED")
+    plant = Plant(card, seed=3)
+    radius = 0.15e-3
+    # More than the radius plus the clearance away: no node of the search can insert.
+    estimate = plant.true_success_tcp + np.array([radius + card.clearance + 0.1e-3, 0.0, 0.0])
+    outcome = spiral_insert(plant, card, hole_estimate=estimate, search_radius=radius)
+    assert not outcome.success
+    assert outcome.success_position is None
+    assert outcome.attempts == len(hex_spiral_nodes(card.collection.search_tolerance, radius))
+    assert not plant.inserted

@@ -1,0 +1,421 @@
+"""Self-supervised collection in simulation: the ``sim`` source of ``vsdata build``.
+
+Per insertion: a fresh plant variation drawn from the insertion's seed, a
+spiral search from the plant's initial error (centred on the nominal hole, as
+a cell without servoing does), then at the position where the search
+succeeded the sampling of the paper — the direction uniform in the plane, the
+magnitude ``U(0, offset_radius)``, an offset along ``-l`` of
+``U(0, offset_depth)`` (from the card) — and a crop from every camera at each
+sample.  The TCP is retracted out of the holes, then driven to each sample by
+the position actuators and held until it has settled (the time this takes is
+not charged to any insertion clock).
+
+The labels come from the search's success position only: ``offsets`` are the
+measured TCP minus that position.  The simulator's truth (``true_hole``, and
+``true_success_tcp``, the TCP position that centres the pins over the holes)
+is stored in the insertion's extras for evaluation and never used as a label.
+
+Everything is drawn from seeds derived from ``--seed`` and the insertion
+index, so a build is deterministic and each insertion is reproducible alone
+(:func:`collect_insertion`).  Each insertion is written atomically; an
+interrupted build (Ctrl-C) leaves a valid dataset of the insertions finished
+so far.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant.cell import Outcome, spiral_insert
+from plant.controllers.grid import plane_basis
+from plant.errors import PlantError
+from plant.physics import Plant
+from plant.variation import sample_variation
+from vsdata import DatasetWriter, split_by_insertion
+from vsdata.cards import Card, load_card
+from vsdata.errors import SourceError, SplitError, VsdataError
+from vsdata.progress import Progress
+
+FloatArray = NDArray[np.float64]
+
+SEARCH_CONTROL_PERIOD = 0.002
+"""Control period of the spiral search during collection (s): two physics steps per tick."""
+SETTLE_TOLERANCE = 1e-6
+"""A sample's TCP counts as settled within this in-plane distance of its target (m)...
+
+(only in the plane: along ``l`` a pin resting on the board stays a micron above a
+target at the surface, and the labels depend on the in-plane offset alone)."""
+SETTLE_SPEED = 1e-4
+"""... moving slower than this (m/s)."""
+SETTLE_CHUNK = 5
+"""Physics steps between settle checks."""
+SETTLE_MAX_STEPS = 400
+"""A sample that has not settled after this many steps is an error (pins caught)."""
+MAX_TRIES_FACTOR = 2
+"""A build draws at most this many times the asked insertions before giving up on failures."""
+
+
+def insertion_seed(seed: int, index: int) -> int:
+    """The seed of insertion ``index`` of a build seeded ``seed`` (variation and sampling)."""
+    state = np.random.SeedSequence([int(seed), int(index)], spawn_key=(0x5EED,)).generate_state(1)
+    return int(state[0])
+
+
+def insertion_id(card: Card, seed: int, index: int) -> str:
+    """Stable id of insertion ``index`` of a build of ``card`` seeded ``seed``."""
+    return f"{card.name}-s{seed}-{index:05d}"
+
+
+def sample_offsets(
+    rng: np.random.Generator,
+    n: int,
+    l: FloatArray,  # noqa: E741 - the paper's name
+    radius: float,
+    depth: float,
+) -> FloatArray:
+    """``n`` TCP offsets from the success position (the paper's sampling), ``[n, 3]``.
+
+    Direction uniform in the plane orthogonal to ``l``, magnitude ``U(0, radius)``
+    in the plane, and ``U(0, depth)`` along ``-l`` (away from the board).
+    """
+    basis = plane_basis(l)
+    lv = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+    phi = rng.uniform(0.0, 2.0 * math.pi, n)
+    magnitude = rng.uniform(0.0, radius, n)
+    lift = rng.uniform(0.0, depth, n)
+    inplane = magnitude[:, None] * (
+        np.cos(phi)[:, None] * basis[0] + np.sin(phi)[:, None] * basis[1]
+    )
+    out: FloatArray = inplane - lift[:, None] * lv
+    return out
+
+
+def settle_at(plant: Plant, target: FloatArray) -> FloatArray:
+    """Drive the TCP to ``target`` and hold until settled; returns the measured TCP."""
+    plant.set_target(target)
+    lv = plant.l
+    steps = 0
+    while True:
+        plant.step(SETTLE_CHUNK)
+        steps += SETTLE_CHUNK
+        tcp = plant.tcp_position
+        miss = tcp - target
+        inplane = float(np.linalg.norm(miss - (miss @ lv) * lv))
+        speed = float(np.linalg.norm(plant.data.qvel[:3]))
+        if inplane < SETTLE_TOLERANCE and speed < SETTLE_SPEED:
+            return tcp
+        if steps >= SETTLE_MAX_STEPS:
+            raise PlantError(
+                f"the TCP did not settle at {np.round(target * 1e3, 4).tolist()} mm within"
+                f" {steps} steps (it is {np.linalg.norm(tcp - target) * 1e6:.1f} um away)"
+            )
+
+
+@dataclass(frozen=True)
+class InsertionRecord:
+    """One collected insertion, ready for :meth:`vsdata.DatasetWriter.add_insertion`."""
+
+    insertion_id: str
+    crops: NDArray[np.uint8]  # [N, cams, r, r, 3]
+    offsets: FloatArray  # [N, 3] measured TCP minus success position
+    success_tcp: FloatArray  # [3]
+    attempts: int
+    source: dict[str, Any]
+    extras: dict[str, FloatArray]
+    outcome: Outcome
+
+    def write(self, writer: DatasetWriter) -> None:
+        """Append this insertion to a dataset (atomic)."""
+        writer.add_insertion(
+            self.insertion_id,
+            crops=self.crops,
+            offsets=self.offsets,
+            success_tcp=self.success_tcp,
+            attempts=self.attempts,
+            source=self.source,
+            extras=self.extras,
+        )
+
+
+def sample_at_success(
+    plant: Plant, card: Card, success: FloatArray, rng: np.random.Generator, samples: int
+) -> tuple[NDArray[np.uint8], FloatArray]:
+    """Retract out of the holes, then crops ``[N, cams, r, r, 3]`` and offsets ``[N, 3]``.
+
+    The offsets are drawn with :func:`sample_offsets` from the card's collection
+    ranges; the recorded offset of each sample is the measured TCP minus ``success``.
+    """
+    l_vec = plant.l
+    settle_at(plant, success - card.robot.approach_height * l_vec)
+    wanted = sample_offsets(
+        rng, samples, l_vec, card.collection.offset_radius, card.collection.offset_depth
+    )
+    r = card.cameras.resolution
+    crops = np.empty((samples, card.cameras.count, r, r, 3), dtype=np.uint8)
+    offsets = np.empty((samples, 3))
+    for k in range(samples):
+        tcp = settle_at(plant, success + wanted[k])
+        offsets[k] = tcp - success
+        crops[k] = plant.crops()
+    return crops, offsets
+
+
+@dataclass(frozen=True)
+class FailedInsertion:
+    """An insertion that yielded no samples: the search failed or the plant misbehaved."""
+
+    index: int
+    reason: str
+    outcome: Outcome | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        out: dict[str, Any] = {"index": self.index, "reason": self.reason}
+        if self.outcome is not None:
+            out["search"] = self.outcome.as_dict()
+        return out
+
+
+def collect_insertion(
+    card: Card, seed: int, index: int, samples: int
+) -> InsertionRecord | FailedInsertion:
+    """Collect insertion ``index`` of a build seeded ``seed`` (deterministic).
+
+    Returns the record, or why there is none: a failed spiral search, or a
+    :class:`PlantError` of the simulation (e.g. a sample that did not settle).
+    """
+    s = insertion_seed(seed, index)
+    variation = sample_variation(card, s)
+    plant = Plant(card, variation, seed=s)
+    try:
+        outcome = spiral_insert(plant, card, control_period=SEARCH_CONTROL_PERIOD)
+        if not outcome.success or outcome.success_position is None:
+            why = (
+                "jammed"
+                if outcome.info.get("jammed")
+                else "timed out"
+                if outcome.timed_out
+                else ("not found within the search radius")
+            )
+            return FailedInsertion(index, f"spiral search failed: {why}", outcome)
+        success = outcome.success_position
+        rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
+        try:
+            crops, offsets = sample_at_success(plant, card, success, rng, samples)
+        except PlantError as exc:
+            return FailedInsertion(index, f"sampling failed: {exc}", outcome)
+        extras = {
+            "true_hole": plant.true_hole,
+            "true_success_tcp": plant.true_success_tcp,
+        }
+        source = {
+            "kind": "sim",
+            "card": card.name,
+            "card_fingerprint": card.fingerprint(),
+            "build_seed": int(seed),
+            "index": int(index),
+            "seed": s,
+            "variation": variation.to_dict(),
+            "search": {
+                **{k: v for k, v in outcome.info.items() if k != "phase"},
+                "time": outcome.time.as_dict(),
+                "tolerance": card.collection.search_tolerance,
+                "radius": card.collection.search_radius,
+                "hole_estimate": plant.nominal_hole.tolist(),
+            },
+        }
+        return InsertionRecord(
+            insertion_id=insertion_id(card, seed, index),
+            crops=crops,
+            offsets=offsets,
+            success_tcp=success,
+            attempts=outcome.attempts,
+            source=source,
+            extras=extras,
+            outcome=outcome,
+        )
+    finally:
+        plant.close()
+
+
+def with_resolution(card: Card, resolution: int | None) -> Card:
+    """``card`` with its crop resolution ``r`` replaced (None keeps the card's)."""
+    if resolution is None or resolution == card.cameras.resolution:
+        return card
+    if resolution < 8:
+        raise SourceError(f"--resolution must be at least 8 pixels, got {resolution}")
+    return dataclasses.replace(
+        card, cameras=dataclasses.replace(card.cameras, resolution=int(resolution))
+    )
+
+
+def collect(
+    card: Card,
+    out: Path,
+    *,
+    insertions: int,
+    samples: int,
+    seed: int = 0,
+    val: float | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Build a dataset of ``insertions`` spiral-search insertions of ``card`` at ``out``.
+
+    A failed search is logged in the summary and another insertion is drawn in
+    its place (at most :data:`MAX_TRIES_FACTOR` times the asked number).  The
+    splits are set by insertion at the end (``val``: the validation fraction,
+    default the card's; 0 for none).  Returns a JSON-ready summary.
+    """
+    if insertions < 1 or samples < 1:
+        raise SourceError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
+    val_fraction = card.training.val_fraction if val is None else float(val)
+    if not (0.0 <= val_fraction < 1.0):
+        raise SourceError(f"--val must lie in [0, 1), got {val_fraction}")
+    info_plant = Plant(card, seed=0)
+    info = info_plant.dataset_info(
+        source="sim",
+        extra={
+            "resolution": card.cameras.resolution,
+            "build_seed": int(seed),
+            "offset_radius": card.collection.offset_radius,
+            "offset_depth": card.collection.offset_depth,
+            "search_tolerance": card.collection.search_tolerance,
+            "search_radius": card.collection.search_radius,
+        },
+    )
+    info_plant.close()
+    writer = DatasetWriter.create(out, info)
+    written: list[str] = []
+    failed: list[dict[str, Any]] = []
+    attempts: list[int] = []
+    search_time = 0.0
+    began = time.perf_counter()
+    interrupted = False
+    try:
+        with Progress(
+            insertions * samples, f"sim {card.name}", enabled=progress, unit="samples"
+        ) as bar:
+            index = 0
+            while len(written) < insertions:
+                if index >= MAX_TRIES_FACTOR * insertions:
+                    reasons = sorted({f["reason"] for f in failed})
+                    raise SourceError(
+                        f"{len(failed)} of {index} insertions of {card.name} failed"
+                        f" ({'; '.join(reasons)[:300]}); only {len(written)} written"
+                    )
+                result = collect_insertion(card, seed, index, samples)
+                if isinstance(result, InsertionRecord):
+                    result.write(writer)
+                    written.append(result.insertion_id)
+                    attempts.append(result.attempts)
+                    search_time += result.outcome.time.total
+                    bar.update(samples, attempts=result.attempts)
+                else:
+                    failed.append(result.as_dict())
+                index += 1
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        splits = _set_splits(writer, written, val_fraction, seed)
+        writer.close()
+        if interrupted and progress:
+            print(
+                f"sim: interrupted; {out} holds the {len(written)} insertions finished",
+                file=sys.stderr,
+            )
+    wall = time.perf_counter() - began
+    n_samples = len(written) * samples
+    return {
+        "source": "sim",
+        "card": card.name,
+        "out": str(out),
+        "seed": int(seed),
+        "insertions": len(written),
+        "samples": n_samples,
+        "resolution": card.cameras.resolution,
+        "cameras": card.cameras.count,
+        "failed_searches": failed,
+        "attempts": attempts,
+        "mean_attempts": float(np.mean(attempts)) if attempts else None,
+        "search_sim_seconds": search_time,
+        "wall_seconds": wall,
+        "samples_per_second": n_samples / wall if wall > 0 else None,
+        "splits": {k: len(v) for k, v in splits.items()},
+    }
+
+
+def _set_splits(
+    writer: DatasetWriter, ids: list[str], val: float, seed: int
+) -> dict[str, list[str]]:
+    """Split the written insertions by insertion, when there are enough of them."""
+    if val <= 0 or len(ids) < 2:
+        return {}
+    try:
+        splits = split_by_insertion(ids, val=val, seed=seed)
+    except SplitError:
+        return {}
+    writer.set_splits(splits)
+    return splits
+
+
+class SimSource:
+    """``vsdata build --source sim``: spiral-search insertions in the MuJoCo plant."""
+
+    name = "sim"
+    help = (
+        "simulated cell: a spiral-search insertion per plant variation, then crops at offsets"
+        " sampled around the success position (--card, --insertions, --samples, --seed)"
+    )
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        """``--card`` (required), ``--insertions``, ``--samples``, ``--seed``, ``--resolution``,
+        ``--val``."""
+        parser.add_argument("--card", required=True, metavar="CARD", help="card name or .toml")
+        parser.add_argument(
+            "--insertions", type=int, default=None, help="insertions (default: the card's)"
+        )
+        parser.add_argument(
+            "--samples", type=int, default=None, help="samples per insertion (default: the card's)"
+        )
+        parser.add_argument("--seed", type=int, default=0, help="build seed (default 0)")
+        parser.add_argument(
+            "--resolution", type=int, default=None, help="crop pixels r (default: the card's)"
+        )
+        parser.add_argument(
+            "--val",
+            type=float,
+            default=None,
+            help="validation fraction of the insertion split (default: the card's; 0: none)",
+        )
+
+    def build(self, args: argparse.Namespace, out: Path, progress: bool) -> dict[str, Any]:
+        """Collect into ``out``; bad arguments raise :class:`vsdata.errors.SourceError`."""
+        try:
+            card = load_card(args.card)
+        except VsdataError as exc:
+            raise SourceError(str(exc)) from None
+        card = with_resolution(card, args.resolution)
+        insertions = card.collection.insertions if args.insertions is None else args.insertions
+        samples = card.collection.samples if args.samples is None else args.samples
+        if args.seed < 0:
+            raise SourceError(f"--seed must be >= 0, got {args.seed}")
+        return collect(
+            card,
+            out,
+            insertions=insertions,
+            samples=samples,
+            seed=args.seed,
+            val=args.val,
+            progress=progress,
+        )
