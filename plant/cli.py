@@ -14,6 +14,8 @@ import sys
 # One entry per subcommand module; each adds its own parser(s).
 COMMAND_MODULES: tuple[str, ...] = (
     "plant.commands.experiment",
+    "plant.commands.show",
+    "plant.commands.fmu",
 )
 
 

@@ -121,6 +121,7 @@ def config_text(card: Card, guid: str, seed: int, seeds: list[int], plant: Plant
         f"variation_pins {card.pins.count}",
         "variation_lights " + " ".join(LIGHTS),
         f"crop {card.cameras.resolution} {card.cameras.oversample}",
+        f"render_shadows {int(bool(card.cameras.shadows))}",
     ]
     w, h = card.cameras.image_size
     for j, inv in enumerate(crop_inverse_maps(plant)):

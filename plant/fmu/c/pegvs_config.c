@@ -121,6 +121,9 @@ int pv_config_load(pv_instance* inst, const char* path) {
     } else if (strcmp(key, "forward_before_output") == 0) {
       NEED(2);
       cfg->forward_before_output = strcmp(tok[1], "0") != 0;
+    } else if (strcmp(key, "render_shadows") == 0) {
+      NEED(2);
+      cfg->render_shadows = strcmp(tok[1], "0") != 0;
     } else if (strcmp(key, "param") == 0) {
       /* param NAME START MIN MAX */
       NEED(5);

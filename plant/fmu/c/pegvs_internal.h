@@ -51,6 +51,7 @@ typedef struct {
   int ncam;
   pv_camera_cfg cam[PV_MAX_CAMERAS];
   int crop_r, crop_oversample;
+  int render_shadows;
 } pv_config;
 
 typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINATED,

@@ -286,6 +286,10 @@ static int pv_render_create(pv_instance* inst) {
   mjv_defaultCamera(&r->cam);
   mjr_defaultContext(&r->con);
   mjv_makeScene(inst->m, &r->scn, 10000);
+  /* plant/render.py SceneRenderer: shadows as the card says, no reflections, no skybox */
+  r->scn.flags[mjRND_SHADOW] = (mjtByte)(cfg->render_shadows != 0);
+  r->scn.flags[mjRND_REFLECTION] = 0;
+  r->scn.flags[mjRND_SKYBOX] = 0;
   mjr_makeContext(inst->m, &r->con, mjFONTSCALE_150);
   r->have_mjr = 1;
   mjr_setBuffer(mjFB_OFFSCREEN, &r->con);
@@ -342,7 +346,9 @@ void pv_render_free(pv_instance* inst) {
 
 static inline int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
-static void pv_warp(const uint8_t* raw, int w, int h, const double* inv, int big, uint8_t* out) {
+static inline __attribute__((always_inline)) void pv_warp_body(const uint8_t* raw, int w, int h,
+                                                               const double* inv, int big,
+                                                               uint8_t* out) {
   float M[9];
   for (int i = 0; i < 9; i++) M[i] = (float)inv[i];
   for (int y = 0; y < big; y++) {
@@ -372,6 +378,28 @@ static void pv_warp(const uint8_t* raw, int w, int h, const double* inv, int big
       }
     }
   }
+}
+
+/* The same code compiled twice: with hardware FMA where the CPU has it (fmaf then is one
+ * instruction instead of a libm call); both give identical, correctly rounded results. */
+__attribute__((target("fma"))) static void pv_warp_fma(const uint8_t* raw, int w, int h,
+                                                        const double* inv, int big, uint8_t* out) {
+  pv_warp_body(raw, w, h, inv, big, out);
+}
+
+static void pv_warp_generic(const uint8_t* raw, int w, int h, const double* inv, int big,
+                            uint8_t* out) {
+  pv_warp_body(raw, w, h, inv, big, out);
+}
+
+static void pv_warp(const uint8_t* raw, int w, int h, const double* inv, int big, uint8_t* out) {
+  static int has_fma = -1;
+  if (has_fma < 0) {
+    __builtin_cpu_init();
+    has_fma = __builtin_cpu_supports("fma") ? 1 : 0;
+  }
+  if (has_fma) pv_warp_fma(raw, w, h, inv, big, out);
+  else pv_warp_generic(raw, w, h, inv, big, out);
 }
 
 static void pv_area_down(const uint8_t* big, int r, int s, uint8_t* out) {

@@ -1,0 +1,390 @@
+/* A plain C FMI host for the pegvs FMU: dlopen, no Python, runs under an empty environment.
+ *
+ *   host FMU_DIR [--steps N] [--dt S] [--seed S] [--target X Y Z] [--ramp X Y Z]
+ *                [--trace] [--cycles K] [--crops K]
+ *
+ * FMU_DIR is an unpacked FMU (FMI 2.0 or 3.0, found from binaries/).  The host sets the
+ * seed, then the target (or, with --ramp, moves the target linearly from the start
+ * position to X Y Z over the run), takes N communication steps of S seconds and prints
+ * one JSON line: the final outputs, the wall time and steps per second.  --trace prints
+ * "t tcp.x tcp.y tcp.z force depth inserted" after every step first.  --cycles K
+ * instantiates and frees the FMU K times and reports the resident set size before and
+ * after.  --crops K (FMI 3.0) reads every camera crop K times, re-stepping in between,
+ * and reports milliseconds per image.  Exit code 0 on success, 1 on an FMI error. */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+/* The few FMI types the host needs (ABI of fmi2Functions.h / fmi3Functions.h). */
+typedef void* fmiInstance;
+typedef unsigned int fmiVR;
+typedef struct {
+  void (*logger)(void*, const char*, int, const char*, const char*, ...);
+  void* (*allocateMemory)(size_t, size_t);
+  void (*freeMemory)(void*);
+  void (*stepFinished)(void*, int);
+  void* componentEnvironment;
+} fmi2Callbacks;
+
+enum { VR_TARGET = 1, VR_START = 4, VR_TCP = 11, VR_FORCE = 14, VR_DEPTH = 15,
+       VR_INSERTED = 16, VR_STEPS = 21, VR_SEED = 100, VR_CROP0 = 1000 };
+
+static int g_fmi = 0;
+static int g_ncam = 0; /* camera crops in the model description (FMI 3.0) */
+static void* g_lib = NULL;
+
+/* FMI 2.0 */
+static fmiInstance (*fmi2Instantiate)(const char*, int, const char*, const char*,
+                                      const fmi2Callbacks*, int, int);
+static void (*fmi2FreeInstance)(fmiInstance);
+static int (*fmi2SetupExperiment)(fmiInstance, int, double, double, int, double);
+static int (*fmi2EnterInitializationMode)(fmiInstance);
+static int (*fmi2ExitInitializationMode)(fmiInstance);
+static int (*fmi2Terminate)(fmiInstance);
+static int (*fmi2GetReal)(fmiInstance, const fmiVR*, size_t, double*);
+static int (*fmi2SetReal)(fmiInstance, const fmiVR*, size_t, const double*);
+static int (*fmi2GetBoolean)(fmiInstance, const fmiVR*, size_t, int*);
+static int (*fmi2SetInteger)(fmiInstance, const fmiVR*, size_t, const int*);
+static int (*fmi2GetInteger)(fmiInstance, const fmiVR*, size_t, int*);
+static int (*fmi2DoStep)(fmiInstance, double, double, int);
+
+/* FMI 3.0 */
+static fmiInstance (*fmi3InstantiateCoSimulation)(const char*, const char*, const char*, int, int,
+                                                  int, int, const fmiVR*, size_t, void*,
+                                                  void (*)(void*, int, const char*, const char*),
+                                                  void*);
+static void (*fmi3FreeInstance)(fmiInstance);
+static int (*fmi3EnterInitializationMode)(fmiInstance, int, double, double, int, double);
+static int (*fmi3ExitInitializationMode)(fmiInstance);
+static int (*fmi3Terminate)(fmiInstance);
+static int (*fmi3GetFloat64)(fmiInstance, const fmiVR*, size_t, double*, size_t);
+static int (*fmi3SetFloat64)(fmiInstance, const fmiVR*, size_t, const double*, size_t);
+static int (*fmi3GetBoolean)(fmiInstance, const fmiVR*, size_t, _Bool*, size_t);
+static int (*fmi3SetInt32)(fmiInstance, const fmiVR*, size_t, const int32_t*, size_t);
+static int (*fmi3GetInt64)(fmiInstance, const fmiVR*, size_t, int64_t*, size_t);
+static int (*fmi3GetUInt8)(fmiInstance, const fmiVR*, size_t, uint8_t*, size_t);
+static int (*fmi3DoStep)(fmiInstance, double, double, int, _Bool*, _Bool*, _Bool*, double*);
+
+static void die(const char* fmt, ...) {
+  va_list ap;
+  va_start(ap, fmt);
+  fprintf(stderr, "host: error: ");
+  vfprintf(stderr, fmt, ap);
+  fprintf(stderr, "\n");
+  va_end(ap);
+  exit(1);
+}
+
+static void host_log2(void* env, const char* name, int status, const char* category, const char* msg,
+                 ...) {
+  (void)env;
+  if (status >= 1) fprintf(stderr, "[%s] %s %s: %s\n", category, name, status >= 3 ? "ERROR" : "", msg);
+}
+
+static void host_log3(void* env, int status, const char* category, const char* msg) {
+  (void)env;
+  if (status >= 1) fprintf(stderr, "[%s] %s\n", category, msg);
+}
+
+static void* sym(const char* name) {
+  void* p = dlsym(g_lib, name);
+  if (!p) die("the FMU lacks %s", name);
+  return p;
+}
+
+static char* read_file(const char* path) {
+  FILE* f = fopen(path, "rb");
+  if (!f) die("cannot open %s", path);
+  fseek(f, 0, SEEK_END);
+  long n = ftell(f);
+  fseek(f, 0, SEEK_SET);
+  char* buf = malloc((size_t)n + 1);
+  if (!buf || fread(buf, 1, (size_t)n, f) != (size_t)n) die("cannot read %s", path);
+  buf[n] = 0;
+  fclose(f);
+  return buf;
+}
+
+static void attribute(const char* xml, const char* name, char* out, size_t nout) {
+  char key[64];
+  snprintf(key, sizeof(key), " %s=\"", name);
+  const char* p = strstr(xml, key);
+  if (!p) die("modelDescription.xml has no %s", name);
+  p += strlen(key);
+  const char* e = strchr(p, '"');
+  size_t n = (size_t)(e - p) < nout - 1 ? (size_t)(e - p) : nout - 1;
+  memcpy(out, p, n);
+  out[n] = 0;
+}
+
+static double now(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static long rss_kib(void) {
+  FILE* f = fopen("/proc/self/statm", "r");
+  long pages = 0, resident = 0;
+  if (f) {
+    if (fscanf(f, "%ld %ld", &pages, &resident) != 2) resident = 0;
+    fclose(f);
+  }
+  return resident * (sysconf(_SC_PAGESIZE) / 1024);
+}
+
+#define CHECK(call)                                             \
+  do {                                                          \
+    int s_ = (call);                                            \
+    if (s_ > 1) die("%s returned status %d", #call, s_);        \
+  } while (0)
+
+static char g_guid[256], g_resources[8192], g_uri[8200];
+
+static fmiInstance instantiate(const char* name) {
+  fmiInstance c;
+  if (g_fmi == 2) {
+    static fmi2Callbacks cb = {host_log2, calloc, free, NULL, NULL};
+    c = fmi2Instantiate(name, 1 /* fmi2CoSimulation */, g_guid, g_uri, &cb, 0, 0);
+  } else {
+    c = fmi3InstantiateCoSimulation(name, g_guid, g_resources, 0, 0, 0, 0, NULL, 0, NULL, host_log3,
+                                    NULL);
+  }
+  if (!c) die("instantiation failed");
+  return c;
+}
+
+static void initialize(fmiInstance c, int seed, const double* target) {
+  fmiVR vt[3] = {VR_TARGET, VR_TARGET + 1, VR_TARGET + 2};
+  fmiVR vs = VR_SEED;
+  if (g_fmi == 2) {
+    CHECK(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0));
+    CHECK(fmi2SetInteger(c, &vs, 1, &seed));
+    if (target) CHECK(fmi2SetReal(c, vt, 3, target));
+    CHECK(fmi2EnterInitializationMode(c));
+    CHECK(fmi2ExitInitializationMode(c));
+  } else {
+    int32_t s = seed;
+    CHECK(fmi3EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0));
+    CHECK(fmi3SetInt32(c, &vs, 1, &s, 1));
+    if (target) CHECK(fmi3SetFloat64(c, vt, 3, target, 3));
+    CHECK(fmi3ExitInitializationMode(c));
+  }
+}
+
+static void get_real(fmiInstance c, const fmiVR* vr, size_t n, double* v) {
+  if (g_fmi == 2) CHECK(fmi2GetReal(c, vr, n, v));
+  else CHECK(fmi3GetFloat64(c, vr, n, v, n));
+}
+
+static void set_real(fmiInstance c, const fmiVR* vr, size_t n, const double* v) {
+  if (g_fmi == 2) CHECK(fmi2SetReal(c, vr, n, v));
+  else CHECK(fmi3SetFloat64(c, vr, n, v, n));
+}
+
+static int inserted(fmiInstance c) {
+  fmiVR vr = VR_INSERTED;
+  if (g_fmi == 2) {
+    int b;
+    CHECK(fmi2GetBoolean(c, &vr, 1, &b));
+    return b != 0;
+  }
+  _Bool b;
+  CHECK(fmi3GetBoolean(c, &vr, 1, &b, 1));
+  return b;
+}
+
+static long long steps_taken(fmiInstance c) {
+  fmiVR vr = VR_STEPS;
+  if (g_fmi == 2) {
+    int v;
+    CHECK(fmi2GetInteger(c, &vr, 1, &v));
+    return v;
+  }
+  int64_t v;
+  CHECK(fmi3GetInt64(c, &vr, 1, &v, 1));
+  return (long long)v;
+}
+
+static void do_step(fmiInstance c, double t, double h) {
+  if (g_fmi == 2) {
+    CHECK(fmi2DoStep(c, t, h, 1));
+  } else {
+    _Bool ev, term, early;
+    double last;
+    CHECK(fmi3DoStep(c, t, h, 1, &ev, &term, &early, &last));
+  }
+}
+
+static void free_instance(fmiInstance c) {
+  if (g_fmi == 2) {
+    fmi2Terminate(c);
+    fmi2FreeInstance(c);
+  } else {
+    fmi3Terminate(c);
+    fmi3FreeInstance(c);
+  }
+}
+
+int main(int argc, char** argv) {
+  if (argc < 2 || strcmp(argv[1], "--help") == 0) {
+    fprintf(stderr, "usage: host FMU_DIR [--steps N] [--dt S] [--seed S] [--target X Y Z] "
+                    "[--ramp X Y Z] [--trace] [--cycles K] [--crops K]\n");
+    return argc < 2 ? 2 : 0;
+  }
+  const char* dir = argv[1];
+  long steps = 1000, cycles = 0, crops = 0;
+  double dt = 0.001, target[3] = {0, 0, 0}, ramp[3] = {0, 0, 0};
+  int seed = 0, have_target = 0, have_ramp = 0, trace = 0;
+  for (int i = 2; i < argc; i++) {
+    if (!strcmp(argv[i], "--steps") && i + 1 < argc) steps = atol(argv[++i]);
+    else if (!strcmp(argv[i], "--dt") && i + 1 < argc) dt = atof(argv[++i]);
+    else if (!strcmp(argv[i], "--seed") && i + 1 < argc) seed = atoi(argv[++i]);
+    else if (!strcmp(argv[i], "--cycles") && i + 1 < argc) cycles = atol(argv[++i]);
+    else if (!strcmp(argv[i], "--crops") && i + 1 < argc) crops = atol(argv[++i]);
+    else if (!strcmp(argv[i], "--trace")) trace = 1;
+    else if ((!strcmp(argv[i], "--target") || !strcmp(argv[i], "--ramp")) && i + 3 < argc) {
+      double* dst = !strcmp(argv[i], "--target") ? target : ramp;
+      if (dst == target) have_target = 1;
+      else have_ramp = 1;
+      for (int k = 0; k < 3; k++) dst[k] = atof(argv[i + 1 + k]);
+      i += 3;
+    } else {
+      fprintf(stderr, "host: error: unknown or incomplete option %s\n", argv[i]);
+      return 2;
+    }
+  }
+
+  char path[8192];
+  snprintf(path, sizeof(path), "%s/modelDescription.xml", dir);
+  char* xml = read_file(path);
+  char version[16], identifier[128];
+  attribute(xml, "fmiVersion", version, sizeof(version));
+  attribute(xml, "modelIdentifier", identifier, sizeof(identifier));
+  g_fmi = version[0] == '3' ? 3 : 2;
+  attribute(xml, g_fmi == 2 ? "guid" : "instantiationToken", g_guid, sizeof(g_guid));
+  for (const char* p = strstr(xml, ".crop\""); p; p = strstr(p + 1, ".crop\"")) g_ncam++;
+  free(xml);
+  char real[4096];
+  if (!realpath(dir, real)) die("cannot resolve %s", dir);
+  snprintf(g_resources, sizeof(g_resources), "%s/resources/", real);
+  snprintf(g_uri, sizeof(g_uri), "file://%s/resources", real);
+  snprintf(path, sizeof(path), "%s/binaries/%s/%s.so", real, g_fmi == 2 ? "linux64" : "x86_64-linux",
+           identifier);
+  g_lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+  if (!g_lib) die("dlopen %s: %s", path, dlerror());
+  if (g_fmi == 2) {
+    *(void**)&fmi2Instantiate = sym("fmi2Instantiate");
+    *(void**)&fmi2FreeInstance = sym("fmi2FreeInstance");
+    *(void**)&fmi2SetupExperiment = sym("fmi2SetupExperiment");
+    *(void**)&fmi2EnterInitializationMode = sym("fmi2EnterInitializationMode");
+    *(void**)&fmi2ExitInitializationMode = sym("fmi2ExitInitializationMode");
+    *(void**)&fmi2Terminate = sym("fmi2Terminate");
+    *(void**)&fmi2GetReal = sym("fmi2GetReal");
+    *(void**)&fmi2SetReal = sym("fmi2SetReal");
+    *(void**)&fmi2GetBoolean = sym("fmi2GetBoolean");
+    *(void**)&fmi2SetInteger = sym("fmi2SetInteger");
+    *(void**)&fmi2GetInteger = sym("fmi2GetInteger");
+    *(void**)&fmi2DoStep = sym("fmi2DoStep");
+  } else {
+    *(void**)&fmi3InstantiateCoSimulation = sym("fmi3InstantiateCoSimulation");
+    *(void**)&fmi3FreeInstance = sym("fmi3FreeInstance");
+    *(void**)&fmi3EnterInitializationMode = sym("fmi3EnterInitializationMode");
+    *(void**)&fmi3ExitInitializationMode = sym("fmi3ExitInitializationMode");
+    *(void**)&fmi3Terminate = sym("fmi3Terminate");
+    *(void**)&fmi3GetFloat64 = sym("fmi3GetFloat64");
+    *(void**)&fmi3SetFloat64 = sym("fmi3SetFloat64");
+    *(void**)&fmi3GetBoolean = sym("fmi3GetBoolean");
+    *(void**)&fmi3SetInt32 = sym("fmi3SetInt32");
+    *(void**)&fmi3GetInt64 = sym("fmi3GetInt64");
+    *(void**)&fmi3GetUInt8 = sym("fmi3GetUInt8");
+    *(void**)&fmi3DoStep = sym("fmi3DoStep");
+  }
+
+  if (cycles > 0) {
+    /* warm up once so that lazily allocated library state is not counted as growth */
+    free_instance(instantiate("warmup"));
+    long before = rss_kib();
+    double t0 = now();
+    for (long i = 0; i < cycles; i++) {
+      fmiInstance c = instantiate("cycle");
+      initialize(c, seed, NULL);
+      do_step(c, 0.0, dt);
+      free_instance(c);
+    }
+    double wall = now() - t0;
+    long after = rss_kib();
+    printf("{\"fmi\": %d, \"cycles\": %ld, \"rss_before_kib\": %ld, \"rss_after_kib\": %ld, "
+           "\"seconds\": %.6f}\n", g_fmi, cycles, before, after, wall);
+    return 0;
+  }
+
+  fmiInstance c = instantiate("host");
+  fmiVR vt[3] = {VR_TARGET, VR_TARGET + 1, VR_TARGET + 2};
+  fmiVR vs[3] = {VR_START, VR_START + 1, VR_START + 2};
+  initialize(c, seed, have_target ? target : NULL);
+  double start[3];
+  get_real(c, vs, 3, start);
+  fmiVR vo[5] = {VR_TCP, VR_TCP + 1, VR_TCP + 2, VR_FORCE, VR_DEPTH};
+  double out[5];
+  long rss0 = rss_kib();
+  double t = 0.0, t0 = now();
+  for (long i = 0; i < steps; i++) {
+    if (have_ramp) {
+      double a = (double)(i + 1) / (double)steps, tg[3];
+      for (int k = 0; k < 3; k++) tg[k] = start[k] + a * (ramp[k] - start[k]);
+      set_real(c, vt, 3, tg);
+    }
+    do_step(c, t, dt);
+    t = (double)(i + 1) * dt;
+    if (trace) {
+      get_real(c, vo, 5, out);
+      printf("%.17g %.17g %.17g %.17g %.17g %.17g %d\n", t, out[0], out[1], out[2], out[3], out[4],
+             inserted(c));
+    }
+  }
+  double wall = now() - t0;
+  long rss1 = rss_kib();
+  get_real(c, vo, 5, out);
+  double crop_ms = -1.0;
+  if (crops > 0) {
+    if (g_fmi != 3) die("--crops needs an FMI 3.0 FMU");
+    size_t nbuf = (size_t)64 << 20;
+    uint8_t* buf = malloc(nbuf);
+    if (!buf) die("out of memory");
+    double tc = 0.0;
+    long images = 0;
+    for (int j = 0; j < g_ncam; j++) { /* the first read creates the GL context: not timed */
+      fmiVR vr = VR_CROP0 + (fmiVR)j;
+      if (fmi3GetUInt8(c, &vr, 1, buf, nbuf) > 1) die("fmi3GetUInt8 failed");
+    }
+    for (long k = 0; k < crops; k++) {
+      do_step(c, t, dt);
+      t += dt;
+      for (int j = 0; j < g_ncam; j++) {
+        fmiVR vr = VR_CROP0 + (fmiVR)j;
+        double a = now();
+        int s = fmi3GetUInt8(c, &vr, 1, buf, nbuf);
+        tc += now() - a;
+        if (s > 1) die("fmi3GetUInt8 failed");
+        images++;
+      }
+    }
+    free(buf);
+    crop_ms = 1e3 * tc / (double)images;
+  }
+  printf("{\"fmi\": %d, \"steps\": %ld, \"mujoco_steps\": %lld, \"dt\": %.9g, \"seconds\": %.6f, "
+         "\"steps_per_s\": %.1f, \"tcp\": [%.17g, %.17g, %.17g], \"force\": %.17g, "
+         "\"depth\": %.17g, \"inserted\": %s, \"rss_start_kib\": %ld, \"rss_end_kib\": %ld, "
+         "\"crop_ms\": %.4f}\n",
+         g_fmi, steps, steps_taken(c), dt, wall, (double)steps / (wall > 0 ? wall : 1e-12), out[0],
+         out[1], out[2], out[3], out[4], inserted(c) ? "true" : "false", rss0, rss1, crop_ms);
+  free_instance(c);
+  return 0;
+}

@@ -1,0 +1,362 @@
+"""A co-simulation master (fmpy) for the pegvs FMU, driving the pure controllers.
+
+:class:`FmuPlant` puts the FMU behind the part of the :class:`plant.Plant`
+interface that :func:`plant.cell.run_controller` uses (``time``,
+``tcp_position``, ``force_along_l``, ``inserted``, ``set_target``, ``step``,
+``crops``), so the very same master loop and the very same controllers run
+against the Python plant and against the FMU: ``step(n)`` is one FMI
+communication step of ``n`` MuJoCo timesteps.  :func:`run_cosim` runs the
+spiral search or the visual servo followed by the spiral (FMI 3.0, cameras
+needed) and returns the :class:`plant.cell.Outcome`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any, cast
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from plant.cell import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_insert
+from plant.errors import FmuError
+from plant.fmu._variables import (
+    VR_CROP_BINARY0,
+    VR_DEPTH,
+    VR_FORCE,
+    VR_INSERTED,
+    VR_SEED,
+    VR_SIM_TIME,
+    VR_START,
+    VR_TARGET,
+    VR_TCP,
+    VR_TRUE_HOLE,
+    VR_VARIATION0,
+    variation_vector,
+)
+from plant.physics import L_DIRECTION, NOMINAL_HOLE
+from plant.variation import Variation
+from vsdata.cards import Card, load_card
+
+FloatArray = NDArray[np.float64]
+
+
+class FmuPlant:
+    """One FMU instance under fmpy, shaped like the plant :func:`run_controller` drives.
+
+    ``seed`` selects the variation from the FMU's seed table; ``variation``
+    (which wins) sets the ``variation.*`` parameters with ``seed = -1``;
+    ``start`` is where the TCP rests at time 0 (default the FMU's start).
+    """
+
+    def __init__(
+        self,
+        fmu: str | os.PathLike[str],
+        *,
+        seed: int | None = None,
+        variation: Variation | None = None,
+        start: ArrayLike | None = None,
+        instance_name: str = "pegvs",
+        logging: bool = False,
+    ) -> None:
+        from fmpy import extract, read_model_description
+
+        self.path = Path(fmu)
+        if not self.path.is_file():
+            raise FmuError(f"no FMU at {self.path}")
+        try:
+            self.md = read_model_description(str(self.path))
+        except Exception as exc:  # fmpy raises plain exceptions for broken archives
+            raise FmuError(f"{self.path} is not a readable FMU: {exc}") from None
+        self.fmi_version = 3 if self.md.fmiVersion.startswith("3") else 2
+        self._dir = Path(extract(str(self.path), tempfile.mkdtemp(prefix="pegvs-fmu-")))
+        self._fmu: Any = None
+        try:
+            self.card: Card = load_card(self._dir / "resources" / "card.toml")
+            self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+            self.timestep = float(self.md.defaultExperiment.stepSize)
+            self.model = SimpleNamespace(opt=SimpleNamespace(timestep=self.timestep))
+            self._instantiate(instance_name, logging)
+            self._initialize(seed, variation, start)
+        except BaseException:
+            self.close()
+            raise
+        self._steps = 0
+
+    # --- set-up ---------------------------------------------------------------
+
+    def _instantiate(self, name: str, logging: bool) -> None:
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+
+        common = {
+            "unzipDirectory": str(self._dir),
+            "modelIdentifier": self.md.coSimulation.modelIdentifier,
+            "instanceName": name,
+        }
+        if self.fmi_version == 2:
+            self._fmu = FMU2Slave(guid=self.md.guid, **common)
+        else:
+            self._fmu = FMU3Slave(guid=self.md.instantiationToken, **common)
+        try:
+            self._fmu.instantiate(loggingOn=logging)
+        except Exception as exc:
+            raise FmuError(f"cannot instantiate {self.path.name}: {exc}") from None
+
+    def _initialize(
+        self, seed: int | None, variation: Variation | None, start: ArrayLike | None
+    ) -> None:
+        f = self._fmu
+        try:
+            if self.fmi_version == 2:
+                f.setupExperiment(startTime=0.0)
+            else:
+                f.enterInitializationMode(startTime=0.0)
+            set_int = f.setInteger if self.fmi_version == 2 else f.setInt32
+            if variation is not None:
+                set_int([VR_SEED], [-1])
+                values = variation_vector(variation)
+                self._set_real([VR_VARIATION0 + i for i in range(len(values))], values)
+            elif seed is not None:
+                set_int([VR_SEED], [int(seed)])
+            if start is not None:
+                self._set_real(list(VR_START), [float(v) for v in np.asarray(start)])
+            if self.fmi_version == 2:
+                f.enterInitializationMode()
+            f.exitInitializationMode()
+        except Exception as exc:
+            raise FmuError(f"initialising {self.path.name} failed: {exc}") from None
+
+    def _set_real(self, vrs: list[int], values: list[float]) -> None:
+        if self.fmi_version == 2:
+            self._fmu.setReal(vrs, values)
+        else:
+            self._fmu.setFloat64(vrs, values)
+
+    def _get_real(self, vrs: list[int]) -> list[float]:
+        if self.fmi_version == 2:
+            return list(self._fmu.getReal(vrs))
+        return list(self._fmu.getFloat64(vrs))
+
+    # --- the plant interface of run_controller -----------------------------------
+
+    @property
+    def time(self) -> float:
+        """MuJoCo's time inside the FMU (bit-identical to :attr:`plant.Plant.time`)."""
+        return self._get_real([VR_SIM_TIME])[0]
+
+    @property
+    def timestep_count(self) -> int:
+        """MuJoCo steps taken through :meth:`step`."""
+        return self._steps
+
+    @property
+    def tcp_position(self) -> FloatArray:
+        """The TCP position (world, metres)."""
+        return np.asarray(self._get_real(list(VR_TCP)))
+
+    @property
+    def force_along_l(self) -> float:
+        """Force along ``l`` (N)."""
+        return self._get_real([VR_FORCE])[0]
+
+    @property
+    def insertion_depth(self) -> float:
+        """Pin-tip depth below the board top (m)."""
+        return self._get_real([VR_DEPTH])[0]
+
+    @property
+    def inserted(self) -> bool:
+        """The FMU's insertion flag."""
+        return bool(self._fmu.getBoolean([VR_INSERTED])[0])
+
+    @property
+    def true_hole(self) -> FloatArray:
+        """Simulator truth (evaluation only): the hole-pattern centre on the board top."""
+        out: FloatArray = NOMINAL_HOLE + np.asarray(self._get_real(list(VR_TRUE_HOLE)))
+        return out
+
+    @property
+    def nominal_hole(self) -> FloatArray:
+        """The hole position ``h`` the cell believes."""
+        return NOMINAL_HOLE.copy()
+
+    @property
+    def l(self) -> FloatArray:  # noqa: E743 - the paper's name
+        """Insertion direction (world, unit)."""
+        return L_DIRECTION.copy()
+
+    def set_target(self, p: ArrayLike) -> None:
+        """Set the TCP target (the FMU rejects NaN and targets outside its workspace)."""
+        target = [float(v) for v in np.asarray(p, dtype=np.float64).reshape(3)]
+        try:
+            self._set_real(list(VR_TARGET), target)
+        except Exception as exc:
+            raise FmuError(f"the FMU refused target {target}: {exc}") from None
+
+    def step(self, n: int = 1) -> None:
+        """One communication step of ``n`` MuJoCo timesteps."""
+        if n < 0:
+            raise FmuError(f"cannot step a negative number of steps ({n})")
+        if n == 0:
+            return
+        t = self._steps * self.timestep
+        try:
+            self._fmu.doStep(currentCommunicationPoint=t, communicationStepSize=n * self.timestep)
+        except Exception as exc:
+            raise FmuError(f"doStep at t = {t:.6f} s failed: {exc}") from None
+        self._steps += n
+
+    def crops(self) -> NDArray[np.uint8]:
+        """Every camera's crop ``uint8 [cams, r, r, 3]``, rendered inside the FMU (FMI 3.0)."""
+        if self.fmi_version != 3:
+            raise FmuError(
+                f"{self.path.name} is an FMI 2.0 FMU without cameras; export with --fmi 3"
+            )
+        r = self.card.cameras.resolution
+        n = r * r * 3
+        out = np.empty((self.card.cameras.count, r, r, 3), dtype=np.uint8)
+        for j in range(self.card.cameras.count):
+            try:
+                (raw,) = self._fmu.getBinary([VR_CROP_BINARY0 + j])
+            except Exception as exc:
+                raise FmuError(f"reading the crop of cam{j} failed: {exc}") from None
+            out[j] = np.frombuffer(raw, dtype=np.uint8, count=n).reshape(r, r, 3)
+        return out
+
+    def close(self) -> None:
+        """Terminate and free the instance, remove the unpacked FMU."""
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            except Exception:  # already in an error state: freeing is what matters
+                pass
+            self._fmu.freeInstance()
+            self._fmu = None
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class CosimResult:
+    """What :func:`run_cosim` did."""
+
+    controller: str
+    fmu: str
+    fmi_version: int
+    seed: int | None
+    start: FloatArray
+    outcome: Outcome
+    true_hole_offset: FloatArray  # evaluation only
+
+    def as_dict(self, with_trajectory: bool = True) -> dict[str, Any]:
+        """JSON-ready form (outcome, trajectory, truth)."""
+        return {
+            "controller": self.controller,
+            "fmu": self.fmu,
+            "fmi_version": self.fmi_version,
+            "seed": self.seed,
+            "start": self.start.tolist(),
+            "outcome": self.outcome.as_dict(with_trajectory=with_trajectory),
+            "true_hole_offset": self.true_hole_offset.tolist(),
+        }
+
+
+def run_cosim(
+    fmu: str | os.PathLike[str],
+    controller: str,
+    *,
+    model: str | None = None,
+    registry: str | os.PathLike[str] | None = None,
+    seed: int | None = None,
+    offset: ArrayLike = (0.0, 0.0),
+    control_period: float | None = None,
+    max_time: float = DEFAULT_MAX_TIME,
+) -> CosimResult:
+    """Run ``controller`` (``spiral`` or ``servo``) against the FMU from its start position.
+
+    ``offset`` (metres, in the board plane) moves the start away from the
+    approach point above the nominal hole — an initial error for the
+    controller to remove.  ``servo`` loads ``model`` (default
+    ``<card>@deployed``) from the model registry and needs an FMI 3.0 FMU.
+    """
+    if controller not in ("spiral", "servo"):
+        raise FmuError(f"unknown controller {controller!r} (spiral, servo)")
+    off = np.asarray(offset, dtype=np.float64).reshape(-1)
+    if off.shape != (2,) or not np.all(np.isfinite(off)):
+        raise FmuError(f"offset must be two finite numbers, got {offset!r}")
+    card = read_card(fmu)
+    start = NOMINAL_HOLE - card.robot.approach_height * L_DIRECTION + np.array([off[0], off[1], 0.0])
+    with FmuPlant(fmu, seed=seed, start=start) as plant:
+        if controller == "servo" and plant.fmi_version != 3:
+            raise FmuError(
+                f"the servo needs camera crops: {plant.path.name} is FMI 2.0; export with --fmi 3"
+            )
+        driven = cast(Any, plant)
+        if controller == "spiral":
+            outcome = spiral_insert(
+                driven, card, start, record=True, control_period=control_period, max_time=max_time
+            )
+        else:
+            servo = _servo_controller(card, model or f"{card.name}@deployed", registry)
+            outcome = run_controller(
+                driven, servo, start=start, control_period=control_period, max_time=max_time
+            )
+        truth = np.asarray(plant._get_real(list(VR_TRUE_HOLE)))
+        return CosimResult(
+            controller, str(fmu), plant.fmi_version, seed, start, outcome, truth
+        )
+
+
+def read_card(fmu: str | os.PathLike[str]) -> Card:
+    """The card an FMU was exported from (its ``resources/card.toml``), without instantiating it."""
+    import zipfile
+
+    path = Path(fmu)
+    if not path.is_file():
+        raise FmuError(f"no FMU at {path}")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = zf.read("resources/card.toml")
+    except (zipfile.BadZipFile, KeyError, OSError) as exc:
+        raise FmuError(f"{path} is not a pegvs FMU (resources/card.toml): {exc}") from None
+    with tempfile.TemporaryDirectory(prefix="pegvs-card-") as tmp:
+        card_path = Path(tmp) / "card.toml"
+        card_path.write_bytes(data)
+        return load_card(card_path)
+
+
+def _servo_controller(card: Card, ref: str, registry: str | os.PathLike[str] | None) -> Any:
+    """Visual servo (Algorithm 1) with the registry's model, then the spiral at the servoed point."""
+    from models import Registry
+
+    from plant.controllers import SpiralSearch
+    from plant.controllers.servo import ServoThenSpiral, VisualServo
+    from plant.motion import MotionLimits
+
+    regressor = Registry(registry).load(ref)
+    geometry = regressor.metadata.get("geometry")
+    if not geometry:
+        raise FmuError(f"{ref} records no camera geometry; retrain it")
+    l = L_DIRECTION  # noqa: E741
+    servo = VisualServo(
+        regressor,
+        np.asarray(geometry["U"], dtype=np.float64),
+        np.asarray(geometry["f"], dtype=np.float64),
+        np.asarray(geometry["z"], dtype=np.float64),
+        regressor.resolution,
+        l,
+        NOMINAL_HOLE,
+        MotionLimits.from_card(card),
+    )
+    return ServoThenSpiral(servo, lambda centre: SpiralSearch.from_card(card, centre, l))
