@@ -276,6 +276,9 @@ def _assemble_insertion(
     if len(successes) > 1:
         raise BagError(f"{where} has {len(successes)} success events")
     success = successes[0] if successes else None
+    failed = any(e.kind == ev.FAILURE for e in events)
+    if failed:  # the search gave up, or the sampling after a success did: no samples to use
+        success = None
     attempts = sum(1 for e in events if e.kind == ev.ATTEMPT_START)
     source: dict[str, Any] = {}
     for e in events:
@@ -310,7 +313,7 @@ def _assemble_insertion(
     starts: dict[int, ev.Event] = {}
     windows: list[tuple[int, int, int]] = []
     for e in events:
-        if e.kind not in (ev.SAMPLE_START, ev.SAMPLE_END):
+        if failed or e.kind not in (ev.SAMPLE_START, ev.SAMPLE_END):
             continue
         index = e.fields.get("sample")
         if not isinstance(index, int):

@@ -13,6 +13,7 @@ complete: a bad bag never leaves a partial dataset.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import tempfile
@@ -26,7 +27,7 @@ from plant.bags.reader import NS, BagLog, LoggedInsertion, iter_sample_images, r
 from plant.errors import PlantError
 from vsdata import DatasetInfo, DatasetWriter, extract_crop, load_card, split_by_insertion
 from vsdata.cards import Card
-from vsdata.errors import SourceError
+from vsdata.errors import SourceError, SplitError
 from vsdata.progress import Progress
 
 DEFAULT_L = (0.0, 0.0, -1.0)
@@ -72,6 +73,16 @@ def dataset_info(log: BagLog, card: Card) -> DatasetInfo:
     )
 
 
+def _split_seed(log: BagLog, card: Card, seed: int | None) -> int:
+    """The split seed: given, else the recording's (as the sim source splits), else the card's."""
+    if seed is not None:
+        return seed
+    recorded = log.session.get("seed")
+    if isinstance(recorded, int) and not isinstance(recorded, bool):
+        return recorded
+    return card.training.seed
+
+
 def _source_of(log: BagLog, ins: LoggedInsertion) -> dict[str, Any]:
     out: dict[str, Any] = dict(ins.source)
     out.update(
@@ -97,7 +108,8 @@ def build_dataset(
 ) -> dict[str, Any]:
     """Write the dataset of ``bag`` at ``out`` (absent or an empty directory); returns a summary.
 
-    Splits by insertion with the card's ``val_fraction`` and seed unless given.
+    Splits by insertion with the card's ``val_fraction`` unless given, seeded as
+    the recording was (its session event), else with the card's training seed.
     Bag problems raise :class:`~plant.errors.BagError`, dataset ones
     :class:`~vsdata.errors.VsdataError`; either way nothing is left at ``out``.
     """
@@ -148,9 +160,13 @@ def build_dataset(
                 )
             ids = [i.insertion_id for i in ready]
             fraction = card.training.val_fraction if val_fraction is None else val_fraction
-            seed = card.training.seed if split_seed is None else split_seed
             if len(ids) >= 2 and fraction > 0:
-                writer.set_splits(split_by_insertion(ids, val=fraction, seed=seed))
+                with contextlib.suppress(SplitError):  # too few insertions: no splits
+                    writer.set_splits(
+                        split_by_insertion(
+                            ids, val=fraction, seed=_split_seed(log, card, split_seed)
+                        )
+                    )
         os.replace(tmp / "dataset", target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
