@@ -24,6 +24,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -92,8 +93,8 @@ class PreadReader:
 
     def __init__(self, root: Path, index: SampleIndex) -> None:
         self.index = index
-        self.fds = []
-        self.data_offsets = []
+        self.fds: list[int] = []
+        self.data_offsets: list[int] = []
         for ident in index.insertion_ids:
             path = root / "insertions" / ident / "crops.npy"
             self.fds.append(os.open(path, os.O_RDONLY))
@@ -108,8 +109,16 @@ class PreadReader:
             os.preadv(self.fds[ins[k]], [flat[k]], self.data_offsets[ins[k]] + int(rows[k]) * size)
         return out, self.index.labels[idx]
 
+    def close(self) -> None:
+        for fd in self.fds:
+            os.close(fd)
+        self.fds = []
 
-def rate(read, batches: list[np.ndarray]) -> float:  # type: ignore[no-untyped-def]
+
+Reader = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def rate(read: Reader, batches: list[np.ndarray]) -> float:
     """Samples per second of ``read(idx)`` over the batches."""
     start = time.perf_counter()
     total = 0
@@ -129,7 +138,7 @@ def main() -> int:
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--batches", type=int, default=400, help="timed batches per variant")
-    parser.add_argument("--repeats", type=int, default=3, help="warm repeats (best is kept)")
+    parser.add_argument("--repeats", type=int, default=5, help="warm repeats (best is kept)")
     parser.add_argument("--keep", type=Path, help="build (or reuse) the dataset here and keep it")
     parser.add_argument("--out", type=Path, default=HERE / "loader.json")
     args = parser.parse_args()
@@ -157,9 +166,6 @@ def main() -> int:
         evict(root)
         cold_pread = rate(reader.batch, batches)
 
-        warm_index = max(rate(index.batch, batches) for _ in range(args.repeats))
-        warm_pread = max(rate(reader.batch, batches) for _ in range(args.repeats))
-
         memory = np.empty((n, *index.sample_shape), np.uint8)
         for k, ident in enumerate(index.insertion_ids):
             memory[index.starts[k] : index.starts[k + 1]] = ds.insertion(ident).crops
@@ -168,12 +174,19 @@ def main() -> int:
         def read_memory(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             return memory[idx], labels[idx]
 
-        baseline = max(rate(read_memory, batches) for _ in range(args.repeats))
+        # Interleaved repeats, best of each: the machine is shared, so load drifts.
+        runs: dict[str, list[float]] = {"memory": [], "index": [], "pread": []}
+        for _ in range(args.repeats):
+            runs["memory"].append(rate(read_memory, batches))
+            runs["index"].append(rate(index.batch, batches))
+            runs["pread"].append(rate(reader.batch, batches))
+        baseline, warm_index, warm_pread = (max(runs[k]) for k in ("memory", "index", "pread"))
         # the reads must agree with the in-memory copy
         check = batches[0]
         assert np.array_equal(index.batch(check)[0], memory[check])
         assert np.array_equal(reader.batch(check)[0], memory[check])
 
+        reader.close()
         result = {
             "samples": n,
             "insertions": len(index.insertion_ids),
@@ -193,28 +206,28 @@ def main() -> int:
             "target_ratio": 0.5,
             "meets_target": bool(warm_index >= 20_000 and warm_index / baseline >= 0.5),
             "cpu_count": os.cpu_count(),
+            "load_average_1min": os.getloadavg()[0],
+            "warm_runs_samples_per_s": runs,
         }
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
 
-    print(
-        f"dataset: {n} samples, {result['insertions']} insertions, "
-        f"{result['dataset_bytes'] / 1e9:.2f} GB"
-        + (f", written in {write_s:.1f} s" if write_s else "")
-    )
-    print(f"in-memory array (baseline)  {baseline:12,.0f} samples/s")
-    print(
-        f"SampleIndex warm            {warm_index:12,.0f} samples/s  ({warm_index / baseline:.2f}x memory)"
-    )
-    print(f"SampleIndex cold            {cold_index:12,.0f} samples/s")
-    print(
-        f"os.preadv warm              {warm_pread:12,.0f} samples/s  ({warm_pread / baseline:.2f}x memory)"
-    )
-    print(f"os.preadv cold              {cold_pread:12,.0f} samples/s")
-    print(
-        f"target: >= 20,000 samples/s and >= 0.5x memory: {'met' if result['meets_target'] else 'NOT met'}"
-    )
+    gb = result["dataset_bytes"] / 1e9
+    wrote = f", written in {write_s:.1f} s" if write_s else ""
+    print(f"dataset: {n} samples, {result['insertions']} insertions, {gb:.2f} GB{wrote}")
+    rows = [
+        ("in-memory array (baseline)", baseline, True),
+        ("SampleIndex warm", warm_index, True),
+        ("SampleIndex cold", cold_index, False),
+        ("os.preadv warm", warm_pread, True),
+        ("os.preadv cold", cold_pread, False),
+    ]
+    for label, value, ratio in rows:
+        extra = f"  ({value / baseline:.2f}x memory)" if ratio and value is not baseline else ""
+        print(f"{label:<28}{value:12,.0f} samples/s{extra}")
+    verdict = "met" if result["meets_target"] else "NOT met"
+    print(f"target: >= 20,000 samples/s and >= 0.5x memory (warm): {verdict}")
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

@@ -79,7 +79,8 @@ class SampleIndex:
                 crops = load_array(
                     folder / ident / "crops.npy", "uint8", (int(n), *self.sample_shape)
                 )
-                maps.append(crops)
+                # a plain ndarray view of the map: indexing it is ~10x cheaper than np.memmap's
+                maps.append(np.asarray(crops))
             self._maps = maps
         return self._maps
 

@@ -206,6 +206,12 @@ class Dataset:
     def __len__(self) -> int:
         return len(self._manifest["insertions"])
 
+    def __repr__(self) -> str:
+        return (
+            f"Dataset({str(self.root)!r}, component={self.info.component!r},"
+            f" insertions={len(self)}, samples={self.num_samples()})"
+        )
+
     def __contains__(self, insertion_id: object) -> bool:
         return insertion_id in self._manifest["insertions"]
 

@@ -24,7 +24,10 @@ PathLike = str | os.PathLike[str]
 
 def _lock(root: Path) -> int:
     """Take the dataset's writer lock (one writer at a time; released when the process dies)."""
-    fd = os.open(root / _store.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(root / _store.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise DatasetError(f"{root}: cannot take the writer lock: {exc.strerror}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
