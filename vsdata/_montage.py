@@ -2,9 +2,10 @@
 
 One row per sample, one column per camera.  From the crop centre (the
 projected nominal hole ``h``) each tile shows the insertion direction ``l``
-projected into the crop (red), the error direction ``u`` (black; +x by the
-crop layout) and ``q·u``, the scalar error of the sample along ``u``, drawn
-to the crop's true scale (white), with the label ``y``.
+projected into the crop (red) and the error direction ``u`` (black; +x by the
+crop layout); ``q·u``, the sample's correction along ``u``, is drawn to the
+crop's true scale (white) as an arrow that ends at the centre, i.e. from where
+the peg's offset puts it towards the hole.  Each tile carries ``y`` and ``q``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
 def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float) -> None:
-    cv2.putText(img, text, org, FONT, scale, BLACK, 3, cv2.LINE_AA)
+    (w, h), base = cv2.getTextSize(text, FONT, scale, 1)
+    x, y = org
+    cv2.rectangle(img, (x - 2, y - h - 2), (x + w + 2, y + base), (30, 30, 30), -1)
     cv2.putText(img, text, org, FONT, scale, YELLOW, 1, cv2.LINE_AA)
 
 
@@ -103,7 +106,8 @@ def draw_montage(
             img = np.ascontiguousarray(img, dtype=np.uint8)
             _arrow(img, centre, 0.3 * tile * l_in_crop[c], RED)
             _arrow(img, centre, np.array([0.3 * tile, 0.0]), BLACK, 4)
-            _arrow(img, centre, np.array([q[c] * px_per_m, 0.0]), WHITE)
+            qu = np.array([q[c] * px_per_m, 0.0])
+            _arrow(img, centre - qu, qu, WHITE)  # from the peg's offset to the hole
             _text(img, f"{ident} #{k} {info.cameras[c].name}", (4, 14), 0.4)
             _text(
                 img, f"y {float(ins.labels[k, c]):+.3f}  q {q[c] * 1e3:+.3f} mm", (4, tile - 6), 0.4
