@@ -268,7 +268,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser(source, list_sources=is_build and source is None)
     args = parser.parse_args(args_list)
     if args.command is None:
-        parser.print_help(sys.stderr)
+        print(
+            "vsdata: error: a command is required (build, inspect, verify, split, montage;"
+            " see vsdata --help)",
+            file=sys.stderr,
+        )
         return 2
     try:
         code: int = args.func(args)

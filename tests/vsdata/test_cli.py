@@ -112,9 +112,8 @@ def test_not_a_dataset(tmp_path: Path) -> None:
     assert_clean_error(run_cli("inspect", tmp_path / "folder"), "not a pegvs dataset")
 
 
-def test_no_command_prints_help() -> None:
-    proc = run_cli()
-    assert proc.returncode == 2 and "build" in proc.stderr and "Traceback" not in proc.stderr
+def test_no_command_and_help() -> None:
+    assert_clean_error(run_cli(), "a command is required (build, inspect, verify, split, montage")
     proc = run_cli("--help")
     assert proc.returncode == 0
     for command in ("build", "inspect", "verify", "split", "montage"):

@@ -166,3 +166,36 @@ def test_build_missing_arguments(tmp_path: Path) -> None:
     )
     assert_clean_error(proc, "no such folder")
     assert not (tmp_path / "o").exists()
+
+
+def test_broken_entry_point_only_matters_when_selected(tmp_path: Path, pngdir: Path) -> None:
+    """A real distribution registering a source whose module does not exist."""
+    import os
+    import subprocess
+    import sys
+
+    dist = tmp_path / "site" / "pegvs_broken_source-1.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: pegvs-broken-source\nVersion: 1.0\n"
+    )
+    (dist / "entry_points.txt").write_text(
+        "[pegvs.sources]\nbroken = no_such_pegvs_module:Source\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "site")}
+
+    def cli(*args: object) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "vsdata.cli", *map(str, args)]
+        return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+
+    proc = cli("build", "--help")
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("  broken "))
+    assert "(unavailable: source 'broken' (no_such_pegvs_module:Source) cannot be loaded" in line
+    proc = cli(
+        "build", "--source", "pngdir", "--input", pngdir, "--out", tmp_path / "ok", "--quiet"
+    )
+    assert proc.returncode == 0, proc.stderr
+    proc = cli("build", "--source", "broken", "--out", tmp_path / "no")
+    assert_clean_error(proc, "source 'broken'", "No module named 'no_such_pegvs_module'")
+    assert not (tmp_path / "no").exists()
