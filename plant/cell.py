@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,10 +25,43 @@ from plant.controllers import Command, Controller, Observation, SpiralSearch
 from plant.errors import ControllerError
 from vsdata.cards import Card
 
-if TYPE_CHECKING:
-    from plant.physics import Plant
-
 FloatArray = NDArray[np.float64]
+
+
+class DrivenPlant(Protocol):
+    """What :func:`run_controller` needs of a plant: :class:`plant.physics.Plant`, the FMU
+    under fmpy (:class:`plant.fmu.cosim.FmuPlant`), or a logging wrapper of either."""
+
+    @property
+    def card(self) -> Card: ...
+
+    @property
+    def timestep(self) -> float: ...
+
+    @property
+    def time(self) -> float: ...
+
+    @property
+    def tcp_position(self) -> FloatArray: ...
+
+    @property
+    def force_along_l(self) -> float: ...
+
+    @property
+    def inserted(self) -> bool: ...
+
+    @property
+    def l(self) -> FloatArray: ...  # noqa: E743 - the paper's name
+
+    @property
+    def nominal_hole(self) -> FloatArray: ...
+
+    def set_target(self, p: ArrayLike) -> None: ...
+
+    def step(self, n: int = 1) -> None: ...
+
+    def crops(self) -> NDArray[np.uint8]: ...
+
 
 DEFAULT_MAX_TIME = 3600.0
 """Simulated seconds after which a run is stopped as timed out (a full spiral search of the
@@ -93,7 +126,7 @@ class Outcome:
 
 
 def run_controller(
-    plant: Plant,
+    plant: DrivenPlant,
     controller: Controller,
     *,
     start: ArrayLike | None = None,
@@ -108,7 +141,7 @@ def run_controller(
     now); ``control_period`` defaults to one physics step and is rounded to a whole
     number of steps; ``exposure_time`` defaults to the card's.
     """
-    dt_step = float(plant.model.opt.timestep)
+    dt_step = float(plant.timestep)
     period = dt_step if control_period is None else float(control_period)
     if not (math.isfinite(period) and period > 0):
         raise ControllerError(f"control period must be positive, got {control_period!r}")
@@ -190,7 +223,7 @@ def run_controller(
 
 
 def spiral_insert(
-    plant: Plant,
+    plant: DrivenPlant,
     card: Card,
     start: ArrayLike | None = None,
     *,

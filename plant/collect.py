@@ -29,6 +29,7 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -148,12 +149,18 @@ class InsertionRecord:
 
 
 def sample_at_success(
-    plant: Plant, card: Card, success: FloatArray, rng: np.random.Generator, samples: int
+    plant: Plant,
+    card: Card,
+    success: FloatArray,
+    rng: np.random.Generator,
+    samples: int,
+    on_sample: Callable[[], None] | None = None,
 ) -> tuple[NDArray[np.uint8], FloatArray]:
     """Retract out of the holes, then crops ``[N, cams, r, r, 3]`` and offsets ``[N, 3]``.
 
     The offsets are drawn with :func:`sample_offsets` from the card's collection
     ranges; the recorded offset of each sample is the measured TCP minus ``success``.
+    ``on_sample`` is called after each sample (progress).
     """
     l_vec = plant.l
     settle_at(plant, success - card.robot.approach_height * l_vec)
@@ -167,6 +174,8 @@ def sample_at_success(
         tcp = settle_at(plant, success + wanted[k])
         offsets[k] = tcp - success
         crops[k] = plant.crops()
+        if on_sample is not None:
+            on_sample()
     return crops, offsets
 
 
@@ -187,7 +196,11 @@ class FailedInsertion:
 
 
 def collect_insertion(
-    card: Card, seed: int, index: int, samples: int
+    card: Card,
+    seed: int,
+    index: int,
+    samples: int,
+    on_sample: Callable[[], None] | None = None,
 ) -> InsertionRecord | FailedInsertion:
     """Collect insertion ``index`` of a build seeded ``seed`` (deterministic).
 
@@ -211,7 +224,7 @@ def collect_insertion(
         success = outcome.success_position
         rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
         try:
-            crops, offsets = sample_at_success(plant, card, success, rng, samples)
+            crops, offsets = sample_at_success(plant, card, success, rng, samples, on_sample)
         except PlantError as exc:
             return FailedInsertion(index, f"sampling failed: {exc}", outcome)
         extras = {
@@ -313,15 +326,19 @@ def collect(
                         f"{len(failed)} of {index} insertions of {card.name} failed"
                         f" ({'; '.join(reasons)[:300]}); only {len(written)} written"
                     )
-                result = collect_insertion(card, seed, index, samples)
+                done_before = bar.count
+                result = collect_insertion(
+                    card, seed, index, samples, on_sample=lambda: bar.update(1)
+                )
                 if isinstance(result, InsertionRecord):
                     result.write(writer)
                     written.append(result.insertion_id)
                     attempts.append(result.attempts)
                     search_time += result.outcome.time.total
-                    bar.update(samples, attempts=result.attempts)
+                    bar.update(0, insertions=len(written), attempts=result.attempts)
                 else:
                     failed.append(result.as_dict())
+                    bar.update(done_before - bar.count, failed=len(failed))
                 index += 1
     except KeyboardInterrupt:
         interrupted = True

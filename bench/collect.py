@@ -1,0 +1,283 @@
+"""Benchmark: self-supervised collection in simulation, and the spiral search's attempts.
+
+1. Labelled samples per second of ``vsdata build --source sim`` (the CLI, in a
+   subprocess, ``--resolution 128``, the card's 2 cameras and 100 samples per
+   insertion), against two baselines measured in the same run: the rate of
+   the renderer alone (``Plant.crops()`` in a loop, the ceiling of any
+   collector that renders every sample) and the rate of the spiral searches
+   alone (physics, per insertion).  Figure to reach: >= 100 samples/s.
+2. Spiral attempts vs initial error for tolerance 0.1 mm against the
+   ``(|e| / eps)^2`` law: on the pure grid (attempts until a node within
+   ``eps / 2`` of the error, i.e. a hole of exactly the tolerance) and on the
+   plant (the hole estimate placed ``|e|`` from the true insertion position,
+   several directions; the real hole admits a wider zone than ``eps / 2``, so
+   the plant's attempts follow ``((|e| - rho) / eps)^2`` with ``rho`` the
+   effective capture radius, fitted).
+
+Prints the figures and writes ``bench/collect.json``.
+
+    python bench/collect.py [--card LED] [--insertions 4] [--directions 4] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from plant.cell import spiral_insert
+from plant.collect import with_resolution
+from plant.controllers import hex_spacing, hex_spiral_nodes
+from plant.physics import Plant
+from vsdata.cards import load_card
+
+HERE = Path(__file__).resolve().parent
+EPS = 1e-4  # the paper's search tolerance, 0.1 mm
+
+
+def bench_build(card_name: str, insertions: int, samples: int, resolution: int) -> dict[str, Any]:
+    """Run ``vsdata build --source sim`` and time it end to end and in-process."""
+    tmp = Path(tempfile.mkdtemp(prefix="bench_collect_"))
+    out = tmp / "ds"
+    cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "sim", "--out", str(out)]
+    cmd += ["--card", card_name, "--insertions", str(insertions), "--samples", str(samples)]
+    cmd += ["--resolution", str(resolution), "--json", "--quiet"]
+    began = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=os.environ)
+    wall = time.perf_counter() - began
+    shutil.rmtree(tmp, ignore_errors=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"bench/collect.py: vsdata build failed: {proc.stderr.strip()}")
+    summary = json.loads(proc.stdout)
+    return {
+        "command": " ".join(cmd[1:]),
+        "insertions": summary["insertions"],
+        "samples": summary["samples"],
+        "failed_searches": len(summary["failed_searches"]),
+        "mean_attempts": summary["mean_attempts"],
+        "wall_seconds_end_to_end": wall,
+        "wall_seconds_in_build": summary["wall_seconds"],
+        "samples_per_second_end_to_end": summary["samples"] / wall,
+        "samples_per_second_in_build": summary["samples_per_second"],
+    }
+
+
+def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str, Any]:
+    """Baseline: ``Plant.crops()`` (render every camera + extract) in a loop, nothing else."""
+    card = with_resolution(load_card(card_name), resolution)
+    plant = Plant(card, seed=0)
+    plant.crops()
+    began = time.perf_counter()
+    for _ in range(frames):
+        plant.crops()
+    seconds = time.perf_counter() - began
+    plant.close()
+    return {"samples": frames, "seconds": seconds, "samples_per_second": frames / seconds}
+
+
+def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
+    """Baseline: the collection's spiral searches alone (physics, from each plant's own error)."""
+    from plant.collect import SEARCH_CONTROL_PERIOD, insertion_seed
+    from plant.variation import sample_variation
+
+    card = load_card(card_name)
+    wall = sim = 0.0
+    attempts = []
+    for i in range(insertions):
+        s = insertion_seed(0, i)
+        plant = Plant(card, sample_variation(card, s), seed=s)
+        began = time.perf_counter()
+        outcome = spiral_insert(plant, card, control_period=SEARCH_CONTROL_PERIOD)
+        wall += time.perf_counter() - began
+        sim += outcome.time.total
+        attempts.append(outcome.attempts)
+    return {
+        "insertions": insertions,
+        "attempts": attempts,
+        "wall_seconds_per_insertion": wall / insertions,
+        "sim_seconds_per_insertion": sim / insertions,
+        "real_time_factor": sim / wall,
+    }
+
+
+def grid_law(errors_mm: list[float], directions: int = 720) -> dict[str, Any]:
+    """Attempts of the hex spiral until a node within eps/2 of the error (a hole of exactly eps)."""
+    nodes = hex_spiral_nodes(EPS, max(errors_mm) * 1e-3 + 2 * EPS)
+    rows = []
+    phis = np.linspace(0, 2 * np.pi, directions, endpoint=False)
+    for e_mm in errors_mm:
+        pts = e_mm * 1e-3 * np.stack([np.cos(phis), np.sin(phis)], axis=1)
+        d = np.linalg.norm(pts[:, None, :] - nodes[None, :, :], axis=2)
+        first = np.argmax(d <= EPS / 2 * (1 + 1e-9), axis=1) + 1
+        rows.append(
+            {
+                "error_mm": e_mm,
+                "mean_attempts": float(first.mean()),
+                "max_attempts": int(first.max()),
+            }
+        )
+    fit = [r for r in rows if r["error_mm"] >= 0.2]
+    x = np.array([r["error_mm"] * 1e-3 / EPS for r in fit])
+    y = np.array([r["mean_attempts"] for r in fit])
+    slope = float(np.polyfit(np.log(x), np.log(y), 1)[0])
+    c = float(np.sum(y * x**2) / np.sum(x**4))  # least squares of y = c x^2
+    # Geometry: a node per (sqrt(3)/2) a^2 of plane, so a disc of |e| holds pi |e|^2 / that.
+    a = hex_spacing(EPS)
+    return {
+        "rows": rows,
+        "loglog_slope": slope,
+        "c_fit": c,
+        "c_theory": float(np.pi / (np.sqrt(3) / 2 * (a / EPS) ** 2)),
+    }
+
+
+def plant_law(card_name: str, errors_mm: list[float], directions: int) -> dict[str, Any]:
+    """Attempts on the plant with the hole estimate |e| from the true insertion position."""
+    card = load_card(card_name)
+    rows = []
+    for e_mm in errors_mm:
+        att, times = [], []
+        for k in range(directions):
+            plant = Plant(card, seed=1000 + k)
+            truth = plant.true_success_tcp
+            phi = 2 * np.pi * (k + 0.5) / directions + 0.3 * e_mm
+            estimate = truth + e_mm * 1e-3 * np.array([np.cos(phi), np.sin(phi), 0.0])
+            plant.reset(estimate + np.array([0.0, 0.0, card.robot.approach_height]))
+            radius = max(card.collection.search_radius, e_mm * 1e-3 + card.clearance)
+            outcome = spiral_insert(
+                plant, card, hole_estimate=estimate, search_radius=radius, control_period=0.002
+            )
+            if not outcome.success:
+                raise SystemExit(f"bench/collect.py: the search failed at |e| = {e_mm} mm")
+            att.append(outcome.attempts)
+            times.append(outcome.time.total)
+            plant.close()
+        rows.append(
+            {
+                "error_mm": e_mm,
+                "mean_attempts": float(np.mean(att)),
+                "attempts": att,
+                "mean_search_seconds": float(np.mean(times)),
+                "law_(e/eps)^2": (e_mm * 1e-3 / EPS) ** 2,
+            }
+        )
+    # Fit attempts = 1 + c ((|e| - rho)_+ / eps)^2 over rho on a grid (least squares in c).
+    e = np.array([r["error_mm"] * 1e-3 for r in rows])
+    y = np.array([r["mean_attempts"] for r in rows])
+    best: tuple[float, float, float] | None = None
+    for rho in np.linspace(0.0, card.clearance, 61):
+        x = np.clip(e - rho, 0.0, None) / EPS
+        if not np.any(x > 0):
+            continue
+        c = float(np.sum((y - 1) * x**2) / np.sum(x**4))
+        sse = float(np.sum((1 + c * x**2 - y) ** 2))
+        if best is None or sse < best[2]:
+            best = (float(rho), c, sse)
+    assert best is not None
+    big = [r for r in rows if r["error_mm"] >= 0.4]
+    slope = None
+    if len(big) >= 2:
+        slope = float(
+            np.polyfit(
+                np.log([r["error_mm"] for r in big]), np.log([r["mean_attempts"] for r in big]), 1
+            )[0]
+        )
+    return {
+        "card": card_name,
+        "clearance_mm": card.clearance * 1e3,
+        "directions": directions,
+        "rows": rows,
+        "fit": {
+            "rho_mm": best[0] * 1e3,
+            "c": best[1],
+            "rms_residual": float(np.sqrt(best[2] / len(rows))),
+        },
+        "loglog_slope_e_ge_0.4mm": slope,
+    }
+
+
+def main() -> None:
+    """Run the benchmarks, print the figures, write bench/collect.json."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--card", default="LED")
+    parser.add_argument("--insertions", type=int, default=4)
+    parser.add_argument("--samples", type=int, default=100)
+    parser.add_argument("--resolution", type=int, default=128)
+    parser.add_argument("--directions", type=int, default=4)
+    parser.add_argument("--quick", action="store_true", help="fewer errors (a smoke run)")
+    args = parser.parse_args()
+
+    print(f"== collection: vsdata build --source sim, {args.card}, r = {args.resolution}")
+    render = bench_render(args.card, args.resolution)
+    print(f"baseline renderer alone (Plant.crops): {render['samples_per_second']:.1f} samples/s")
+    search = bench_search(args.card, args.insertions)
+    print(
+        f"baseline spiral searches alone: {search['wall_seconds_per_insertion']:.2f} s wall"
+        f" per insertion ({search['sim_seconds_per_insertion']:.1f} s simulated,"
+        f" real-time factor {search['real_time_factor']:.1f})"
+    )
+    build = bench_build(args.card, args.insertions, args.samples, args.resolution)
+    print(
+        f"vsdata build: {build['samples']} samples in {build['wall_seconds_end_to_end']:.1f} s:"
+        f" {build['samples_per_second_end_to_end']:.1f} samples/s end to end,"
+        f" {build['samples_per_second_in_build']:.1f} samples/s in the build"
+        f" (target >= 100; renderer ceiling {render['samples_per_second']:.1f})"
+    )
+
+    errors = [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0] if not args.quick else [0.0, 0.2, 0.5]
+    print("== spiral attempts vs initial error, tolerance 0.1 mm")
+    grid = grid_law([0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5])
+    print(
+        f"grid (hole of exactly eps): log-log slope {grid['loglog_slope']:.2f} (law: 2),"
+        f" attempts = {grid['c_fit']:.2f} (|e|/eps)^2 (geometry: {grid['c_theory']:.2f})"
+    )
+    for row in grid["rows"]:
+        law = grid["c_fit"] * (row["error_mm"] * 10) ** 2
+        print(f"  |e| = {row['error_mm']:.1f} mm: {row['mean_attempts']:7.1f}  (law {law:7.1f})")
+    plant = plant_law(args.card, errors, args.directions)
+    fit = plant["fit"]
+    print(
+        f"plant {args.card} (clearance {plant['clearance_mm']:.2f} mm): attempts = 1 +"
+        f" {fit['c']:.2f} ((|e| - {fit['rho_mm']:.3f} mm) / eps)^2, rms residual"
+        f" {fit['rms_residual']:.1f}; log-log slope for |e| >= 0.4 mm:"
+        f" {plant['loglog_slope_e_ge_0.4mm']}"
+    )
+    print("   |e| mm   attempts   (|e|/eps)^2   search s   fit")
+    for row in plant["rows"]:
+        x = max(row["error_mm"] * 1e-3 - fit["rho_mm"] * 1e-3, 0.0) / EPS
+        print(
+            f"   {row['error_mm']:5.2f}   {row['mean_attempts']:8.1f}"
+            f"   {row['law_(e/eps)^2']:11.1f}"
+            f"   {row['mean_search_seconds']:8.2f}   {1 + fit['c'] * x * x:5.1f}"
+        )
+    result = {
+        "machine": {"cpus": os.cpu_count(), "load_average": list(os.getloadavg())},
+        "collection": {
+            "card": args.card,
+            "resolution": args.resolution,
+            "cameras": load_card(args.card).cameras.count,
+            "build": build,
+            "baseline_render": render,
+            "baseline_search": search,
+            "target_samples_per_second": 100,
+        },
+        "spiral": {"tolerance_mm": EPS * 1e3, "grid": grid, "plant": plant},
+    }
+    path = HERE / "collect.json"
+    path.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
