@@ -229,6 +229,45 @@ class FmuPlant:
             out[j] = np.frombuffer(raw, dtype=np.uint8, count=n).reshape(r, r, 3)
         return out
 
+    def get_state(self) -> bytes:
+        """The FMU state, serialized (self-contained: variation, time, physics, targets)."""
+        f = self._fmu
+        try:
+            state = f.getFMUstate() if self.fmi_version == 2 else f.getFMUState()
+            try:
+                raw = f.serializeFMUstate(state) if self.fmi_version == 2 else f.serializeFMUState(
+                    state
+                )
+            finally:
+                if self.fmi_version == 2:
+                    f.freeFMUstate(state)
+                else:
+                    f.freeFMUState(state)
+        except Exception as exc:
+            raise FmuError(f"getting the FMU state failed: {exc}") from None
+        return bytes(raw) + self._steps.to_bytes(8, "little")
+
+    def set_state(self, state: bytes) -> None:
+        """Restore a state from :meth:`get_state` (of this or another instance of the FMU)."""
+        f = self._fmu
+        raw, steps = state[:-8], int.from_bytes(state[-8:], "little")
+        try:
+            if self.fmi_version == 2:
+                s = f.deSerializeFMUstate(raw)
+                try:
+                    f.setFMUstate(s)
+                finally:
+                    f.freeFMUstate(s)
+            else:
+                s = f.deserializeFMUState(raw)
+                try:
+                    f.setFMUState(s)
+                finally:
+                    f.freeFMUState(s)
+        except Exception as exc:
+            raise FmuError(f"restoring the FMU state failed: {exc}") from None
+        self._steps = steps
+
     def close(self) -> None:
         """Terminate and free the instance, remove the unpacked FMU."""
         if self._fmu is not None:

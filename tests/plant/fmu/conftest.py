@@ -1,0 +1,62 @@
+"""Fixtures: the LED card's FMUs (FMI 2.0 and 3.0), unpacked copies and the plain C host."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from plant.fmu import export_fmu  # noqa: E402
+from plant.fmu._build import C_DIR, find_toolchain  # noqa: E402
+from vsdata.cards import Card, load_card  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def card() -> Card:
+    return load_card("LED")
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("fmu")
+
+
+@pytest.fixture(scope="session")
+def fmu2(card: Card, fmu_dir: Path) -> Path:
+    return export_fmu(card, 2, fmu_dir / "LED2.fmu", n_seeds=20)
+
+
+@pytest.fixture(scope="session")
+def fmu3(card: Card, fmu_dir: Path) -> Path:
+    return export_fmu(card, 3, fmu_dir / "LED3.fmu", n_seeds=20)
+
+
+def unpack(fmu: Path, dest: Path) -> Path:
+    """Unzip ``fmu`` into ``dest`` (fresh)."""
+    if dest.exists():
+        shutil.rmtree(dest)
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(dest)
+    for so in dest.glob("binaries/*/*.so*"):
+        so.chmod(0o755)
+    return dest
+
+
+@pytest.fixture(scope="session")
+def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The plain C host program, compiled here with the system compiler."""
+    out = tmp_path_factory.mktemp("host") / "host"
+    cc = find_toolchain().compiler
+    subprocess.run(
+        [cc, "-std=gnu11", "-O2", "-Wall", "-Werror", str(C_DIR / "host.c"), "-o", str(out), "-ldl"],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return out
