@@ -46,7 +46,7 @@ class Observation:
     force: float  # contact force along l, newtons (positive: the surface pushes back)
     inserted: bool  # the plant's insertion detector
     crops: NDArray[np.uint8] | None = None  # [cams, r, r, 3] after a capture, else None
-    depth: float = 0.0  # insertion depth along l, metres (informational)
+    depth: float | None = None  # insertion depth along l, metres, where the glue measures it
 
     def __post_init__(self) -> None:
         tcp = np.asarray(self.tcp, dtype=np.float64)
