@@ -13,9 +13,11 @@ import sys
 
 # One entry per subcommand module; each adds its own parser(s).
 COMMAND_MODULES: tuple[str, ...] = (
+    "plant.commands.configure",
     "plant.commands.experiment",
     "plant.commands.show",
     "plant.commands.fmu",
+    "plant.commands.bags",
 )
 
 

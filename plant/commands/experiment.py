@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                 regressor,
                 geometry,
                 settings,
-                progress=lambda: bar.update(1),  # type: ignore[arg-type]
+                progress=lambda: bar.update(1),
             )
     timing = timing_model(cards[0], settings)
     config = {
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         "iters": args.iters,
         "tolerance_mm": args.tolerance_mm,
         "error_mm": args.error_mm,
-        "models": {name: m[0].ref for name, m in models.items()},  # type: ignore[attr-defined]
+        "models": {name: m[0].ref for name, m in models.items()},
         "registry": str(args.registry) if args.registry else None,
     }
     paths = write_report(trials, args.out, timing, config)

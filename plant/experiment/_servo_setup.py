@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from plant.errors import ExperimentError
 from plant.experiment._run import ServoGeometry
 
+if TYPE_CHECKING:
+    from models import Regressor
+
 
 def load_servo_model(
     component: str, registry: str | os.PathLike[str] | None, alias: str = "deployed"
-) -> tuple[object, ServoGeometry]:
+) -> tuple[Regressor, ServoGeometry]:
     """``(regressor, geometry)`` of ``component@alias`` from the registry, sha256-checked."""
     from models import Registry
 
