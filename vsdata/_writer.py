@@ -112,7 +112,7 @@ class DatasetWriter:
                 shutil.rmtree(leftover, ignore_errors=True)
         else:
             tmp.mkdir()
-        listed = self._manifest["insertions"]
+        listed = dict(self._manifest["insertions"])
         adopted = False
         for folder in sorted((self.root / _store.INSERTIONS).iterdir()):
             if folder.name in listed or not (folder / _store.MANIFEST).is_file():
@@ -137,7 +137,7 @@ class DatasetWriter:
                 self.recovered.append(folder.name)
                 adopted = True
         if adopted:
-            self._commit()
+            self._commit({**self._manifest, "insertions": listed})
 
     # --- context manager ------------------------------------------------------
     def __enter__(self) -> DatasetWriter:
@@ -215,30 +215,43 @@ class DatasetWriter:
             _store.fsync_dir(tmp)
             os.rename(tmp, final)  # fails if the id appeared meanwhile: never overwrite
             _store.fsync_dir(final.parent)
+        except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise DatasetError(
+                f"insertion {insertion_id!r}: cannot write into {self.root}: {exc.strerror or exc}"
+                " (nothing of it was kept)"
+            ) from None
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         import hashlib
 
         entry = {"manifest_sha256": hashlib.sha256(own).hexdigest(), "samples": meta["samples"]}
-        self._manifest["insertions"][insertion_id] = entry
-        self._commit()
+        insertions = {**self._manifest["insertions"], insertion_id: entry}
+        self._commit({**self._manifest, "insertions": insertions})
 
     def set_splits(self, splits: dict[str, list[str]]) -> None:
         """Store named splits (lists of insertion ids); refuses unknown ids and overlaps."""
         self._check_open()
         clean = check_splits(splits, self._manifest["insertions"])
-        self._manifest["splits"] = clean
-        self._commit()
+        self._commit({**self._manifest, "splits": clean})
 
     # --- internals --------------------------------------------------------------
     def _check_open(self) -> None:
         if self._lock_fd is None:
             raise DatasetError(f"{self.root}: writer is closed")
 
-    def _commit(self) -> None:
-        """Replace the top-level manifest (the readers' snapshot) atomically."""
-        _store.write_atomic(self.root / _store.MANIFEST, _store.canonical_json(self._manifest))
+    def _commit(self, manifest: dict[str, Any]) -> None:
+        """Replace the top-level manifest (the readers' snapshot) atomically, then adopt it.
+
+        If the write fails, the old manifest stays on disk and in memory (an
+        insertion already renamed into place is adopted by the next ``open``).
+        """
+        try:
+            _store.write_atomic(self.root / _store.MANIFEST, _store.canonical_json(manifest))
+        except OSError as exc:
+            raise DatasetError(f"{self.root}: cannot update the manifest: {exc.strerror}") from None
+        self._manifest = manifest
 
     def _validate(
         self,

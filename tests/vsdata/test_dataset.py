@@ -310,3 +310,34 @@ def test_splits_are_stored_and_checked(tmp_path: Path) -> None:
     assert ds.split("val") == ["ins003"]
     with pytest.raises(DatasetError, match="no split 'test'"):
         ds.split("test")
+
+
+def test_write_failure_keeps_nothing(tmp_path: Path) -> None:
+    """A write that fails at the OS level (here: a file-size limit) leaves the dataset as it was."""
+    import subprocess
+    import sys
+    import textwrap
+
+    root = write_dataset(tmp_path / "ds", insertions=1)
+    before = tree(root)
+    child = textwrap.dedent(
+        f"""
+        import resource, signal, numpy as np
+        from vsdata import DatasetWriter, DatasetError
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+        with DatasetWriter.open({str(root)!r}) as w:
+            try:
+                w.add_insertion("big", crops=np.zeros((200, 2, 16, 16, 3), np.uint8),
+                                offsets=np.zeros((200, 3)), success_tcp=np.zeros(3),
+                                attempts=1, source={{}})
+            except DatasetError as exc:
+                print(exc)
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "insertion 'big': cannot write into" in proc.stdout
+    assert "nothing of it was kept" in proc.stdout
+    assert tree(root) == before
+    assert Dataset.open(root).verify() == []
