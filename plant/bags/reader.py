@@ -35,6 +35,7 @@ from vsdata.camera import Camera
 
 FloatArray = NDArray[np.float64]
 T = TypeVar("T")
+K = TypeVar("K")
 
 NS = 1_000_000_000
 
@@ -524,39 +525,67 @@ def read_bag(path: str | Path, topic_map: TopicMap | None = None) -> BagLog:
 # --- the second pass --------------------------------------------------------------
 
 
+def image_near(log: BagLog, camera: int, stamp: int, where: str) -> tuple[int, int]:
+    """``(ordinal, stamp)`` of camera ``camera``'s image nearest ``stamp``, within the tolerance."""
+    stream = log.streams[camera]
+    if stream.stamps.size:
+        k = _nearest(stream.stamps, stamp)
+        gap = abs(int(stream.stamps[k]) - stamp)
+        if gap <= round(log.topic_map.tolerance * NS):
+            return k, int(stream.stamps[k])
+    raise BagError(
+        f"{where}: no image of camera {stream.name!r} on {stream.topic} within "
+        f"{log.topic_map.tolerance * 1e3:g} ms of {seconds(stamp)}"
+    )
+
+
+def iter_images(
+    log: BagLog, wanted: dict[tuple[int, int], list[K]]
+) -> Iterator[tuple[K, int, NDArray[np.uint8]]]:
+    """Decode the images ``wanted`` names by ``(camera, ordinal)``; yields ``(key, camera, rgb)``.
+
+    One pass over the image topics in bag order; each wanted image is decoded
+    once and yielded for every key that asked for it.
+    """
+    if not wanted:
+        return
+    index = {s.topic: c for c, s in enumerate(log.streams)}
+    with open_bag(log.path) as reader:
+        conns = [c for c in reader.connections if c.topic in index]
+        ordinals = dict.fromkeys(index, -1)
+        for conn, stamp, raw in reader.messages(connections=conns):
+            ordinals[conn.topic] += 1
+            c = index[conn.topic]
+            keys = wanted.get((c, ordinals[conn.topic]))
+            if keys is None:
+                continue
+            where = f"bag {log.path}: {conn.topic} at {seconds(stamp)}"
+            rgb = m.decode_image(
+                _deserialize(reader, raw, conn, stamp), log.streams[c].msgtype, where
+            )
+            cam = log.cameras[c]
+            if rgb.shape[:2] != (cam.height, cam.width):
+                raise BagError(
+                    f"{where}: image is {rgb.shape[1]}x{rgb.shape[0]}, its CameraInfo says "
+                    f"{cam.width}x{cam.height}"
+                )
+            for key in keys:
+                yield key, c, rgb
+
+
 def iter_sample_images(
     log: BagLog, insertions: tuple[LoggedInsertion, ...] | None = None
 ) -> Iterator[tuple[int, int, int, NDArray[np.uint8]]]:
-    """Decode the chosen images: yields ``(insertion index, sample index, camera index, rgb)``.
+    """Decode the samples' images: yields ``(insertion index, sample index, camera index, rgb)``.
 
     Indices refer to ``insertions`` (default: the successful ones) and their
     ``samples``; the images come in bag order.
     """
     chosen = log.successful if insertions is None else insertions
-    wanted: dict[tuple[str, int], list[tuple[int, int, int]]] = {}
+    wanted: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for i, ins in enumerate(chosen):
         for s, sample in enumerate(ins.samples):
             for c, (ordinal, _stamp) in enumerate(sample.image_refs):
-                wanted.setdefault((log.streams[c].topic, ordinal), []).append((i, s, c))
-    if not wanted:
-        return
-    by_topic = {s.topic: s for s in log.streams}
-    with open_bag(log.path) as reader:
-        conns = [c for c in reader.connections if c.topic in by_topic]
-        ordinals = dict.fromkeys(by_topic, -1)
-        for conn, stamp, raw in reader.messages(connections=conns):
-            ordinals[conn.topic] += 1
-            targets = wanted.get((conn.topic, ordinals[conn.topic]))
-            if targets is None:
-                continue
-            where = f"bag {log.path}: {conn.topic} at {seconds(stamp)}"
-            msg = _deserialize(reader, raw, conn, stamp)
-            rgb = m.decode_image(msg, by_topic[conn.topic].msgtype, where)
-            for i, s, c in targets:
-                cam = log.cameras[c]
-                if rgb.shape[:2] != (cam.height, cam.width):
-                    raise BagError(
-                        f"{where}: image is {rgb.shape[1]}x{rgb.shape[0]}, its CameraInfo says "
-                        f"{cam.width}x{cam.height}"
-                    )
-                yield i, s, c, rgb
+                wanted.setdefault((c, ordinal), []).append((i, s))
+    for (i, s), c, rgb in iter_images(log, wanted):
+        yield i, s, c, rgb

@@ -1,0 +1,294 @@
+"""``vsplant replay``: the pure servo controller run against a logged bag.
+
+For every logged servo iteration (``servo_iteration`` events, with the images
+of the capture they used) the replay cuts the crops from the logged images
+with the bag's nominal calibration, hands them to a fresh
+:class:`~plant.controllers.servo.VisualServo` at the capture it asks for, and
+reports what it commands against two references: the correction the cell
+logged, and the offset known afterwards from where the spiral search
+succeeded (``p* - tcp`` in the plane, tcp the logged pose at the capture).
+Between captures the replayed servo sees an ideal robot (its own setpoint):
+its correction depends only on the crops, so this does not change what it
+commands.
+
+A bag without servo iterations (a spiral-only recording) can be replayed on
+its samples instead (``on_samples=True``): each sampled pose is one servo
+iteration whose true correction is known from the success; there is no
+logged one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from plant.bags import _events as ev
+from plant.bags.reader import BagLog, LoggedInsertion, image_near, iter_images, read_bag, seconds
+from plant.controllers import Observation
+from plant.controllers.servo import VisualServo
+from plant.errors import BagError
+from plant.motion import MotionLimits
+from vsdata import crop_geometry, extract_crop
+from vsdata.cards import Card
+
+FloatArray = NDArray[np.float64]
+Regressor = Callable[[NDArray[np.uint8]], ArrayLike]
+
+TICK = 1e-3
+"""Seconds between the replayed servo's observations (its own clock)."""
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One logged capture to replay: where it was taken and what is known about it."""
+
+    insertion_id: str
+    iteration: int
+    stamp: int  # ns
+    tcp: FloatArray  # logged TCP at the capture
+    success_tcp: FloatArray | None  # p* of the insertion's later success
+    logged: FloatArray | None  # the correction the cell commanded then, if logged
+    image_refs: tuple[tuple[int, int], ...]  # per camera: (ordinal, stamp)
+
+
+def _vector(value: Any, where: str) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64) if isinstance(value, list) else None
+    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise BagError(f"{where}: expected 3 finite numbers, got {value!r}")
+    return arr
+
+
+def _servo_captures(log: BagLog, ins: LoggedInsertion) -> list[Capture]:
+    out: list[Capture] = []
+    for e in ins.events:
+        if e.kind != ev.SERVO_ITERATION:
+            continue
+        where = (
+            f"bag {log.path}: insertion {ins.insertion_id!r} servo iteration at {seconds(e.stamp)}"
+        )
+        stamp = e.fields.get("capture_stamp")
+        if not isinstance(stamp, int):
+            # no stamp logged: the last capture of the first camera before the event
+            stamps = log.streams[0].stamps
+            k = int(np.searchsorted(stamps, e.stamp, side="right")) - 1
+            if k < 0:
+                raise BagError(f"{where}: no image before it")
+            stamp = int(stamps[k])
+        refs = tuple(image_near(log, c, stamp, where) for c in range(len(log.streams)))
+        if "tcp" in e.fields:
+            tcp = _vector(e.fields["tcp"], f"{where}: field 'tcp'")
+        else:
+            tcp, got = log.pose_near(stamp)
+            if abs(got - stamp) > round(log.topic_map.tolerance * 1e9):
+                raise BagError(f"{where}: no TCP pose near the capture at {seconds(stamp)}")
+        iteration = e.fields.get("iteration")
+        out.append(
+            Capture(
+                ins.insertion_id,
+                int(iteration) if isinstance(iteration, int) else len(out) + 1,
+                stamp,
+                tcp,
+                ins.success_tcp,
+                _vector(e.fields.get("correction"), f"{where}: field 'correction'"),
+                refs,
+            )
+        )
+    return out
+
+
+def _sample_captures(ins: LoggedInsertion) -> list[Capture]:
+    return [
+        Capture(ins.insertion_id, 1, s.image_refs[0][1], s.tcp, ins.success_tcp, None, s.image_refs)
+        for s in ins.samples
+    ]
+
+
+def _drive(
+    servo: VisualServo, start: FloatArray, crops: list[NDArray[np.uint8]]
+) -> list[FloatArray]:
+    """Run ``servo`` from ``start`` with the logged crops at its captures; its corrections."""
+    servo.reset(start)
+    t, tcp, pending = 0.0, start.copy(), None
+    given, out = 0, []
+    for _ in range(1_000_000):
+        command = servo.step(Observation(t=t, tcp=tcp, force=0.0, inserted=False, crops=pending))
+        pending = None
+        if command.info.get("phase") == "infer":
+            out.append(np.asarray(command.info["e"], dtype=np.float64))
+        if command.done or (command.capture and given == len(crops)):
+            return out
+        if command.capture:
+            pending = crops[given]
+            given += 1
+        tcp = command.target
+        t += TICK + command.compute_time
+    raise BagError("the replayed servo did not finish")  # pragma: no cover - bounded moves
+
+
+def _mm(v: FloatArray | None) -> list[float] | None:
+    return None if v is None else [float(x) * 1e3 for x in v]
+
+
+def _norm_mm(v: FloatArray | None) -> float | None:
+    return None if v is None else float(np.linalg.norm(v)) * 1e3
+
+
+def replay(
+    bag: str | Path,
+    card: Card,
+    regressor: Regressor,
+    U: ArrayLike,
+    f: ArrayLike,
+    z: ArrayLike,
+    r: int,
+    *,
+    model: str = "",
+    topic_map: Any = None,
+    on_samples: bool = False,
+) -> dict[str, Any]:
+    """Replay the servo on the logged captures of ``bag``; returns the JSON report.
+
+    ``U, f, z, r`` are the geometry the regressor was trained with (what the
+    servo solves with); the crops are cut with the bag's nominal calibration,
+    the card's crop side and oversampling, at the regressor's resolution ``r``.
+    """
+    log = read_bag(bag, topic_map)
+    hole = log.hole
+    if hole is None:
+        raise BagError(f"bag {log.path}: no nominal hole (topic {log.topic_map.hole})")
+    l_vec = np.asarray(log.session.get("l", [0.0, 0.0, -1.0]), dtype=np.float64)
+    groups: list[list[Capture]] = []
+    for ins in log.insertions:
+        caps = _sample_captures(ins) if on_samples else _servo_captures(log, ins)
+        if caps:
+            groups.append(caps)
+    if not groups:
+        what = "sampled poses" if on_samples else "servo iterations (servo_iteration events)"
+        hint = "" if on_samples else "; replay a spiral-only recording on its samples instead"
+        raise BagError(f"bag {log.path} has no {what} to replay{hint}")
+    geometry = [crop_geometry(cam, hole, l_vec, card.cameras.crop_side, r) for cam in log.cameras]
+    n_cams = len(log.cameras)
+    crops: dict[tuple[int, int], NDArray[np.uint8]] = {}
+    wanted: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    for g, caps in enumerate(groups):
+        for k, cap in enumerate(caps):
+            crops[(g, k)] = np.zeros((n_cams, r, r, 3), dtype=np.uint8)
+            for c, (ordinal, _s) in enumerate(cap.image_refs):
+                wanted.setdefault((c, ordinal), []).append((g, k))
+    for (g, k), c, rgb in iter_images(log, wanted):
+        crops[(g, k)][c] = extract_crop(rgb, geometry[c], r, card.cameras.oversample)
+
+    motion = MotionLimits.from_card(card)
+
+    def make_servo(n_iters: int) -> VisualServo:
+        return VisualServo(regressor, U, f, z, r, l_vec, hole, motion, n_iters=n_iters)
+
+    rows: list[dict[str, Any]] = []
+    for g, caps in enumerate(groups):
+        if on_samples:  # every sample is a one-iteration servo run from its own pose
+            corrections = [
+                _drive(make_servo(1), cap.tcp, [crops[(g, k)]])[0] for k, cap in enumerate(caps)
+            ]
+        else:
+            corrections = _drive(
+                make_servo(len(caps)), caps[0].tcp, [crops[(g, k)] for k in range(len(caps))]
+            )
+        for cap, commanded in zip(caps, corrections, strict=False):
+            known = None
+            if cap.success_tcp is not None:
+                d = cap.success_tcp - cap.tcp
+                known = d - float(d @ l_vec) * l_vec
+            rows.append(
+                {
+                    "insertion": cap.insertion_id,
+                    "iteration": cap.iteration,
+                    "stamp": cap.stamp,
+                    "tcp_mm": _mm(cap.tcp),
+                    "commanded_mm": _mm(commanded),
+                    "logged_mm": _mm(cap.logged),
+                    "known_mm": _mm(known),
+                    "commanded_vs_logged_mm": _norm_mm(
+                        None if cap.logged is None else commanded - cap.logged
+                    ),
+                    "commanded_vs_known_mm": _norm_mm(None if known is None else commanded - known),
+                    "logged_vs_known_mm": _norm_mm(
+                        None if known is None or cap.logged is None else cap.logged - known
+                    ),
+                }
+            )
+
+    def rms(key: str) -> float | None:
+        values = [row[key] for row in rows if row[key] is not None]
+        return float(math.sqrt(np.mean(np.square(values)))) if values else None
+
+    return {
+        "bag": str(log.path),
+        "storage": log.storage,
+        "model": model,
+        "mode": "samples" if on_samples else "servo iterations",
+        "insertions": len(groups),
+        "iterations": len(rows),
+        "rms_mm": {
+            "commanded_vs_logged": rms("commanded_vs_logged_mm"),
+            "commanded_vs_known": rms("commanded_vs_known_mm"),
+            "logged_vs_known": rms("logged_vs_known_mm"),
+        },
+        "rows": rows,
+    }
+
+
+def plot_replay(report: dict[str, Any], path: Path) -> None:
+    """A PNG: per replayed iteration, the distances between commanded, logged and known e."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = report["rows"]
+    x = np.arange(1, len(rows) + 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.25 * len(rows) + 3), 4.0))
+    series = [
+        ("commanded_vs_known_mm", "|commanded − known from success|", "o-"),
+        ("logged_vs_known_mm", "|logged − known from success|", "s--"),
+        ("commanded_vs_logged_mm", "|commanded − logged|", "^:"),
+    ]
+    for key, label, style in series:
+        values = [np.nan if row[key] is None else row[key] for row in rows]
+        if not np.all(np.isnan(values)):
+            ax.plot(x, values, style, label=label, markersize=4)
+    ax.set_xlabel(f"replayed {'sample' if report['mode'] == 'samples' else 'servo iteration'}")
+    ax.set_ylabel("in-plane distance (mm)")
+    ax.set_title(f"replay of {Path(report['bag']).name} with {report['model'] or 'the servo'}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=120)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_report(report: dict[str, Any], out: Path) -> tuple[Path, Path]:
+    """``replay.json`` and ``replay.png`` in directory ``out`` (created), written atomically."""
+    out.mkdir(parents=True, exist_ok=True)
+    json_path, png_path = out / "replay.json", out / "replay.png"
+    fd, tmp = tempfile.mkstemp(prefix=".replay.", suffix=".json", dir=out)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(report, fh, indent=2)
+    os.replace(tmp, json_path)
+    plot_replay(report, png_path)
+    return json_path, png_path
