@@ -37,6 +37,10 @@ class UnitError(ValueError):
     """A quantity string is malformed or has a unit of the wrong dimension."""
 
 
+def _article(word: str) -> str:
+    return "an" if word[0] in "aeiou" else "a"
+
+
 def units_of(dimension: str) -> list[str]:
     """The unit symbols accepted for a dimension, for error messages."""
     return [u for u, (dim, _) in _UNITS.items() if dim == dimension and u != "µm"]
@@ -50,7 +54,8 @@ def parse_quantity(value: object, dimension: str) -> float:
     """
     if isinstance(value, bool) or not isinstance(value, str):
         raise UnitError(
-            f"expected a {dimension} written with its unit, e.g. \"1.5 {units_of(dimension)[0]}\","
+            f"expected {_article(dimension)} {dimension} written with its unit,"
+            f' e.g. "1.5 {units_of(dimension)[0]}",'
             f" got {value!r}"
         )
     match = _QUANTITY.match(value)
@@ -59,12 +64,14 @@ def parse_quantity(value: object, dimension: str) -> float:
     number, unit = float(match.group(1)), match.group(2)
     if unit not in _UNITS:
         raise UnitError(
-            f"unknown unit {unit!r} in {value!r}; a {dimension} takes one of "
+            f"unknown unit {unit!r} in {value!r}; {_article(dimension)} {dimension} takes one of "
             + ", ".join(units_of(dimension))
         )
     dim, factor = _UNITS[unit]
     if dim != dimension:
         raise UnitError(
-            f"{value!r} is a {dim}, expected a {dimension} (" + ", ".join(units_of(dimension)) + ")"
+            f"{value!r} is {_article(dim)} {dim}, expected {_article(dimension)} {dimension} ("
+            + ", ".join(units_of(dimension))
+            + ")"
         )
     return number * factor

@@ -1,4 +1,4 @@
-"""A small progress bar on stderr, for anything that takes seconds (stdout stays clean for --json)."""
+"""A small progress bar on stderr for anything that takes seconds; stdout stays clean for --json."""
 
 from __future__ import annotations
 
