@@ -53,7 +53,7 @@ CASES = {
     "wrong unit": (
         _sub(r"^pitch = .*$", 'pitch = "2.54 deg"'),
         "pins.pitch",
-        "is a angle, expected a length",
+        "is an angle, expected a length",
     ),
     "unknown unit": (_sub(r"^pitch = .*$", 'pitch = "2.54 in"'), "pins.pitch", "unknown unit 'in'"),
     "bare number": (_sub(r"^pitch = .*$", "pitch = 2.54"), "pins.pitch", "written with its unit"),
