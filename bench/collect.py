@@ -88,7 +88,8 @@ def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str
 
 def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
     """Baseline: the collection's spiral searches alone (physics, from each plant's own error)."""
-    from plant.collect import SEARCH_CONTROL_PERIOD, insertion_seed
+    from plant.cell import run_controller
+    from plant.collect import SEARCH_CONTROL_PERIOD, collection_search, insertion_seed
     from plant.variation import sample_variation
 
     card = load_card(card_name)
@@ -98,7 +99,10 @@ def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
         s = insertion_seed(0, i)
         plant = Plant(card, sample_variation(card, s), seed=s)
         began = time.perf_counter()
-        outcome = spiral_insert(plant, card, control_period=SEARCH_CONTROL_PERIOD)
+        search_ctl = collection_search(card, plant.nominal_hole, plant.l)
+        outcome = run_controller(
+            plant, search_ctl, control_period=SEARCH_CONTROL_PERIOD, record=False
+        )
         wall += time.perf_counter() - began
         sim += outcome.time.total
         attempts.append(outcome.attempts)

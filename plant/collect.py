@@ -37,7 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from plant.cell import Outcome, spiral_insert
+from plant.cell import Outcome, run_controller
+from plant.controllers import SpiralSearch
 from plant.controllers.grid import plane_basis
 from plant.errors import PlantError
 from plant.physics import Plant
@@ -51,6 +52,10 @@ FloatArray = NDArray[np.float64]
 
 SEARCH_CONTROL_PERIOD = 0.002
 """Control period of the spiral search during collection (s): two physics steps per tick."""
+SEARCH_HOP_HEIGHT = 0.5e-3
+"""Between attempts the collection's search retracts this far above the board (m), not the
+card's full approach height: the pins clear the surface and each attempt takes ~0.2 s of
+simulated time instead of ~0.3 s."""
 SETTLE_TOLERANCE = 1e-6
 """A sample's TCP counts as settled within this in-plane distance of its target (m)...
 
@@ -99,6 +104,16 @@ def sample_offsets(
     )
     out: FloatArray = inplane - lift[:, None] * lv
     return out
+
+
+def collection_search(
+    card: Card,
+    hole_estimate: FloatArray,
+    l: FloatArray,  # noqa: E741 - the paper's name
+) -> SpiralSearch:
+    """The spiral search the collection runs (the card's, with :data:`SEARCH_HOP_HEIGHT`)."""
+    hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
+    return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop)
 
 
 def settle_at(plant: Plant, target: FloatArray) -> FloatArray:
@@ -211,7 +226,8 @@ def collect_insertion(
     variation = sample_variation(card, s)
     plant = Plant(card, variation, seed=s)
     try:
-        outcome = spiral_insert(plant, card, control_period=SEARCH_CONTROL_PERIOD)
+        search = collection_search(card, plant.nominal_hole, plant.l)
+        outcome = run_controller(plant, search, control_period=SEARCH_CONTROL_PERIOD, record=False)
         if not outcome.success or outcome.success_position is None:
             why = (
                 "jammed"
