@@ -70,7 +70,7 @@ class Command:
 
     def __post_init__(self) -> None:
         target = np.asarray(self.target, dtype=np.float64)
-        if target.shape != (3,) or not np.all(np.isfinite(target)):
+        if target.shape != (3,) or not np.isfinite(target).all():
             raise ControllerError(f"command target must be a finite 3-vector, got {self.target!r}")
         object.__setattr__(self, "target", target)
         if self.activity not in CATEGORIES:

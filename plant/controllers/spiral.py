@@ -232,7 +232,8 @@ class SpiralSearch:
             if self._final is not None:
                 return self._final
         target = self._segment.position(t - self._t0)
-        if float(np.linalg.norm(target - obs.tcp)) > self.max_following_error:
+        lag = target - obs.tcp
+        if math.sqrt(float(lag @ lag)) > self.max_following_error:
             self._finish(None, None, obs.tcp, jammed=True)
             assert self._final is not None
             return self._final
