@@ -297,13 +297,18 @@ def collect(
     seed: int = 0,
     val: float | None = None,
     progress: bool = True,
+    append: bool = False,
 ) -> dict[str, Any]:
     """Build a dataset of ``insertions`` spiral-search insertions of ``card`` at ``out``.
 
     A failed search is logged in the summary and another insertion is drawn in
     its place (at most :data:`MAX_TRIES_FACTOR` times the asked number).  The
     splits are set by insertion at the end (``val``: the validation fraction,
-    default the card's; 0 for none).  Returns a JSON-ready summary.
+    default the card's; 0 for none).  ``append=True`` continues an existing sim
+    dataset of the same card and resolution (e.g. after an interruption, or to
+    grow it while a trainer reads it): insertions already there count, and
+    since every insertion is drawn from its own seed the result equals one
+    uninterrupted build.  Returns a JSON-ready summary.
     """
     if insertions < 1 or samples < 1:
         raise SourceError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
@@ -323,7 +328,8 @@ def collect(
         },
     )
     info_plant.close()
-    writer = DatasetWriter.create(out, info)
+    writer = _open_for_append(out, card) if append else DatasetWriter.create(out, info)
+    existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []
     attempts: list[int] = []
@@ -342,6 +348,11 @@ def collect(
                         f"{len(failed)} of {index} insertions of {card.name} failed"
                         f" ({'; '.join(reasons)[:300]}); only {len(written)} written"
                     )
+                if insertion_id(card, seed, index) in existing:
+                    written.append(insertion_id(card, seed, index))
+                    bar.update(samples)
+                    index += 1
+                    continue
                 done_before = bar.count
                 result = collect_insertion(
                     card, seed, index, samples, on_sample=lambda: bar.update(1)
@@ -375,6 +386,7 @@ def collect(
         "out": str(out),
         "seed": int(seed),
         "insertions": len(written),
+        "already_present": len(existing & set(written)),
         "samples": n_samples,
         "resolution": card.cameras.resolution,
         "cameras": card.cameras.count,
@@ -386,6 +398,23 @@ def collect(
         "samples_per_second": n_samples / wall if wall > 0 else None,
         "splits": {k: len(v) for k, v in splits.items()},
     }
+
+
+def _open_for_append(out: Path, card: Card) -> DatasetWriter:
+    """Open an existing dataset at ``out`` to append, checking it is this card's sim data."""
+    writer = DatasetWriter.open(out)
+    info = writer.info
+    if info.source != "sim" or info.component != card.name:
+        writer.close()
+        raise SourceError(
+            f"{out}: holds {info.source} data of {info.component}, not sim data of {card.name}"
+        )
+    if info.resolution != card.cameras.resolution:
+        writer.close()
+        raise SourceError(
+            f"{out}: crops of {info.resolution} px, this build makes {card.cameras.resolution} px"
+        )
+    return writer
 
 
 def _set_splits(

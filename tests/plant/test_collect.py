@@ -18,6 +18,7 @@ import pytest
 
 from plant.collect import insertion_seed, sample_offsets
 from vsdata import Dataset
+from vsdata.errors import SourceError
 from vsdata.labels import error_from_labels
 
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -157,6 +158,29 @@ def test_an_interrupted_build_leaves_a_valid_dataset(tmp_path: Path) -> None:
     assert verify.returncode == 0, verify.stdout + verify.stderr
     dataset = Dataset.open(out)
     assert 1 <= len(dataset.insertion_ids) < 200
+
+
+@pytest.mark.slow
+def test_append_continues_a_build_as_if_uninterrupted(
+    tmp_path: Path, built: dict[str, Path]
+) -> None:
+    from plant.collect import collect
+    from vsdata.cards import load_card
+
+    card = load_card("LED")
+    out = tmp_path / "grown"
+    first = collect(card, out, insertions=2, samples=6, seed=1, progress=False)
+    assert first["insertions"] == 2 and first["already_present"] == 0
+    grown = collect(card, out, insertions=3, samples=6, seed=1, progress=False, append=True)
+    assert grown["insertions"] == 3 and grown["already_present"] == 2
+    reference = Dataset.open(built["a"])  # the same card and seed, built in one go
+    dataset = Dataset.open(out)
+    assert dataset.insertion_ids == reference.insertion_ids
+    for iid in dataset.insertion_ids:
+        np.testing.assert_array_equal(dataset.insertion(iid).crops, reference.insertion(iid).crops)
+    assert dataset.verify() == []
+    with pytest.raises(SourceError, match="sim data of C1"):
+        collect(load_card("C1"), out, insertions=1, samples=1, append=True, progress=False)
 
 
 @pytest.mark.parametrize(
