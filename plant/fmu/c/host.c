@@ -309,15 +309,36 @@ int main(int argc, char** argv) {
 
   if (cycles > 0) {
     /* warm up once so that lazily allocated library state is not counted as growth */
-    free_instance(instantiate("warmup"));
+    {
+      fmiInstance w = instantiate("warmup");
+      initialize(w, seed, NULL);
+      if (crops > 0 && g_fmi == 3) {
+        uint8_t* wb = malloc((size_t)64 << 20);
+        for (int j = 0; j < g_ncam; j++) {
+          fmiVR vr = VR_CROP0 + (fmiVR)j;
+          if (fmi3GetUInt8(w, &vr, 1, wb, (size_t)64 << 20) > 1) die("fmi3GetUInt8 failed");
+        }
+        free(wb);
+      }
+      free_instance(w);
+    }
     long before = rss_kib();
     double t0 = now();
+    uint8_t* buf = crops > 0 ? malloc((size_t)64 << 20) : NULL;
     for (long i = 0; i < cycles; i++) {
       fmiInstance c = instantiate("cycle");
       initialize(c, seed, NULL);
       do_step(c, 0.0, dt);
+      if (buf) { /* with --crops: render every camera once per cycle (GL context and all) */
+        if (g_fmi != 3) die("--crops needs an FMI 3.0 FMU");
+        for (int j = 0; j < g_ncam; j++) {
+          fmiVR vr = VR_CROP0 + (fmiVR)j;
+          if (fmi3GetUInt8(c, &vr, 1, buf, (size_t)64 << 20) > 1) die("fmi3GetUInt8 failed");
+        }
+      }
       free_instance(c);
     }
+    free(buf);
     double wall = now() - t0;
     long after = rss_kib();
     printf("{\"fmi\": %d, \"cycles\": %ld, \"rss_before_kib\": %ld, \"rss_after_kib\": %ld, "
