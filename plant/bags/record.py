@@ -42,11 +42,12 @@ from plant.cell import run_controller
 from plant.collect import (
     MAX_TRIES_FACTOR,
     SEARCH_CONTROL_PERIOD,
+    collection_search,
     insertion_id,
     insertion_seed,
     sample_at_success,
 )
-from plant.controllers import Command, Controller, Observation, SpiralSearch
+from plant.controllers import Command, Controller, Observation
 from plant.errors import BagError, PlantError
 from plant.physics import Plant
 from plant.render import CropSet
@@ -233,7 +234,7 @@ class ServoSetup:
 def _controller(card: Card, plant: Plant, servo: ServoSetup | None) -> Controller:
     """The collection's spiral search, or the servo followed by it."""
     if servo is None:
-        return SpiralSearch.from_card(card, plant.nominal_hole, plant.l)
+        return collection_search(card, plant.nominal_hole, plant.l)
     from plant.controllers.servo import ServoThenSpiral, VisualServo
     from plant.motion import MotionLimits
 
@@ -248,7 +249,7 @@ def _controller(card: Card, plant: Plant, servo: ServoSetup | None) -> Controlle
         MotionLimits.from_card(card),
         n_iters=servo.n_iters,
     )
-    return ServoThenSpiral(vs, lambda c: SpiralSearch.from_card(card, c, plant.l))
+    return ServoThenSpiral(vs, lambda c: collection_search(card, c, plant.l))
 
 
 def record_insertion(
