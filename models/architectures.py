@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -94,9 +94,11 @@ class RegressorNet(nn.Module):
     ``y / y_scale``, which keeps its outputs near unit size whatever the crop.
     """
 
-    mean: torch.Tensor
-    std: torch.Tensor
-    y_scale: torch.Tensor
+    # Buffers, typed for mypy only: TorchScript cannot resolve postponed class annotations.
+    if TYPE_CHECKING:
+        mean: torch.Tensor
+        std: torch.Tensor
+        y_scale: torch.Tensor
 
     def __init__(
         self,
