@@ -28,10 +28,18 @@ World frame and conventions (SI units, metres):
   is the pin root (``z = pins.length`` in the part frame); the pin geom hangs
   below it.  A bent pin is a rotation of that body about its root
   (``body_quat``).
+* Geom groups: 0 board collision boxes (green mask), 1 board visuals (pads,
+  traces, silkscreen), 2 the part and the gripper (pins, body, fingers), 3
+  the invisible seat; sites in 5.  Hiding groups in ``mjvOption.geomgroup``
+  renders the board or the part alone.
 * Collision filtering: only the pins and the ``seat`` geom (an invisible stop
   under the component body at the standoff height) collide, and only with the
   board boxes (pins/seat ``contype=1 conaffinity=0``, board boxes
-  ``contype=0 conaffinity=1``).
+  ``contype=0 conaffinity=1``), frictionless (``condim=1``: friction only
+  served to jam pins in the corners between wall boxes), single contact per
+  pair (multiccd off: the part cannot rotate), and a tight convex-collision
+  tolerance (``ccd_tolerance`` 1e-9 m: the default 1e-6 is the size of the
+  penetrations here and gave contact normals of the wrong sign).
 
 Sensors (``sensordata`` layout, see :func:`sensor_layout`):
 
@@ -81,7 +89,8 @@ CONTACT_SOLIMP = (0.99, 0.999, 1e-5, 0.5, 2.0)
 FRICTION = (0.3, 0.005, 0.0001)
 BOARD_MARGIN = 0.040
 """Board extent beyond the hole cells, metres."""
-COPPER_THICKNESS = 35e-6
+COPPER_THICKNESS = 5e-6
+"""Height of the copper above the mask (visual only: real pads and mask are nearly level)."""
 MASK_GREEN = (0.05, 0.36, 0.17, 1.0)
 TRACE_GREEN = (0.12, 0.46, 0.22, 1.0)
 COPPER = (0.86, 0.62, 0.32, 1.0)
@@ -320,15 +329,17 @@ def build_mjcf(card: Card) -> str:
         solver="Newton",
         iterations="50",
         tolerance="1e-10",
+        ccd_tolerance="1e-9",
+        ccd_iterations="50",
     )
-    x.leaf("flag", warmstart="enable")
+    x.leaf("flag", warmstart="enable", multiccd="disable")
     x.close("option")
     x.leaf("size", memory="8M")
     x.leaf("statistic", extent="0.3", center="0 0 0")
     x.open("visual")
     x.leaf("quality", offsamples="0", shadowsize="4096" if cams.shadows else "0")
     x.leaf("global", offwidth="1280", offheight="1024")
-    x.leaf("map", znear="0.05", zfar="10")
+    x.leaf("map", znear="0.15", zfar="4")
     x.leaf(
         "headlight", active="1", ambient="0.25 0.25 0.25", diffuse="0.2 0.2 0.2", specular="0 0 0"
     )
@@ -343,6 +354,7 @@ def build_mjcf(card: Card) -> str:
         conaffinity="1",
         group="0",
         material="mask",
+        condim="1",
         friction=_v(FRICTION),
         solref=_v(CONTACT_SOLREF),
         solimp=_v(CONTACT_SOLIMP),
@@ -354,6 +366,7 @@ def build_mjcf(card: Card) -> str:
         contype="1",
         conaffinity="0",
         group="2",
+        condim="1",
         friction=_v(FRICTION),
         solref=_v(CONTACT_SOLREF),
         solimp=_v(CONTACT_SOLIMP),
@@ -361,6 +374,9 @@ def build_mjcf(card: Card) -> str:
     x.close("default")
     x.open("default", class_="visual")
     x.leaf("geom", contype="0", conaffinity="0", group="1")
+    x.close("default")
+    x.open("default", class_="partvis")
+    x.leaf("geom", contype="0", conaffinity="0", group="2")
     x.close("default")
     x.close("default")
 
@@ -458,9 +474,7 @@ def _board(x: _Xml, card: Card) -> None:
         y_a = float(hy) + sign * r_pad * 0.8
         y_b = float(hy) + sign * (r_pad + 4e-3)
         x.box(
-            _aabox(
-                float(hx) - 0.2e-3, float(hx) + 0.2e-3, min(y_a, y_b), max(y_a, y_b), 0.0, 12e-6
-            ),
+            _aabox(float(hx) - 0.2e-3, float(hx) + 0.2e-3, min(y_a, y_b), max(y_a, y_b), 0.0, 2e-6),
             name=f"trace{k}",
             class_="visual",
             material="trace",
@@ -473,7 +487,7 @@ def _board(x: _Xml, card: Card) -> None:
 def _silkscreen(card: Card) -> list[_Box]:
     """The component outline printed on the board (a rectangle or a 24-gon), 0.15 mm wide."""
     sx, sy, _ = card.body.size
-    width, z0, z1 = 0.15e-3, 0.0, 20e-6
+    width, z0, z1 = 0.25e-3, 0.0, 3e-6
     gap = 0.35e-3
     if card.body.shape == "box":
         ax, ay = sx / 2 + gap, sy / 2 + gap
@@ -508,7 +522,7 @@ def _tcp(x: _Xml, card: Card, force_limit: float) -> None:
             b = _aabox(-finger_w, finger_w, c - 1e-3, c + 1e-3, z_lo, z_hi)
         else:
             b = _aabox(c - 1e-3, c + 1e-3, -finger_w, finger_w, z_lo, z_hi)
-        x.box(b, name=f"finger{int(s > 0)}", class_="visual", material="gripper")
+        x.box(b, name=f"finger{int(s > 0)}", class_="partvis", material="gripper")
     x.open("body", name="part", pos="0 0 0")
     x.leaf("inertial", pos=_v((0, 0, length)), mass=_f(PART_MASS), diaginertia="1e-6 1e-6 1e-6")
     x.leaf("site", name="ft_site", pos="0 0 0", quat=_Q_FLIP_X, size="0.0005", group="5")
@@ -545,7 +559,7 @@ def _component_body(x: _Xml, card: Card) -> None:
     body = card.body
     z0 = card.pins.length
     sx, sy, sz = body.size
-    vis = {"class_": "visual", "material": "body"}
+    vis = {"class_": "partvis", "material": "body"}
     if body.shape == "box":
         x.box(_aabox(-sx / 2, sx / 2, -sy / 2, sy / 2, z0, z0 + sz), name="body", **vis)
         # A darker inset on top (the housing opening / the connector's insulator).
@@ -553,7 +567,7 @@ def _component_body(x: _Xml, card: Card) -> None:
         x.box(
             _aabox(-0.4 * sx, 0.4 * sx, -0.22 * sy, 0.22 * sy, z0 + sz, z0 + sz + 50e-6),
             name="body_top",
-            class_="visual",
+            class_="partvis",
             rgba=_rgba(dark),
         )
         return
@@ -573,14 +587,14 @@ def _component_body(x: _Xml, card: Card) -> None:
             type="cylinder",
             size=_v((0.8 * r, 30e-6)),
             pos=_v((0, 0, z0 + sz)),
-            class_="visual",
+            class_="partvis",
             rgba="0.75 0.76 0.78 1",
         )
         # Polarity stripe facing the cameras (-y side).
         x.box(
             _Box((0.0, -(r - 0.02e-3), z0 + sz / 2), (0.3 * r, 0.05e-3, sz / 2 * 0.98)),
             name="body_stripe",
-            class_="visual",
+            class_="partvis",
             rgba="0.82 0.82 0.84 1",
         )
         return

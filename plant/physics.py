@@ -16,6 +16,7 @@ never queries.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import mujoco
@@ -28,6 +29,7 @@ from plant.render import CropSet, SceneRenderer, camera_from_mujoco
 from plant.variation import Variation, apply_variation, sample_variation
 from vsdata.camera import Camera
 from vsdata.cards import Card
+from vsdata.crop import CropGeometry
 
 FloatArray = NDArray[np.float64]
 
@@ -37,6 +39,8 @@ L_DIRECTION = np.array([0.0, 0.0, -1.0])
 """The insertion direction l of the flat board, world frame."""
 NOMINAL_HOLE = np.zeros(3)
 """The hole position h the cell believes: the centre of the hole pattern on the board top."""
+VISIBLE_GROUPS = (0, 1, 2)
+"""Geom groups rendered by default: the board, its copper and print, the part and gripper."""
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 """What :meth:`Plant.get_state` saves: the full integration state (physics, controls, warmstart)."""
 
@@ -68,7 +72,16 @@ class Plant:
         )
         apply_variation(self.model, card, self.variation)
         self.data = mujoco.MjData(self.model)
-        self._sensors = sensor_layout()
+        self._warnings = tuple(
+            self.data.warning[int(w)]
+            for w in (
+                mujoco.mjtWarning.mjWARN_BADQPOS,
+                mujoco.mjtWarning.mjWARN_BADQVEL,
+                mujoco.mjtWarning.mjWARN_BADQACC,
+            )
+        )
+        self._bad_seen = 0
+        self._sensors = {k: slice(a, a + n) for k, (a, n) in sensor_layout().items()}
         self._dirty = True
         self._renderer: SceneRenderer | None = None
         self._crops = CropSet(
@@ -95,12 +108,13 @@ class Plant:
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:3] = p
         self.data.ctrl[:3] = p
+        self._bad_seen = sum(w.number for w in self._warnings)
         self._dirty = True
 
     def set_target(self, p: ArrayLike) -> None:
         """Set the TCP target position (world, metres): the position actuators' setpoints."""
         target = np.asarray(p, dtype=np.float64)
-        if target.shape != (3,) or not np.all(np.isfinite(target)):
+        if target.shape != (3,) or not np.isfinite(target).all():
             raise SimulationError(f"TCP target must be 3 finite numbers, got {p!r}")
         self.data.ctrl[:3] = target
 
@@ -111,17 +125,18 @@ class Plant:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` MuJoCo steps."""
-        if n < 0:
-            raise SimulationError(f"cannot step a negative number of steps ({n})")
-        if n == 0:
+        if n <= 0:
+            if n < 0:
+                raise SimulationError(f"cannot step a negative number of steps ({n})")
             return
         mujoco.mj_step(self.model, self.data, nstep=n)
         self._dirty = True
-        if (
-            not np.all(np.isfinite(self.data.qpos))
-            or self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        ):
-            raise SimulationError(f"the simulation became unstable at t = {self.data.time:.4f} s")
+        bad = sum(w.number for w in self._warnings)
+        if bad != self._bad_seen:
+            self._bad_seen = bad
+            raise SimulationError(
+                f"the simulation became unstable (MuJoCo reset it) before t = {self.time:.4f} s"
+            )
 
     @property
     def time(self) -> float:
@@ -142,9 +157,10 @@ class Plant:
 
     def sensor(self, name: str) -> FloatArray:
         """The raw values of sensor ``name`` (``tcp_pos``, ``force``, ``depth``)."""
-        self._sync()
-        adr, dim = self._sensors[name]
-        return self.data.sensordata[adr : adr + dim].copy()
+        if self._dirty:
+            mujoco.mj_forward(self.model, self.data)
+            self._dirty = False
+        return self.data.sensordata[self._sensors[name]].copy()
 
     @property
     def tcp_position(self) -> FloatArray:
@@ -154,7 +170,7 @@ class Plant:
     @property
     def force_along_l(self) -> float:
         """Force (N) with which the part pushes along ``l`` into what it touches; 0 in free air."""
-        return float(self.sensor("force")[2])
+        return float(self.sensor("force")[2])  # the site's z axis is l
 
     @property
     def insertion_depth(self) -> float:
@@ -223,15 +239,29 @@ class Plant:
             self._renderer = SceneRenderer(self.model, w, h, shadows=self.card.cameras.shadows)
         return self._renderer
 
-    def render(self) -> list[NDArray[np.uint8]]:
-        """Every camera's full image ``uint8 [H, W, 3]`` (true cameras)."""
+    def render(self, groups: Sequence[int] | None = None) -> list[NDArray[np.uint8]]:
+        """Every camera's full image ``uint8 [H, W, 3]`` (true cameras).
+
+        ``groups`` shows only those geom groups (see :mod:`plant.mjcf`), e.g.
+        ``(0, 1)`` the board alone; default: everything visible.
+        """
         self._sync()
         renderer = self._renderer_for()
+        renderer.set_groups(VISIBLE_GROUPS if groups is None else groups)
         return [renderer.render(self.data, n) for n in self._names]
 
-    def crops(self) -> NDArray[np.uint8]:
+    def crops(self, groups: Sequence[int] | None = None) -> NDArray[np.uint8]:
         """Crops ``uint8 [cams, r, r, 3]`` around the nominal ``h`` with the nominal calibration."""
-        return self._crops.extract(self.render())
+        return self._crops.extract(self.render(groups))
+
+    def crops_from(self, images: list[NDArray[np.uint8]]) -> NDArray[np.uint8]:
+        """The crops of full images from :meth:`render` (render once, keep both)."""
+        return self._crops.extract(images)
+
+    @property
+    def crop_geometries(self) -> tuple[CropGeometry, ...]:
+        """Where each camera's crop lies in its full image (nominal calibration)."""
+        return self._crops.geometries
 
     def render_camera(self, camera: str, width: int, height: int) -> NDArray[np.uint8]:
         """An image of any model camera (e.g. ``overview``) at another size (pictures only)."""

@@ -77,6 +77,12 @@ class SceneRenderer:
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         self.option = mujoco.MjvOption()
 
+    def set_groups(self, groups: Sequence[int]) -> None:
+        """Render only the geoms of these groups (0..5)."""
+        show = set(groups)
+        for g in range(len(self.option.geomgroup)):
+            self.option.geomgroup[g] = 1 if g in show else 0
+
     def render(self, data: mujoco.MjData, camera: str | int) -> NDArray[np.uint8]:
         """One RGB image ``uint8 [H, W, 3]`` of ``camera`` (rows top to bottom)."""
         self._renderer.update_scene(data, camera=camera, scene_option=self.option)
