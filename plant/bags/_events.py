@@ -8,17 +8,20 @@ stable insertion id).  The event's time is the message's bag timestamp (ns).
 event              fields besides ``event`` and ``insertion``
 =================  ==========================================================================
 ``session``        ``component``, ``cameras`` (names, in dataset order), ``l`` [3],
-                   ``crop_side`` (m), ``resolution``, ``card_fingerprint`` — once, first
+                   ``crop_side`` (m), ``resolution``, ``card_fingerprint``, ``controller``,
+                   ``model``, ``seed`` (the build seed; the split seed), ``samples`` — once, first
 ``insertion_start``  ``source`` (JSON object, e.g. the sim seed) — optional
 ``attempt_start``  ``attempt`` (1-based), ``target`` [3] (m, world)
 ``attempt_failure``  ``attempt``: the attempt ended without insertion
 ``success``        ``attempt``, ``attempts`` (used by the search), ``tcp`` [3] (m, world: the
                    success position p*), ``extras`` (evaluation-only values, e.g. ``true_hole``)
-``failure``        ``attempts``, ``reason``: the search gave up; the insertion has no samples
+``failure``        ``attempts``, ``reason``: the search (or the sampling after it) gave up;
+                   the insertion yields no samples
 ``sample_start``   ``sample`` (0-based index), ``target`` [3]: the TCP moves to a sample pose
 ``sample_end``     ``sample``: its images are taken (between start and end)
 ``servo_iteration``  ``iteration`` (1-based), ``correction`` [3] (m, world: the commanded
-                   in-plane correction ``e``), ``labels`` [cams]
+                   in-plane correction ``e``), ``capture_stamp`` (ns: the images it used),
+                   ``tcp`` [3] (the TCP at that capture)
 ``insertion_end``  ``success`` (bool) — optional
 =================  ==========================================================================
 
