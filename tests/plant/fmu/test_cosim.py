@@ -1,0 +1,94 @@
+"""``vsplant cosim`` and the servo path through the FMU's cameras."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant import Plant
+from plant.cell import run_controller
+from plant.controllers import SpiralSearch
+from plant.controllers.servo import ServoThenSpiral, VisualServo
+from plant.fmu.cosim import FmuPlant
+from plant.motion import MotionLimits
+from plant.variation import sample_variation
+from vsdata import DatasetInfo
+from vsdata.cards import Card
+
+
+def _vsplant(*args: str) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, MUJOCO_GL="egl")
+    return subprocess.run(
+        [sys.executable, "-m", "plant.cli", *args], capture_output=True, text=True, env=env,
+        timeout=300,
+    )
+
+
+def test_cosim_cli_spiral(fmu2: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run.json"
+    res = _vsplant("cosim", "--fmu", str(fmu2), "--controller", "spiral", "--seed", "2",
+                   "--offset-mm", "0.25", "-0.2", "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["outcome"]["success"] is True and summary["written"] == str(out)
+    data = json.loads(out.read_text())
+    traj = data["outcome"]["trajectory"]
+    assert len(traj["t"]) == len(traj["tcp"]) > 100
+    assert data["outcome"]["attempts"] >= 1
+    text = _vsplant("cosim", "--fmu", str(fmu2), "--controller", "spiral", "--out",
+                    str(tmp_path / "b.json"))
+    assert text.returncode == 0 and "inserted after" in text.stdout
+
+
+def test_cosim_cli_bad_input(fmu2: Path, tmp_path: Path) -> None:
+    res = _vsplant("cosim", "--fmu", str(fmu2), "--controller", "servo", "--out",
+                   str(tmp_path / "x.json"))
+    assert res.returncode == 2 and "export with --fmi 3" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "x.json").exists()
+    res = _vsplant("cosim", "--fmu", str(tmp_path / "none.fmu"), "--controller", "spiral")
+    assert res.returncode == 2 and res.stderr.startswith("vsplant: error:")
+    not_fmu = tmp_path / "bad.fmu"
+    not_fmu.write_bytes(b"not a zip")
+    res = _vsplant("cosim", "--fmu", str(not_fmu), "--controller", "spiral")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+
+
+def _brightness_regressor(crops: np.ndarray) -> np.ndarray:
+    """A fixed, crop-dependent stand-in for a trained net: labels from image brightness."""
+    c = crops.astype(np.float64)
+    return (c[..., 0].mean(axis=(1, 2)) - c[..., 2].mean(axis=(1, 2))) * 1e-3
+
+
+@pytest.mark.slow
+def test_servo_through_fmu_cameras_matches_python_plant(card: Card, fmu3: Path) -> None:
+    def controller(plant: Plant) -> ServoThenSpiral:
+        info = DatasetInfo(
+            component=card.name, cameras=plant.nominal_cameras, l=plant.l, h=plant.nominal_hole,
+            resolution=card.cameras.resolution, crop_side=card.cameras.crop_side, source="sim",
+        )
+        servo = VisualServo(
+            _brightness_regressor, info.U, info.f, info.z, info.resolution, plant.l,
+            plant.nominal_hole, MotionLimits.from_card(card), inference_time=0.005,
+        )
+        return ServoThenSpiral(servo, lambda c: SpiralSearch.from_card(card, c, plant.l))
+
+    ref_plant = Plant(card, sample_variation(card, 1))
+    start = ref_plant.start_position + np.array([3e-4, 2e-4, 0.0])
+    ref_plant.reset(start)
+    ref = run_controller(ref_plant, controller(ref_plant), start=start)
+    with FmuPlant(fmu3, seed=1, start=start) as fmu:
+        got = run_controller(fmu, controller(ref_plant), start=start)  # type: ignore[arg-type]
+    assert got.captures == ref.captures == 3
+    assert got.success == ref.success
+    assert got.trajectory is not None and ref.trajectory is not None
+    servo_got = np.array(got.info["servo"]["predictions"])
+    servo_ref = np.array(ref.info["servo"]["predictions"])
+    np.testing.assert_allclose(servo_got, servo_ref, atol=2e-5)  # crops agree to a grey level
+    n = min(len(got.trajectory), len(ref.trajectory))
+    assert np.abs(got.trajectory.tcp[:n] - ref.trajectory.tcp[:n]).max() < 1e-5
