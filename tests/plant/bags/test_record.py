@@ -248,3 +248,53 @@ def test_a_spiral_only_bag_has_nothing_to_replay_but_its_samples(tmp_path: Path)
         replay(bag, card, _regressor, info.U, info.f, info.z, info.resolution)
     report = replay(bag, card, _regressor, info.U, info.f, info.z, info.resolution, on_samples=True)
     assert report["iterations"] == 2
+
+
+def test_replay_cli_with_a_registry_model(sim_dataset: Dataset, tmp_path: Path) -> None:
+    from models import Registry, train
+
+    result = train(sim_dataset, max_epochs=1, leaky_contrast=False, progress=False)
+    registry = Registry(tmp_path / "registry")
+    registry.publish(result, alias="candidate")
+    registry.promote("LED@candidate", "deployed", force=True, reason="replay test, untrained")
+    bag = tmp_path / "servo"
+    common = ["--model", "LED@deployed", "--registry", str(tmp_path / "registry")]
+    rec = run_cli(
+        "plant.cli",
+        "record",
+        "--card",
+        "LED",
+        "--controller",
+        "servo",
+        *common,
+        "--insertions",
+        "1",
+        "--samples",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        str(bag),
+        "--quiet",
+    )
+    assert rec.returncode == 0, rec.stderr
+    out = tmp_path / "replay"
+    rep = run_cli(
+        "plant.cli",
+        "replay",
+        "--bag",
+        str(bag),
+        "--controller",
+        "servo",
+        *common,
+        "--out",
+        str(out),
+        "--json",
+    )
+    assert rep.returncode == 0, rep.stderr
+    report = json.loads(rep.stdout)
+    assert report["model"] == "LED/1" and report["iterations"] == 3
+    assert report["rms_mm"]["commanded_vs_logged"] == pytest.approx(0.0, abs=1e-9)
+    assert report["rms_mm"]["commanded_vs_known"] > 0
+    assert json.loads((out / "replay.json").read_text())["rows"] == report["rows"]
+    assert (out / "replay.png").read_bytes()[:4] == b"\x89PNG"
