@@ -114,13 +114,14 @@ class Codec:
             return self.typestore.serialize_ros1(message, msgtype)
         return self.typestore.serialize_cdr(message, msgtype)
 
-    def _header(self, stamp: int, frame: str) -> Any:
+    def _header(self, stamp: int, frame: str, kind: str = "") -> Any:
         time = self._types["builtin_interfaces/msg/Time"](
             sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000
         )
-        if self.ros1:  # ROS 1 numbers the messages of each frame id
-            seq = self._seq.get(frame, 0)
-            self._seq[frame] = seq + 1
+        if self.ros1:  # ROS 1 numbers each publisher's messages: one per (type, frame id)
+            key = f"{kind}:{frame}"
+            seq = self._seq.get(key, 0)
+            self._seq[key] = seq + 1
             return self._types["std_msgs/msg/Header"](seq=seq, stamp=time, frame_id=frame)
         return self._types["std_msgs/msg/Header"](stamp=time, frame_id=frame)
 
@@ -132,7 +133,7 @@ class Codec:
         """A raw ``rgb8`` ``Image``."""
         h, w = rgb.shape[:2]
         return self._types[IMAGE](
-            header=self._header(stamp, frame),
+            header=self._header(stamp, frame, IMAGE),
             height=h,
             width=w,
             encoding="rgb8",
@@ -149,7 +150,9 @@ class Codec:
         if not ok:
             raise BagError("PNG encoding of an image failed")
         return self._types[COMPRESSED_IMAGE](
-            header=self._header(stamp, frame), format=PNG_FORMAT, data=buf.reshape(-1)
+            header=self._header(stamp, frame, COMPRESSED_IMAGE),
+            format=PNG_FORMAT,
+            data=buf.reshape(-1),
         )
 
     def camera_info(self, stamp: int, frame: str, camera: Camera) -> Any:
@@ -163,7 +166,7 @@ class Codec:
         if self.ros1:
             mats = {key.upper(): value for key, value in mats.items()}
         return self._types[CAMERA_INFO](
-            header=self._header(stamp, frame),
+            header=self._header(stamp, frame, CAMERA_INFO),
             height=camera.height,
             width=camera.width,
             distortion_model="plumb_bob",
@@ -184,23 +187,30 @@ class Codec:
             )
             out.append(
                 self._types["geometry_msgs/msg/TransformStamped"](
-                    header=self._header(stamp, parent), child_frame_id=child, transform=transform
+                    header=self._header(stamp, parent, TF_MESSAGE),
+                    child_frame_id=child,
+                    transform=transform,
                 )
             )
         return self._types[TF_MESSAGE](transforms=out)
 
-    def pose(self, stamp: int, frame: str, position: ArrayLike) -> Any:
-        """A ``PoseStamped`` at ``position`` with the identity orientation."""
+    def pose(self, stamp: int, frame: str, position: ArrayLike, publisher: str = "") -> Any:
+        """A ``PoseStamped`` at ``position`` with the identity orientation.
+
+        ``publisher`` tells apart two pose streams in one frame (ROS 1 ``seq``).
+        """
         pose = self._types["geometry_msgs/msg/Pose"](
             position=self._vector("geometry_msgs/msg/Point", position),
             orientation=self._types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
         )
-        return self._types[POSE_STAMPED](header=self._header(stamp, frame), pose=pose)
+        return self._types[POSE_STAMPED](
+            header=self._header(stamp, frame, POSE_STAMPED + publisher), pose=pose
+        )
 
     def point(self, stamp: int, frame: str, position: ArrayLike) -> Any:
         """A ``PointStamped``."""
         return self._types[POINT_STAMPED](
-            header=self._header(stamp, frame),
+            header=self._header(stamp, frame, POINT_STAMPED),
             point=self._vector("geometry_msgs/msg/Point", position),
         )
 
@@ -210,7 +220,9 @@ class Codec:
             force=self._vector("geometry_msgs/msg/Vector3", force),
             torque=self._vector("geometry_msgs/msg/Vector3", np.zeros(3)),
         )
-        return self._types[WRENCH_STAMPED](header=self._header(stamp, frame), wrench=wrench)
+        return self._types[WRENCH_STAMPED](
+            header=self._header(stamp, frame, WRENCH_STAMPED), wrench=wrench
+        )
 
     def string(self, text: str) -> Any:
         """A ``std_msgs/msg/String``."""

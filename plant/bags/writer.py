@@ -159,7 +159,7 @@ class BagWriter:
 
     def write_target(self, stamp: int, position: ArrayLike) -> None:
         """The commanded TCP target (world)."""
-        msg = self.codec.pose(stamp, WORLD_FRAME, position)
+        msg = self.codec.pose(stamp, WORLD_FRAME, position, publisher=TCP_TARGET_TOPIC)
         self._write(TCP_TARGET_TOPIC, m.POSE_STAMPED, stamp, msg)
 
     def write_wrench(self, stamp: int, force_along_l: float, l: ArrayLike) -> None:  # noqa: E741

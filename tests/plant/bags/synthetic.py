@@ -114,6 +114,7 @@ def write_bag(
     encoding: str | None = None,
     cut_last_sample: bool = False,
     success_tcp_in_event: bool = True,
+    tf_chain: bool = False,
 ) -> Path:
     """Write the run as a bag; the keyword arguments make the broken variants."""
     t = 1_000 * MS
@@ -126,10 +127,12 @@ def write_bag(
                 cameras=[c.name for c in run.cameras],
                 l=run.l.tolist(),
             )
-        if "tf" not in drop:
-            bag.set_cameras(t, run.cameras)
-        else:
+        if "tf" in drop:
             bag._cameras = run.cameras
+        elif tf_chain:
+            _write_tf_chain(bag, t, run.cameras)
+        else:
+            bag.set_cameras(t, run.cameras)
         if "hole" not in drop:
             bag.write_hole(t, run.h)
         for k, iid in enumerate(run.ids):
@@ -167,6 +170,44 @@ def write_bag(
                     bag.write_event(t, "sample_end", iid, sample=s)
             bag.write_event(t + MS, "insertion_end", iid, success=True)
     return path
+
+
+def _write_tf_chain(bag: BagWriter, t: int, cameras: tuple[Camera, ...]) -> None:
+    """``world -> base -> <cam>_link -> <cam>_optical_frame``, composing to each camera's pose."""
+    from plant.bags._topics import TF_STATIC_TOPIC
+
+    a = 0.4
+    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    base = Camera("base", 1, 1, 1.0, 1.0, 0.0, 0.0, rz, np.array([0.3, -0.1, 0.05]))
+    pairs: list[tuple[str, str, Camera]] = [("world", "base", base)]
+    for cam in cameras:
+        # the link sits 2 cm along the base's x from the optical centre, rotated about x
+        b = 0.3
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(b), -np.sin(b)], [0.0, np.sin(b), np.cos(b)]])
+        link_in_world = Camera(
+            "l", 1, 1, 1.0, 1.0, 0.0, 0.0, rz @ rx, cam.position + rz @ [0.02, 0, 0]
+        )
+        # base-from-link and link-from-optical
+        r_bl = rz.T @ link_in_world.rotation
+        t_bl = rz.T @ (link_in_world.position - base.position)
+        r_lo = link_in_world.rotation.T @ cam.rotation
+        t_lo = link_in_world.rotation.T @ (cam.position - link_in_world.position)
+        pairs.append(
+            ("base", f"{cam.name}_link", Camera("x", 1, 1, 1.0, 1.0, 0.0, 0.0, r_bl, t_bl))
+        )
+        pairs.append(
+            (
+                f"{cam.name}_link",
+                optical_frame(cam.name),
+                Camera("y", 1, 1, 1.0, 1.0, 0.0, 0.0, r_lo, t_lo),
+            )
+        )
+    transforms = []
+    for parent, child, pose in pairs:
+        transforms += bag.codec.transforms(t, parent, [(child, pose)]).transforms
+    msg = bag.codec._types[m.TF_MESSAGE](transforms=transforms)
+    bag._write(TF_STATIC_TOPIC, m.TF_MESSAGE, t, msg)
+    bag._cameras = cameras
 
 
 def _write_odd_images(

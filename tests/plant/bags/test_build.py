@@ -203,3 +203,68 @@ def test_bag_source_plugs_into_vsdata_build(run: SyntheticRun, tmp_path: Path) -
     summary = source.build(args, tmp_path / "ds", progress=False)
     assert summary["storage"] == "ros1" and summary["insertions"] == 3
     check_dataset(Dataset.open(tmp_path / "ds"), run)
+
+
+def test_camera_extrinsics_compose_along_a_tf_chain(run: SyntheticRun, tmp_path: Path) -> None:
+    bag = write_bag(run, tmp_path / "run", "ros2-mcap", tf_chain=True)
+    log = read_bag(bag)
+    for got, want in zip(log.cameras, run.cameras, strict=True):
+        np.testing.assert_allclose(got.rotation, want.rotation, atol=1e-12)
+        np.testing.assert_allclose(got.position, want.position, atol=1e-12)
+    build_dataset(bag, tmp_path / "ds", run.card)
+    ds = Dataset.open(tmp_path / "ds")
+    for k, iid in enumerate(run.ids):
+        crops = ds.insertion(iid).crops
+        # float rounding of the composed transforms may move a crop by far less than a level
+        assert np.abs(crops.astype(int) - run.expected_crops(k).astype(int)).max() <= 1
+
+
+def test_ros1_headers_number_their_messages(run: SyntheticRun, tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    bag = write_bag(run, tmp_path / "run.bag", "ros1")
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/pegvs/cam0/image_raw"]
+        seqs = [
+            reader.deserialize(raw, c.msgtype).header.seq for c, _t, raw in reader.messages(conns)
+        ]
+    assert seqs == list(range(len(seqs))) and len(seqs) == 12
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "rgba8", "bgra8", "mono8", "png", "jpeg"])
+def test_image_encodings_a_cell_may_log(encoding: str) -> None:
+    import cv2
+
+    from plant.bags._messages import COMPRESSED_IMAGE, IMAGE, Codec, decode_image
+
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (6, 5, 3), dtype=np.uint8)
+    codec = Codec(ros1=False)
+    if encoding in ("png", "jpeg"):
+        ok, buf = cv2.imencode("." + encoding, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        assert ok
+        msg = codec._types[COMPRESSED_IMAGE](
+            header=codec.image(0, "f", rgb).header, format=encoding, data=buf.reshape(-1)
+        )
+        out = decode_image(msg, COMPRESSED_IMAGE, "here")
+        assert out.shape == rgb.shape
+        if encoding == "png":
+            np.testing.assert_array_equal(out, rgb)
+        return
+    conv = {
+        "rgb8": None,
+        "bgr8": cv2.COLOR_RGB2BGR,
+        "rgba8": cv2.COLOR_RGB2RGBA,
+        "bgra8": cv2.COLOR_RGB2BGRA,
+        "mono8": cv2.COLOR_RGB2GRAY,
+    }[encoding]
+    pixels = rgb if conv is None else cv2.cvtColor(rgb, conv)
+    channels = 1 if pixels.ndim == 2 else pixels.shape[2]
+    msg = codec.image(0, "f", rgb)
+    msg.encoding, msg.step, msg.data = encoding, 5 * channels, pixels.reshape(-1)
+    out = decode_image(msg, IMAGE, "here")
+    want = cv2.cvtColor(pixels, cv2.COLOR_GRAY2RGB) if encoding == "mono8" else rgb
+    np.testing.assert_array_equal(out, want)
+    msg.data = pixels.reshape(-1)[:-3]
+    with pytest.raises(BagError, match="truncated or malformed"):
+        decode_image(msg, IMAGE, "here")
