@@ -120,7 +120,8 @@ def run_cosim_command(args: argparse.Namespace) -> int:
         print()
     else:
         where = (
-            "-" if o.success_position is None
+            "-"
+            if o.success_position is None
             else "(" + ", ".join(f"{v * 1e3:.3f}" for v in o.success_position) + ") mm"
         )
         print(

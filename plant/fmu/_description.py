@@ -166,8 +166,14 @@ def model_description_fmi3(
     timestep: float,
 ) -> str:
     """The FMI 3.0 co-simulation model description (cameras as UInt8 arrays and Binary)."""
-    types = {"Real": "Float64", "Integer": "Int32", "Int64": "Int64", "Boolean": "Boolean",
-             "UInt8": "UInt8", "Binary": "Binary"}
+    types = {
+        "Real": "Float64",
+        "Integer": "Int32",
+        "Int64": "Int64",
+        "Boolean": "Boolean",
+        "UInt8": "UInt8",
+        "Binary": "Binary",
+    }
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         "<fmiModelDescription"
@@ -242,12 +248,19 @@ def build_description_fmi3(source_files: Sequence[str], mujoco_soname: str) -> s
     """``sources/buildDescription.xml``: how to rebuild the binary from ``sources/``."""
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiBuildDescription{_a(fmiVersion="3.0")}>',
+        f"<fmiBuildDescription{_a(fmiVersion='3.0')}>",
         f"  <BuildConfiguration{_a(modelIdentifier=MODEL_IDENTIFIER)}>",
         f"    <SourceFileSet{_a(language='C99')}>",
         *[f"      <SourceFile{_a(name=f)}/>" for f in source_files if f.endswith(".c")],
         "    </SourceFileSet>",
-        f"    <Library{_a(name='mujoco', version=mujoco_soname.removeprefix('libmujoco.so.'), external=True, description='MuJoCo C library (the mujoco wheel: include/ and ' + mujoco_soname + ')')}/>",
+        "    <Library"
+        + _a(
+            name="mujoco",
+            version=mujoco_soname.removeprefix("libmujoco.so."),
+            external=True,
+            description=f"MuJoCo C library (the mujoco wheel: include/ and {mujoco_soname})",
+        )
+        + "/>",
         "  </BuildConfiguration>",
         "</fmiBuildDescription>",
     ]

@@ -44,7 +44,7 @@ class Var:
 
     name: str
     vr: int
-    type: str  # "Real" (FMI 2) / "Float64" (FMI 3), "Integer"/"Int32", "Int64", "Boolean", "UInt8", "Binary"
+    type: str  # Real (FMI 3: Float64), Integer (Int32), Int64, Boolean, UInt8, Binary
     causality: str  # input, output, parameter, independent
     variability: str  # continuous, discrete, fixed
     description: str
@@ -150,21 +150,47 @@ def fmu_variables(
         )
     for k, axis in enumerate(AXES):
         out.append(
-            Var(f"tcp.{axis}", VR_TCP[k], "Real", "output", "continuous",
-                f"Measured TCP position {axis} (world)", unit="m")
+            Var(
+                f"tcp.{axis}",
+                VR_TCP[k],
+                "Real",
+                "output",
+                "continuous",
+                f"Measured TCP position {axis} (world)",
+                unit="m",
+            )
         )
     out.append(
-        Var("force", VR_FORCE, "Real", "output", "continuous",
+        Var(
+            "force",
+            VR_FORCE,
+            "Real",
+            "output",
+            "continuous",
             "Force along the insertion direction l with which the part pushes into the board",
-            unit="N")
+            unit="N",
+        )
     )
     out.append(
-        Var("depth", VR_DEPTH, "Real", "output", "continuous",
-            "Depth of the pin tips below the board top surface along l", unit="m")
+        Var(
+            "depth",
+            VR_DEPTH,
+            "Real",
+            "output",
+            "continuous",
+            "Depth of the pin tips below the board top surface along l",
+            unit="m",
+        )
     )
     out.append(
-        Var("inserted", VR_INSERTED, "Boolean", "output", "discrete",
-            "Pins in their holes: depth beyond half the board thickness")
+        Var(
+            "inserted",
+            VR_INSERTED,
+            "Boolean",
+            "output",
+            "discrete",
+            "Pins in their holes: depth beyond half the board thickness",
+        )
     )
     for k, axis in enumerate(AXES):
         out.append(
@@ -181,13 +207,25 @@ def fmu_variables(
             )
         )
     out.append(
-        Var("sim_time", VR_SIM_TIME, "Real", "output", "continuous",
+        Var(
+            "sim_time",
+            VR_SIM_TIME,
+            "Real",
+            "output",
+            "continuous",
             "MuJoCo's time (whole physics steps; within half a step of the master's time)",
-            unit="s")
+            unit="s",
+        )
     )
     out.append(
-        Var("steps", VR_STEPS, "Integer" if fmi_version == 2 else "Int64", "output", "discrete",
-            "MuJoCo steps taken since the start")
+        Var(
+            "steps",
+            VR_STEPS,
+            "Integer" if fmi_version == 2 else "Int64",
+            "output",
+            "discrete",
+            "MuJoCo steps taken since the start",
+        )
     )
     out.append(
         Var(

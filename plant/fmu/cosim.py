@@ -12,6 +12,7 @@ needed) and returns the :class:`plant.cell.Outcome`.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -26,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from plant.cell import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_insert
 from plant.errors import FmuError
 from plant.fmu._variables import (
+    VR_CROP0,
     VR_CROP_BINARY0,
     VR_DEPTH,
     VR_FORCE,
@@ -151,6 +153,11 @@ class FmuPlant:
         return self._get_real([VR_SIM_TIME])[0]
 
     @property
+    def start_position(self) -> FloatArray:
+        """Where the TCP rested at time 0 (the FMU's ``start.*`` parameters)."""
+        return np.asarray(self._get_real(list(VR_START)))
+
+    @property
     def timestep_count(self) -> int:
         """MuJoCo steps taken through :meth:`step`."""
         return self._steps
@@ -212,21 +219,32 @@ class FmuPlant:
             raise FmuError(f"doStep at t = {t:.6f} s failed: {exc}") from None
         self._steps += n
 
-    def crops(self) -> NDArray[np.uint8]:
-        """Every camera's crop ``uint8 [cams, r, r, 3]``, rendered inside the FMU (FMI 3.0)."""
+    def crops(self, via: str = "binary") -> NDArray[np.uint8]:
+        """Every camera's crop ``uint8 [cams, r, r, 3]``, rendered inside the FMU (FMI 3.0).
+
+        ``via`` reads the ``camera.camJ.crop_bytes`` Binary outputs (fast) or the
+        ``camera.camJ.crop`` UInt8 array outputs (``"array"``); both carry the same
+        bytes.  A crop is rendered once per state: reading it again is a copy.
+        """
         if self.fmi_version != 3:
             raise FmuError(
                 f"{self.path.name} is an FMI 2.0 FMU without cameras; export with --fmi 3"
             )
+        if via not in ("binary", "array"):
+            raise FmuError(f"via must be 'binary' or 'array', got {via!r}")
         r = self.card.cameras.resolution
         n = r * r * 3
         out = np.empty((self.card.cameras.count, r, r, 3), dtype=np.uint8)
         for j in range(self.card.cameras.count):
             try:
-                (raw,) = self._fmu.getBinary([VR_CROP_BINARY0 + j])
+                if via == "binary":
+                    (raw,) = self._fmu.getBinary([VR_CROP_BINARY0 + j])
+                    out[j] = np.frombuffer(raw, dtype=np.uint8, count=n).reshape(r, r, 3)
+                else:
+                    values = self._fmu.getUInt8([VR_CROP0 + j], nValues=n)
+                    out[j] = np.asarray(values, dtype=np.uint8).reshape(r, r, 3)
             except Exception as exc:
                 raise FmuError(f"reading the crop of cam{j} failed: {exc}") from None
-            out[j] = np.frombuffer(raw, dtype=np.uint8, count=n).reshape(r, r, 3)
         return out
 
     def get_state(self) -> bytes:
@@ -235,8 +253,10 @@ class FmuPlant:
         try:
             state = f.getFMUstate() if self.fmi_version == 2 else f.getFMUState()
             try:
-                raw = f.serializeFMUstate(state) if self.fmi_version == 2 else f.serializeFMUState(
-                    state
+                raw = (
+                    f.serializeFMUstate(state)
+                    if self.fmi_version == 2
+                    else f.serializeFMUState(state)
                 )
             finally:
                 if self.fmi_version == 2:
@@ -271,10 +291,8 @@ class FmuPlant:
     def close(self) -> None:
         """Terminate and free the instance, remove the unpacked FMU."""
         if self._fmu is not None:
-            try:
+            with contextlib.suppress(Exception):  # in an error state freeing is what matters
                 self._fmu.terminate()
-            except Exception:  # already in an error state: freeing is what matters
-                pass
             self._fmu.freeInstance()
             self._fmu = None
         shutil.rmtree(self._dir, ignore_errors=True)
@@ -335,7 +353,9 @@ def run_cosim(
     if off.shape != (2,) or not np.all(np.isfinite(off)):
         raise FmuError(f"offset must be two finite numbers, got {offset!r}")
     card = read_card(fmu)
-    start = NOMINAL_HOLE - card.robot.approach_height * L_DIRECTION + np.array([off[0], off[1], 0.0])
+    start = (
+        NOMINAL_HOLE - card.robot.approach_height * L_DIRECTION + np.array([off[0], off[1], 0.0])
+    )
     with FmuPlant(fmu, seed=seed, start=start) as plant:
         if controller == "servo" and plant.fmi_version != 3:
             raise FmuError(
@@ -351,10 +371,8 @@ def run_cosim(
             outcome = run_controller(
                 driven, servo, start=start, control_period=control_period, max_time=max_time
             )
-        truth = np.asarray(plant._get_real(list(VR_TRUE_HOLE)))
-        return CosimResult(
-            controller, str(fmu), plant.fmi_version, seed, start, outcome, truth
-        )
+        truth = plant.true_hole - plant.nominal_hole
+        return CosimResult(controller, str(fmu), plant.fmi_version, seed, start, outcome, truth)
 
 
 def read_card(fmu: str | os.PathLike[str]) -> Card:
@@ -376,9 +394,8 @@ def read_card(fmu: str | os.PathLike[str]) -> Card:
 
 
 def _servo_controller(card: Card, ref: str, registry: str | os.PathLike[str] | None) -> Any:
-    """Visual servo (Algorithm 1) with the registry's model, then the spiral at the servoed point."""
+    """Visual servo (Algorithm 1) with the registry's model, then the spiral where it ends."""
     from models import Registry
-
     from plant.controllers import SpiralSearch
     from plant.controllers.servo import ServoThenSpiral, VisualServo
     from plant.motion import MotionLimits

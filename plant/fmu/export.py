@@ -58,7 +58,7 @@ from plant.fmu._variables import (
     variation_vector,
 )
 from plant.mjcf import LIGHTS, build_mjcf, sensor_layout
-from plant.physics import INSERTED_FRACTION, L_DIRECTION, NOMINAL_HOLE, Plant
+from plant.physics import INSERTED_FRACTION, NOMINAL_HOLE, Plant
 from plant.variation import sample_variation
 from vsdata.cards import Card
 from vsdata.crop import crop_geometry
@@ -194,8 +194,14 @@ def export_fmu(
         if plant.mjcf != xml:
             raise FmuBuildError("plant.mjcf.build_mjcf is not deterministic")  # pragma: no cover
         card_bytes = card.path.read_bytes()
-        guid = _guid(xml.encode(), card_bytes, str(fmi_version).encode(), binary.read_bytes(),
-                     str(seed).encode(), str(n_seeds).encode())
+        guid = _guid(
+            xml.encode(),
+            card_bytes,
+            str(fmi_version).encode(),
+            binary.read_bytes(),
+            str(seed).encode(),
+            str(n_seeds).encode(),
+        )
         cfg = config_text(card, guid, seed, seeds, plant)
         variables = fmu_variables(card, variation, seed, plant.start_position, fmi_version)
         timestep = plant.timestep
@@ -210,12 +216,19 @@ def export_fmu(
     )
     if fmi_version == 2:
         md = model_description_fmi2(
-            model_name=model_name, guid=guid, description=description, variables=variables,
-            timestep=timestep, source_files=sources,
+            model_name=model_name,
+            guid=guid,
+            description=description,
+            variables=variables,
+            timestep=timestep,
+            source_files=sources,
         )
     else:
         md = model_description_fmi3(
-            model_name=model_name, guid=guid, description=description, variables=variables,
+            model_name=model_name,
+            guid=guid,
+            description=description,
+            variables=variables,
             timestep=timestep,
         )
     table = {
@@ -237,8 +250,10 @@ def export_fmu(
     files += [(f"sources/{name}", (C_DIR / name).read_bytes()) for name in sources]
     if fmi_version == 3:
         files.append(
-            ("sources/buildDescription.xml",
-             build_description_fmi3(sources, tc.mujoco_soname).encode())
+            (
+                "sources/buildDescription.xml",
+                build_description_fmi3(sources, tc.mujoco_soname).encode(),
+            )
         )
     _write_zip_atomically(out_path, files)
     return out_path
@@ -251,7 +266,9 @@ def _write_zip_atomically(out: Path, files: list[tuple[str, bytes]]) -> None:
             for name, data in files:
                 info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = (0o755 if name.endswith(".so") or ".so." in name else 0o644) << 16
+                info.external_attr = (
+                    0o755 if name.endswith(".so") or ".so." in name else 0o644
+                ) << 16
                 zf.writestr(info, data)
         os.replace(tmp, out)
     except BaseException:

@@ -364,8 +364,8 @@ int main(int argc, char** argv) {
     }
     do_step(c, t, dt);
     t = (double)(i + 1) * dt;
+    get_real(c, vo, 5, out); /* what a master reads every tick */
     if (trace) {
-      get_real(c, vo, 5, out);
       printf("%.17g %.17g %.17g %.17g %.17g %.17g %d\n", t, out[0], out[1], out[2], out[3], out[4],
              inserted(c));
     }

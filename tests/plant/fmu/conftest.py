@@ -12,9 +12,9 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from plant.fmu import export_fmu  # noqa: E402
-from plant.fmu._build import C_DIR, find_toolchain  # noqa: E402
-from vsdata.cards import Card, load_card  # noqa: E402
+from plant.fmu import export_fmu
+from plant.fmu._build import C_DIR, find_toolchain
+from vsdata.cards import Card, load_card
 
 
 @pytest.fixture(scope="session")
@@ -54,7 +54,17 @@ def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("host") / "host"
     cc = find_toolchain().compiler
     subprocess.run(
-        [cc, "-std=gnu11", "-O2", "-Wall", "-Werror", str(C_DIR / "host.c"), "-o", str(out), "-ldl"],
+        [
+            cc,
+            "-std=gnu11",
+            "-O2",
+            "-Wall",
+            "-Werror",
+            str(C_DIR / "host.c"),
+            "-o",
+            str(out),
+            "-ldl",
+        ],
         check=True,
         capture_output=True,
         text=True,

@@ -25,15 +25,31 @@ from vsdata.cards import Card
 def _vsplant(*args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, MUJOCO_GL="egl")
     return subprocess.run(
-        [sys.executable, "-m", "plant.cli", *args], capture_output=True, text=True, env=env,
+        [sys.executable, "-m", "plant.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
         timeout=300,
     )
 
 
 def test_cosim_cli_spiral(fmu2: Path, tmp_path: Path) -> None:
     out = tmp_path / "run.json"
-    res = _vsplant("cosim", "--fmu", str(fmu2), "--controller", "spiral", "--seed", "2",
-                   "--offset-mm", "0.25", "-0.2", "--out", str(out), "--json")
+    res = _vsplant(
+        "cosim",
+        "--fmu",
+        str(fmu2),
+        "--controller",
+        "spiral",
+        "--seed",
+        "2",
+        "--offset-mm",
+        "0.25",
+        "-0.2",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
     assert summary["outcome"]["success"] is True and summary["written"] == str(out)
@@ -41,14 +57,16 @@ def test_cosim_cli_spiral(fmu2: Path, tmp_path: Path) -> None:
     traj = data["outcome"]["trajectory"]
     assert len(traj["t"]) == len(traj["tcp"]) > 100
     assert data["outcome"]["attempts"] >= 1
-    text = _vsplant("cosim", "--fmu", str(fmu2), "--controller", "spiral", "--out",
-                    str(tmp_path / "b.json"))
+    text = _vsplant(
+        "cosim", "--fmu", str(fmu2), "--controller", "spiral", "--out", str(tmp_path / "b.json")
+    )
     assert text.returncode == 0 and "inserted after" in text.stdout
 
 
 def test_cosim_cli_bad_input(fmu2: Path, tmp_path: Path) -> None:
-    res = _vsplant("cosim", "--fmu", str(fmu2), "--controller", "servo", "--out",
-                   str(tmp_path / "x.json"))
+    res = _vsplant(
+        "cosim", "--fmu", str(fmu2), "--controller", "servo", "--out", str(tmp_path / "x.json")
+    )
     assert res.returncode == 2 and "export with --fmi 3" in res.stderr
     assert "Traceback" not in res.stderr and not (tmp_path / "x.json").exists()
     res = _vsplant("cosim", "--fmu", str(tmp_path / "none.fmu"), "--controller", "spiral")
@@ -69,12 +87,24 @@ def _brightness_regressor(crops: np.ndarray) -> np.ndarray:
 def test_servo_through_fmu_cameras_matches_python_plant(card: Card, fmu3: Path) -> None:
     def controller(plant: Plant) -> ServoThenSpiral:
         info = DatasetInfo(
-            component=card.name, cameras=plant.nominal_cameras, l=plant.l, h=plant.nominal_hole,
-            resolution=card.cameras.resolution, crop_side=card.cameras.crop_side, source="sim",
+            component=card.name,
+            cameras=plant.nominal_cameras,
+            l=plant.l,
+            h=plant.nominal_hole,
+            resolution=card.cameras.resolution,
+            crop_side=card.cameras.crop_side,
+            source="sim",
         )
         servo = VisualServo(
-            _brightness_regressor, info.U, info.f, info.z, info.resolution, plant.l,
-            plant.nominal_hole, MotionLimits.from_card(card), inference_time=0.005,
+            _brightness_regressor,
+            info.U,
+            info.f,
+            info.z,
+            info.resolution,
+            plant.l,
+            plant.nominal_hole,
+            MotionLimits.from_card(card),
+            inference_time=0.005,
         )
         return ServoThenSpiral(servo, lambda c: SpiralSearch.from_card(card, c, plant.l))
 

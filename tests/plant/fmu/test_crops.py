@@ -37,10 +37,7 @@ def test_crops_match_python_plant(card: Card, fmu3: Path, seed: int) -> None:
             assert diff.max() <= 2, f"max abs pixel difference {diff.max()} at {target}"
             assert (diff > 0).mean() < 0.01
             # the UInt8 array output carries the same bytes as the Binary one
-            arr = np.array(
-                fmu._fmu.getUInt8([1000], nValues=64 * 64 * 3), dtype=np.uint8  # noqa: SLF001
-            ).reshape(64, 64, 3)
-            np.testing.assert_array_equal(arr, got[0])
+            np.testing.assert_array_equal(fmu.crops(via="array"), got)
     plant.close()
 
 

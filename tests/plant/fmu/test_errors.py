@@ -36,7 +36,9 @@ def test_nan_and_out_of_range_targets_are_rejected(
         assert np.isfinite(p.tcp_position).all() and not np.array_equal(before, p.tcp_position)
 
 
-def test_bad_parameters_are_rejected(card: Card, fmu2: Path, capfd: pytest.CaptureFixture[str]) -> None:
+def test_bad_parameters_are_rejected(
+    card: Card, fmu2: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
     with pytest.raises(FmuError, match="initialising"):
         FmuPlant(fmu2, seed=999)  # not in the exported seed table (20 seeds)
     assert "seed 999 is not in this FMU's seed table" in capfd.readouterr().out

@@ -55,9 +55,17 @@ def test_variables_and_evaluation_marking(fmu2: Path, fmu3: Path) -> None:
     md3 = read_model_description(str(fmu3))
     names2 = {v.name: v for v in md2.modelVariables}
     names3 = {v.name: v for v in md3.modelVariables}
-    for name in ("target.x", "tcp.y", "force", "depth", "inserted", "seed",
-                 "variation.grasp_offset.x", "variation.cam1.rotation_error.z",
-                 "true_hole_offset.x"):
+    for name in (
+        "target.x",
+        "tcp.y",
+        "force",
+        "depth",
+        "inserted",
+        "seed",
+        "variation.grasp_offset.x",
+        "variation.cam1.rotation_error.z",
+        "true_hole_offset.x",
+    ):
         assert name in names2 and name in names3
     assert names2["target.z"].causality == "input"
     assert names2["seed"].causality == "parameter"
@@ -97,8 +105,12 @@ def test_missing_compiler_is_one_clear_error(
 def _vsplant(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, MUJOCO_GL="egl")
     return subprocess.run(
-        [sys.executable, "-m", "plant.cli", *args], capture_output=True, text=True, env=env,
-        cwd=cwd, timeout=300,
+        [sys.executable, "-m", "plant.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=300,
     )
 
 

@@ -18,7 +18,9 @@ RAMP = (2e-4, -1e-4, -1.2e-3)
 def _host(host: Path, fmu_dir: Path, *args: str, timeout: float = 300) -> dict[str, object]:
     res = subprocess.run(
         ["env", "-i", str(host), str(fmu_dir), *args],
-        capture_output=True, text=True, timeout=timeout,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -26,14 +28,18 @@ def _host(host: Path, fmu_dir: Path, *args: str, timeout: float = 300) -> dict[s
 
 def _fmpy_ramp(fmu: Path, steps: int, seed: int) -> dict[str, object]:
     with FmuPlant(fmu, seed=seed) as p:
-        start = np.array(p._get_real([4, 5, 6]))  # noqa: SLF001 - the FMU's start parameters
+        start = p.start_position
         ramp = np.array(RAMP)
         for i in range(steps):
             a = (i + 1) / steps
             p.set_target(start + a * (ramp - start))
             p.step(1)
-        return {"tcp": list(p.tcp_position), "force": p.force_along_l,
-                "depth": p.insertion_depth, "inserted": p.inserted}
+        return {
+            "tcp": list(p.tcp_position),
+            "force": p.force_along_l,
+            "depth": p.insertion_depth,
+            "inserted": p.inserted,
+        }
 
 
 @pytest.mark.parametrize("version", [2, 3])

@@ -16,7 +16,6 @@ from vsdata.cards import Card
 TOL = 1e-9  # metres; the runs are in fact bit-identical
 
 
-
 def _script(success: np.ndarray) -> list[tuple[np.ndarray, int]]:
     """TCP targets (world, m): free motion, contact on the board, pressing, into the holes."""
     return [
@@ -28,15 +27,22 @@ def _script(success: np.ndarray) -> list[tuple[np.ndarray, int]]:
     ]
 
 
-def _run(plant: Plant | FmuPlant, script: list[tuple[np.ndarray, int]], chunk: int = 1) -> np.ndarray:
+def _run(
+    plant: Plant | FmuPlant, script: list[tuple[np.ndarray, int]], chunk: int = 1
+) -> np.ndarray:
     rows = []
     for target, steps in script:
         plant.set_target(np.array(target))
         for _ in range(steps // chunk):
             plant.step(chunk)
             rows.append(
-                [plant.time, *plant.tcp_position, plant.force_along_l, plant.insertion_depth,
-                 float(plant.inserted)]
+                [
+                    plant.time,
+                    *plant.tcp_position,
+                    plant.force_along_l,
+                    plant.insertion_depth,
+                    float(plant.inserted),
+                ]
             )
     return np.array(rows)
 

@@ -47,8 +47,9 @@ def _fmpy(fmu: Path, seed: int) -> list[list[float]]:
             p.set_target(np.array(target))
             for _ in range(steps):
                 p.step(1)
-            rows.append([*p.tcp_position, p.force_along_l, p.insertion_depth, p.time,
-                         float(p.inserted)])
+            rows.append(
+                [*p.tcp_position, p.force_along_l, p.insertion_depth, p.time, float(p.inserted)]
+            )
     return rows
 
 

@@ -56,9 +56,10 @@ def test_two_instances_in_one_process_are_independent(card: Card, fmu2: Path, fm
         refs[seed] = np.vstack(
             [_advance(plant, (2e-4, -1e-4, -6e-4), 200), _advance(plant, (0.0, 0.0, 5e-4), 100)]
         )
-    with FmuPlant(fmu2, seed=1, instance_name="a") as a, FmuPlant(
-        fmu3, seed=2, instance_name="b"
-    ) as b:
+    with (
+        FmuPlant(fmu2, seed=1, instance_name="a") as a,
+        FmuPlant(fmu3, seed=2, instance_name="b") as b,
+    ):
         got: dict[int, list[np.ndarray]] = {1: [], 2: []}
         for target, n in (((2e-4, -1e-4, -6e-4), 200), ((0.0, 0.0, 5e-4), 100)):
             a.set_target(np.array(target))
