@@ -4,6 +4,7 @@
  * bilinear sampling at oversample x r pixels with edge replication, then an area
  * average down to r x r.
  *
+ * PEGVS_FMU_GL=egl or =osmesa in the environment restricts the choice to one backend.
  * The GL libraries are opened with dlopen when a crop is first asked for, so an FMU
  * whose cameras are never read needs no GL at all.  The host may have its own GL
  * context current (e.g. Python's mujoco.Renderer in the same process): ours is made
@@ -156,7 +157,8 @@ static int pv_osmesa_load(char* why, size_t nwhy) {
   pv_osmesa* o = &g_osm;
   const char* names[] = {"libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so"};
   for (size_t i = 0; i < sizeof(names) / sizeof(names[0]) && !o->lib; i++) {
-    o->lib = dlopen(names[i], RTLD_NOW | RTLD_LOCAL);
+    /* global: MuJoCo's GL loader looks OSMesaGetProcAddress up in the process */
+    o->lib = dlopen(names[i], RTLD_NOW | RTLD_GLOBAL);
   }
   if (!o->lib) {
     snprintf(why, nwhy, "libOSMesa not found (Debian package libosmesa6)");
@@ -246,7 +248,13 @@ static int pv_render_create(pv_instance* inst) {
     r->cam_id[j] = mj_name2id(inst->m0, mjOBJ_CAMERA, cfg->cam[j].name);
   }
   char why_egl[256] = "", why_osm[256] = "";
-  if (pv_egl_load(why_egl, sizeof(why_egl))) {
+  /* PEGVS_FMU_GL=egl|osmesa picks one backend; by default EGL, falling back to OSMesa. */
+  const char* only = getenv("PEGVS_FMU_GL");
+  int try_egl = !only || !*only || strcmp(only, "egl") == 0;
+  int try_osm = !only || !*only || strcmp(only, "osmesa") == 0;
+  if (!try_egl) snprintf(why_egl, sizeof(why_egl), "not tried (PEGVS_FMU_GL=%s)", only);
+  if (!try_osm) snprintf(why_osm, sizeof(why_osm), "not tried (PEGVS_FMU_GL=%s)", only);
+  if (try_egl && pv_egl_load(why_egl, sizeof(why_egl))) {
     static const EGLint attr[] = {EGL_RED_SIZE, 8, EGL_GREEN_SIZE, 8, EGL_BLUE_SIZE, 8,
                                   EGL_ALPHA_SIZE, 8, EGL_DEPTH_SIZE, 24, EGL_STENCIL_SIZE, 8,
                                   EGL_COLOR_BUFFER_TYPE, EGL_RGB_BUFFER, EGL_SURFACE_TYPE,
@@ -264,7 +272,7 @@ static int pv_render_create(pv_instance* inst) {
     }
     if (api != EGL_OPENGL_API && api != EGL_NONE) g_egl.BindAPI(api);
   }
-  if (!r->backend && pv_osmesa_load(why_osm, sizeof(why_osm))) {
+  if (!r->backend && try_osm && pv_osmesa_load(why_osm, sizeof(why_osm))) {
     r->osm_ctx = g_osm.CreateContextExt(PV_OSMESA_RGBA, 24, 8, 0, NULL);
     r->osm_w = r->max_w;
     r->osm_h = r->max_h;
@@ -290,7 +298,15 @@ static int pv_render_create(pv_instance* inst) {
   r->scn.flags[mjRND_SHADOW] = (mjtByte)(cfg->render_shadows != 0);
   r->scn.flags[mjRND_REFLECTION] = 0;
   r->scn.flags[mjRND_SKYBOX] = 0;
+  /* MuJoCo's GL loader picks its proc-address lookup from MUJOCO_GL: let it match ours */
+  const char* gl_env = getenv("MUJOCO_GL");
+  char saved[64] = "";
+  int had_env = gl_env != NULL;
+  if (had_env) snprintf(saved, sizeof(saved), "%s", gl_env);
+  setenv("MUJOCO_GL", r->backend == 1 ? "egl" : "osmesa", 1);
   mjr_makeContext(inst->m, &r->con, mjFONTSCALE_150);
+  if (had_env) setenv("MUJOCO_GL", saved, 1);
+  else unsetenv("MUJOCO_GL");
   r->have_mjr = 1;
   mjr_setBuffer(mjFB_OFFSCREEN, &r->con);
   pv_restore_current(r);

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -44,3 +47,39 @@ def test_crops_match_python_plant(card: Card, fmu3: Path, seed: int) -> None:
 def test_fmi2_has_no_cameras(fmu2: Path) -> None:
     with FmuPlant(fmu2) as fmu, pytest.raises(FmuError, match="without cameras"):
         fmu.crops()
+
+
+def _osmesa_available() -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library("OSMesa") is not None
+
+
+@pytest.mark.skipif(not _osmesa_available(), reason="libOSMesa (Debian libosmesa6) not installed")
+def test_osmesa_fallback_renders_the_same_crops(card: Card, fmu3: Path, tmp_path: Path) -> None:
+    """In a process of its own: MuJoCo binds its GL functions once per process."""
+    out = tmp_path / "crops.npy"
+    script = (
+        "import sys, numpy as np\n"
+        "from plant.fmu.cosim import FmuPlant\n"
+        "with FmuPlant(sys.argv[1], seed=2, logging=True) as fmu:\n"
+        "    fmu.set_target(np.array([3e-4, 2e-4, 4e-4]))\n"
+        "    fmu.step(100)\n"
+        "    np.save(sys.argv[2], fmu.crops())\n"
+    )
+    env = dict(os.environ, PEGVS_FMU_GL="osmesa")
+    res = subprocess.run(
+        [sys.executable, "-c", script, str(fmu3), str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "rendering with OSMesa" in res.stdout
+    plant = Plant(card, sample_variation(card, 2))
+    plant.set_target(np.array([3e-4, 2e-4, 4e-4]))
+    plant.step(100)
+    diff = np.abs(np.load(out).astype(int) - plant.crops().astype(int))
+    assert diff.max() <= 2
+    plant.close()
