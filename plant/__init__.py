@@ -1,12 +1,13 @@
 """plant: the MuJoCo plant of pegvs — physics, controllers, FMU export, bags and experiments."""
 
 from plant.mjcf import build_mjcf, sensor_layout
-from plant.physics import INSERTED_FRACTION, Plant
+from plant.physics import INSERTED_FRACTION, Plant, Readings
 from plant.variation import Variation, apply_variation, no_variation, sample_variation
 
 __all__ = [
     "INSERTED_FRACTION",
     "Plant",
+    "Readings",
     "Variation",
     "apply_variation",
     "build_mjcf",

@@ -33,13 +33,17 @@ World frame and conventions (SI units, metres):
   the invisible seat; sites in 5.  Hiding groups in ``mjvOption.geomgroup``
   renders the board or the part alone.
 * Collision filtering: only the pins and the ``seat`` geom (an invisible stop
-  under the component body at the standoff height) collide, and only with the
-  board boxes (pins/seat ``contype=1 conaffinity=0``, board boxes
-  ``contype=0 conaffinity=1``), frictionless (``condim=1``: friction only
-  served to jam pins in the corners between wall boxes), single contact per
-  pair (multiccd off: the part cannot rotate), and a tight convex-collision
-  tolerance (``ccd_tolerance`` 1e-9 m: the default 1e-6 is the size of the
-  penetrations here and gave contact normals of the wrong sign).
+  under the component body at the standoff height) collide: the pins with the
+  board boxes (pins ``contype=1 conaffinity=0``, board boxes
+  ``contype=0 conaffinity=1``), the seat (``contype=2``) with ``seat_stop``,
+  a hidden plate over the whole board (``conaffinity=2``).  Contacts are
+  frictionless (``condim=1``: friction only served to jam pins in the corners
+  between wall boxes), one per pair (multiccd off: the part cannot rotate),
+  with a tight convex-collision tolerance (``ccd_tolerance`` 1e-9 m: the
+  default 1e-6 is the size of the penetrations here and gave contact normals
+  of the wrong sign).
+* The pads, barrels, traces and silkscreen are three mesh geoms (``copper``,
+  ``traces``, ``silk``): one geom each keeps the per-step kinematics cheap.
 
 Sensors (``sensordata`` layout, see :func:`sensor_layout`):
 
@@ -60,6 +64,7 @@ asks; no multisampling.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -89,6 +94,8 @@ CONTACT_SOLIMP = (0.99, 0.999, 1e-5, 0.5, 2.0)
 FRICTION = (0.3, 0.005, 0.0001)
 BOARD_MARGIN = 0.040
 """Board extent beyond the hole cells, metres."""
+TRACE_HEIGHT = 2e-6
+SILK_HEIGHT = 3e-6
 COPPER_THICKNESS = 5e-6
 """Height of the copper above the mask (visual only: real pads and mask are nearly level)."""
 MASK_GREEN = (0.05, 0.36, 0.17, 1.0)
@@ -388,6 +395,8 @@ def build_mjcf(card: Card) -> str:
     x.leaf("material", name="pin", rgba=_rgba(card.pins.colour), specular="0.8", shininess="0.9")
     x.leaf("material", name="body", rgba=_rgba(card.body.colour), specular="0.3", shininess="0.5")
     x.leaf("material", name="gripper", rgba="0.25 0.26 0.28 1", specular="0.2", shininess="0.3")
+    for name, mesh in _board_meshes(card).items():
+        mesh.asset(x, name)
     x.close("asset")
 
     x.open("worldbody")
@@ -454,40 +463,105 @@ def build_mjcf(card: Card) -> str:
     return x.text()
 
 
-def _board(x: _Xml, card: Card) -> None:
+class _Mesh:
+    """Triangles accumulated into one visual mesh (one geom: cheap kinematics, same pixels)."""
+
+    def __init__(self) -> None:
+        self.vertices: list[tuple[float, float, float]] = []
+        self.faces: list[tuple[int, int, int]] = []
+
+    def quad(self, *corners: tuple[float, float, float]) -> None:
+        """A quad, its corners counter-clockwise seen from the side it faces."""
+        i = len(self.vertices)
+        self.vertices.extend(corners)
+        self.faces += [(i, i + 1, i + 2), (i, i + 2, i + 3)]
+
+    def box(self, b: _Box) -> None:
+        """The six faces of a (z-rotated) box."""
+        c, s = math.cos(b.yaw), math.sin(b.yaw)
+        hx, hy, hz = b.half
+
+        def p(sx: float, sy: float, sz: float) -> tuple[float, float, float]:
+            x, y = sx * hx, sy * hy
+            return (b.centre[0] + c * x - s * y, b.centre[1] + s * x + c * y, b.centre[2] + sz * hz)
+
+        self.quad(p(-1, -1, 1), p(1, -1, 1), p(1, 1, 1), p(-1, 1, 1))  # top
+        self.quad(p(-1, -1, -1), p(-1, 1, -1), p(1, 1, -1), p(1, -1, -1))  # bottom
+        self.quad(p(-1, -1, -1), p(1, -1, -1), p(1, -1, 1), p(-1, -1, 1))  # -y
+        self.quad(p(1, 1, -1), p(-1, 1, -1), p(-1, 1, 1), p(1, 1, 1))  # +y
+        self.quad(p(1, -1, -1), p(1, 1, -1), p(1, 1, 1), p(1, -1, 1))  # +x
+        self.quad(p(-1, 1, -1), p(-1, -1, -1), p(-1, -1, 1), p(-1, 1, 1))  # -x
+
+    def pad(self, cx: float, cy: float, r_in: float, r_out: float, z0: float, z1: float) -> None:
+        """A plated hole: the annular pad on top (at ``z1``), the barrel facing the axis down
+        to ``z0``, and the pad's outer rim."""
+        n = 32
+        ring = [2.0 * math.pi * k / n for k in range(n + 1)]
+
+        def at(r: float, a: float, z: float) -> tuple[float, float, float]:
+            return (cx + r * math.cos(a), cy + r * math.sin(a), z)
+
+        for a, b in itertools.pairwise(ring):
+            self.quad(at(r_in, a, z1), at(r_out, a, z1), at(r_out, b, z1), at(r_in, b, z1))
+            self.quad(at(r_in, a, z1), at(r_in, b, z1), at(r_in, b, z0), at(r_in, a, z0))
+            self.quad(at(r_out, a, z0), at(r_out, b, z0), at(r_out, b, z1), at(r_out, a, z1))
+
+    def asset(self, x: _Xml, name: str) -> None:
+        x.leaf(
+            "mesh",
+            name=name,
+            vertex=" ".join(_v(p) for p in self.vertices),
+            face=" ".join(f"{a} {b} {c}" for a, b, c in self.faces),
+            inertia="shell",
+        )
+
+
+def _board_meshes(card: Card) -> dict[str, _Mesh]:
+    """The board's copper (pads and barrels), traces and silkscreen as three meshes."""
     lay = board_layout(card)
     t = card.hole.board_thickness
     r_hole = card.hole.diameter / 2.0
     r_pad = card.hole.pad_diameter / 2.0
-    x.open("body", name="board", pos="0 0 0")
-    x.leaf("site", name="board_top", pos="0 0 0", quat=_Q_FLIP_X, size="0.0005", group="5")
-    for i, b in enumerate(board_boxes(card)):
-        x.box(b, name=f"board{i}", class_="board")
-    cu = COPPER_THICKNESS
+    copper, trace, silk = _Mesh(), _Mesh(), _Mesh()
     for k, (hx, hy) in enumerate(lay.holes):
-        # Pad (top and bottom) and plated barrel in one ring of 16 boxes; its inner
-        # faces sit 2 um inside the collision octagon so the copper hides the walls.
-        for j, b in enumerate(_ring(float(hx), float(hy), r_hole - 2e-6, r_pad, -t - cu, cu, 16)):
-            x.box(b, name=f"pad{k}_{j}", class_="visual", material="copper")
+        # The barrel sits 2 um inside the collision octagon so the copper hides its walls.
+        copper.pad(float(hx), float(hy), r_hole - 2e-6, r_pad, -t, COPPER_THICKNESS)
         # A trace leaving each pad, alternately up and down the board, under the mask.
         sign = 1.0 if k % 2 == 0 else -1.0
         y_a = float(hy) + sign * r_pad * 0.8
         y_b = float(hy) + sign * (r_pad + 4e-3)
-        x.box(
-            _aabox(float(hx) - 0.2e-3, float(hx) + 0.2e-3, min(y_a, y_b), max(y_a, y_b), 0.0, 2e-6),
-            name=f"trace{k}",
-            class_="visual",
-            material="trace",
-        )
-    for i, b in enumerate(_silkscreen(card)):
-        x.box(b, name=f"silk{i}", class_="visual", material="silk")
+        lo, hi = min(y_a, y_b), max(y_a, y_b)
+        trace.box(_aabox(float(hx) - 2e-4, float(hx) + 2e-4, lo, hi, -0.2e-3, TRACE_HEIGHT))
+    for b in _silkscreen(card):
+        silk.box(b)
+    return {"copper": copper, "traces": trace, "silk": silk}
+
+
+def _board(x: _Xml, card: Card) -> None:
+    x.open("body", name="board", pos="0 0 0")
+    x.leaf("site", name="board_top", pos="0 0 0", quat=_Q_FLIP_X, size="0.0005", group="5")
+    for i, b in enumerate(board_boxes(card)):
+        x.box(b, name=f"board{i}", class_="board")
+    # The seat's stop: one plate over the whole board that only the seat collides with
+    # (one contact pair instead of one per board box when the part is fully seated).
+    x0, x1, y0, y1 = board_layout(card).extent
+    x.box(
+        _aabox(x0, x1, y0, y1, -card.hole.board_thickness, 0.0),
+        name="seat_stop",
+        class_="board",
+        conaffinity="2",
+        group="3",
+        rgba="0 0 0 0",
+    )
+    for name, material in (("copper", "copper"), ("traces", "trace"), ("silk", "silk")):
+        x.leaf("geom", name=name, type="mesh", mesh=name, class_="visual", material=material)
     x.close("body")
 
 
 def _silkscreen(card: Card) -> list[_Box]:
     """The component outline printed on the board (a rectangle or a 24-gon), 0.15 mm wide."""
     sx, sy, _ = card.body.size
-    width, z0, z1 = 0.25e-3, 0.0, 3e-6
+    width, z0, z1 = 0.25e-3, -0.2e-3, SILK_HEIGHT
     gap = 0.35e-3
     if card.body.shape == "box":
         ax, ay = sx / 2 + gap, sy / 2 + gap
@@ -546,6 +620,7 @@ def _tcp(x: _Xml, card: Card, force_limit: float) -> None:
         _aabox(-sx / 2, sx / 2, -sy / 2, sy / 2, seat_z, seat_z + 0.2e-3),
         name="seat",
         class_="hard",
+        contype="2",
         group="3",
         rgba="0 0 0 0",
     )

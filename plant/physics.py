@@ -17,7 +17,7 @@ never queries.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -45,6 +45,16 @@ STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 """What :meth:`Plant.get_state` saves: the full integration state (physics, controls, warmstart)."""
 
 _MODEL_CACHE: dict[str, str] = {}
+
+
+class Readings(NamedTuple):
+    """What the cell reads off the plant at one instant (see :meth:`Plant.readings`)."""
+
+    t: float
+    tcp: FloatArray
+    force: float
+    depth: float
+    inserted: bool
 
 
 def _xml(card: Card) -> str:
@@ -82,6 +92,7 @@ class Plant:
         )
         self._bad_seen = 0
         self._sensors = {k: slice(a, a + n) for k, (a, n) in sensor_layout().items()}
+        self._inserted_depth = INSERTED_FRACTION * card.hole.board_thickness
         self._dirty = True
         self._renderer: SceneRenderer | None = None
         self._crops = CropSet(
@@ -180,7 +191,22 @@ class Plant:
     @property
     def inserted(self) -> bool:
         """Whether the pins are in their holes (depth beyond half the board thickness)."""
-        return self.insertion_depth > INSERTED_FRACTION * self.card.hole.board_thickness
+        return self.insertion_depth > self._inserted_depth
+
+    def readings(self) -> Readings:
+        """Time, TCP position, force along l, depth and the inserted flag in one call."""
+        if self._dirty:
+            mujoco.mj_forward(self.model, self.data)
+            self._dirty = False
+        s = self.data.sensordata
+        depth = float(s[self._sensors["depth"]][2])
+        return Readings(
+            t=float(self.data.time),
+            tcp=s[self._sensors["tcp_pos"]].copy(),
+            force=float(s[self._sensors["force"]][2]),
+            depth=depth,
+            inserted=depth > self._inserted_depth,
+        )
 
     @property
     def contact_count(self) -> int:

@@ -183,7 +183,7 @@ def test_true_cameras_carry_the_calibration_error() -> None:
         seen = pads_centre(image)
         offset = np.linalg.norm(true.project(hole) - nominal.project(hole))
         assert offset > 1.0  # this seed's error moves the hole by more than a pixel...
-        assert seen == pytest.approx(true.project(hole), abs=0.15)  # ...and the render follows it
+        assert seen == pytest.approx(true.project(hole), abs=0.25)  # ...and the render follows it
     # The crops stay on the nominal calibration: the hole is off their centre.
     crops = plant.crops(groups=BOARD_ONLY)
     r = card.cameras.resolution

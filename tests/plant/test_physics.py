@@ -114,6 +114,18 @@ def test_inserted_threshold_is_a_fraction_of_the_board() -> None:
         assert plant.inserted is expect
 
 
+@pytest.mark.parametrize("name", ["LED", "DSUB"])
+def test_a_fully_pushed_part_stops_on_its_seat(name: str) -> None:
+    card = load_card(name)
+    plant = Plant(card, no_variation(card))
+    plant.reset([0.0, 0.0, 0.5e-3])
+    plant.set_target([0.0, 0.0, -card.pins.length - 2e-3])  # far below the seat
+    plant.step(1500)
+    seated = card.pins.length - card.body.standoff
+    assert plant.insertion_depth == pytest.approx(seated, abs=20e-6)
+    assert plant.force_along_l > 4 * card.robot.contact_force  # the body bears on the board
+
+
 def test_position_actuators_track_the_target() -> None:
     card = load_card("C1")
     plant = Plant(card, no_variation(card))
@@ -159,7 +171,8 @@ def test_model_names_and_sensor_layout() -> None:
     pins = card.pins.count
     board = [g for g in colliding if model.geom_conaffinity[g]]
     assert len(colliding) - len(board) == pins + 1
-    assert len(board) <= 8 * pins + 2 * 2 + 2  # 8 boxes per hole + fillers
+    rows = 2 if card.pins.layout == "staggered" else 1
+    assert len(board) == 8 * pins + 2 * rows + 2 + 1  # 8 per hole, fillers, the seat stop
 
 
 def test_sample_variation_is_deterministic_and_within_the_card() -> None:

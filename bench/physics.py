@@ -1,0 +1,196 @@
+"""Benchmark of the plant: real-time factor during spiral searches, against the bare MJCF.
+
+Figures (all on this machine, in this run):
+
+- ``bare``: physics steps per second of the card's MJCF stepped in one
+  ``mj_step(nstep=N)`` call (no Python per step) — the TCP hovering above the
+  board, and the pins pressed on the board surface (contacts active).
+- ``glue``: simulated seconds per wall second of :class:`plant.Plant` driven at
+  1 kHz by a scripted attempt loop (set_target, step(1), readings() every
+  physics step: the plant's own cost, no controller).
+- ``spiral``: simulated seconds per wall second of complete spiral searches
+  (``plant.cell.spiral_insert``: the pure controller + the plant) for several
+  plant variations, at control periods of 1, 2 and 5 ms.
+- ``render``: camera images per second (2 cameras, the card's image size) and
+  crop sets per second.
+
+Target: real-time factor >= 20 during the spiral search.  Writes
+``bench/physics.json`` next to this file.
+
+    python bench/physics.py [--cards LED,DSUB] [--seeds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+
+from plant import Plant, build_mjcf, no_variation
+from plant.cell import spiral_insert
+from vsdata.cards import BUILTIN_CARDS, Card, load_card
+
+TARGET_RTF = 20.0
+PERIODS = (0.001, 0.002, 0.005)
+
+
+def bare_steps_per_second(card: Card, pressed: bool, steps: int = 20000) -> float:
+    """Steps/s of the raw MJCF: TCP held 1 mm above the board, or pins pressed on it."""
+    model = mujoco.MjModel.from_xml_string(build_mjcf(card))
+    data = mujoco.MjData(model)
+    x = card.clearance / 2 + 0.3e-3  # beside the holes: the pins land on the board
+    z = -1e-3 if pressed else 1e-3
+    data.qpos[:3] = (x, 0.0, max(z, 0.0))
+    data.ctrl[:3] = (x, 0.0, z)
+    mujoco.mj_step(model, data, nstep=200)  # settle (onto the surface when pressed)
+    t0 = time.perf_counter()
+    mujoco.mj_step(model, data, nstep=steps)
+    return steps / (time.perf_counter() - t0)
+
+
+def glue_rtf(card: Card, attempts: int = 12) -> dict[str, float]:
+    """The Plant at 1 kHz: guarded descents at 3 mm/s beside and over the holes, retracts."""
+    plant = Plant(card, no_variation(card))
+    miss = card.clearance / 2 + 0.15e-3
+    steps = 0
+    t0 = time.perf_counter()
+    for k in range(attempts):
+        xy = np.zeros(2) if k == attempts - 1 else miss * np.array([np.cos(k), np.sin(k)])
+        plant.reset(np.array([xy[0], xy[1], 0.2e-3]))
+        z = 0.2e-3
+        while z > -card.hole.board_thickness:
+            z -= 3e-3 * plant.timestep
+            plant.set_target(np.array([xy[0], xy[1], z]))
+            plant.step(1)
+            steps += 1
+            r = plant.readings()
+            if r.inserted or r.force > card.robot.contact_force:
+                break
+        for _ in range(100):  # retract 0.3 mm over 0.1 s
+            z += 3e-6
+            plant.set_target(np.array([xy[0], xy[1], z]))
+            plant.step(1)
+            steps += 1
+            plant.readings()
+    wall = time.perf_counter() - t0
+    simulated = steps * plant.timestep
+    return {"simulated_s": simulated, "wall_s": wall, "rtf": simulated / wall}
+
+
+def spiral_rtf(card: Card, seeds: int, period: float) -> dict[str, Any]:
+    """Complete spiral searches on varied plants: simulated time over wall time."""
+    sim = wall = 0.0
+    attempts, successes = [], 0
+    for seed in range(1, seeds + 1):
+        plant = Plant(card, seed=seed)
+        t0 = time.perf_counter()
+        out = spiral_insert(plant, card, control_period=period)
+        wall += time.perf_counter() - t0
+        sim += out.time.total
+        attempts.append(out.attempts)
+        successes += int(out.success)
+    return {
+        "control_period_s": period,
+        "simulated_s": sim,
+        "wall_s": wall,
+        "rtf": sim / wall,
+        "attempts": attempts,
+        "successes": successes,
+        "runs": seeds,
+    }
+
+
+def render_rates(card: Card, frames: int = 60) -> dict[str, float]:
+    """Camera images per second and crop sets per second (shadows as the card says)."""
+    plant = Plant(card, no_variation(card))
+    plant.render()  # create the GL context outside the timing
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        plant.render()
+    images = frames * card.cameras.count / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        plant.crops()
+    crops = frames / (time.perf_counter() - t0)
+    plant.close()
+    return {"images_per_s": images, "crop_sets_per_s": crops, "cameras": card.cameras.count}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark, print the figures, write bench/physics.json."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cards", default=",".join(BUILTIN_CARDS))
+    parser.add_argument("--seeds", type=int, default=3, help="plant variations per card")
+    args = parser.parse_args(argv)
+    cards = [load_card(n) for n in args.cards.split(",") if n]
+    results: dict[str, Any] = {
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "load_average": list(os.getloadavg()),
+            "python": platform.python_version(),
+            "mujoco": mujoco.__version__,
+        },
+        "target_rtf": TARGET_RTF,
+        "cards": {},
+    }
+    for card in cards:
+        dt = float(mujoco.MjModel.from_xml_string(build_mjcf(card)).opt.timestep)
+        free = bare_steps_per_second(card, pressed=False)
+        pressed = bare_steps_per_second(card, pressed=True, steps=5000)
+        entry: dict[str, Any] = {
+            "timestep_s": dt,
+            "bare": {
+                "steps_per_s_free": free,
+                "steps_per_s_pressed": pressed,
+                "rtf_free": free * dt,
+                "rtf_pressed": pressed * dt,
+            },
+            "glue": glue_rtf(card),
+            "spiral": [spiral_rtf(card, args.seeds, p) for p in PERIODS],
+            "render": render_rates(card),
+        }
+        results["cards"][card.name] = entry
+        print(
+            f"{card.name:5s} bare {free:8.0f} steps/s free, {pressed:7.0f} pressed"
+            f" | glue@1kHz RTF {entry['glue']['rtf']:5.1f}"
+            + "".join(
+                f" | spiral@{s['control_period_s'] * 1e3:.0f}ms RTF {s['rtf']:5.1f}"
+                f" ({s['successes']}/{s['runs']})"
+                for s in entry["spiral"]
+            )
+            + f" | render {entry['render']['images_per_s']:.0f} img/s",
+            flush=True,
+        )
+    summary = {}
+    for period_index, period in enumerate(PERIODS):
+        sim = sum(e["spiral"][period_index]["simulated_s"] for e in results["cards"].values())
+        wall = sum(e["spiral"][period_index]["wall_s"] for e in results["cards"].values())
+        summary[f"{period * 1e3:.0f}ms"] = sim / wall
+    results["spiral_rtf_by_period"] = summary
+    met = [k for k, v in summary.items() if v >= TARGET_RTF]
+    results["target_met_at_periods"] = met
+    print(
+        "spiral RTF over all cards: "
+        + ", ".join(f"{k}: {v:.1f}" for k, v in summary.items())
+        + f"  (target >= {TARGET_RTF:.0f}: met at {', '.join(met) or 'no period'})"
+    )
+    out = Path(__file__).with_suffix(".json")
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(results, indent=2) + "\n")
+    os.replace(tmp, out)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
