@@ -1,5 +1,10 @@
 """plant: the MuJoCo plant of pegvs — physics, controllers, FMU export, bags and experiments."""
 
+import os
+
+# Offscreen rendering without a display: EGL unless the user chose (set before mujoco loads).
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from plant.mjcf import build_mjcf, sensor_layout
 from plant.physics import INSERTED_FRACTION, Plant, Readings
 from plant.variation import Variation, apply_variation, no_variation, sample_variation

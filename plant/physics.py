@@ -16,6 +16,7 @@ never queries.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -25,7 +26,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from plant.errors import SimulationError
 from plant.mjcf import build_mjcf, sensor_layout
-from plant.render import CropSet, SceneRenderer, camera_from_mujoco
+from plant.render import (
+    CropSet,
+    SceneRenderer,
+    camera_from_mujoco,
+    close_shared_renderers,
+    shared_renderer,
+)
 from plant.variation import Variation, apply_variation, sample_variation
 from vsdata.camera import Camera
 from vsdata.cards import Card
@@ -44,7 +51,7 @@ VISIBLE_GROUPS = (0, 1, 2)
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 """What :meth:`Plant.get_state` saves: the full integration state (physics, controls, warmstart)."""
 
-_MODEL_CACHE: dict[str, str] = {}
+_PRISTINE: dict[str, tuple[str, mujoco.MjModel, tuple[Camera, ...]]] = {}
 
 
 class Readings(NamedTuple):
@@ -57,11 +64,24 @@ class Readings(NamedTuple):
     inserted: bool
 
 
-def _xml(card: Card) -> str:
+def _pristine(card: Card) -> tuple[str, str, mujoco.MjModel, tuple[Camera, ...]]:
+    """The card's MJCF, its cache key, the compiled model without variation and its cameras.
+
+    Compiled once per card file content; every plant gets a copy (``mj_copyModel``).
+    """
     key = f"{card.path}:{card.fingerprint()}"
-    if key not in _MODEL_CACHE:
-        _MODEL_CACHE[key] = build_mjcf(card)
-    return _MODEL_CACHE[key]
+    if key not in _PRISTINE:
+        xml = build_mjcf(card)
+        model = mujoco.MjModel.from_xml_string(xml)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        w, h = card.cameras.image_size
+        cams = tuple(
+            camera_from_mujoco(model, data, f"cam{j}", w, h) for j in range(card.cameras.count)
+        )
+        _PRISTINE[key] = (xml, model, cams)
+    xml, model, cams = _PRISTINE[key]
+    return key, xml, model, cams
 
 
 class Plant:
@@ -71,15 +91,9 @@ class Plant:
         self.card = card
         self.variation = variation if variation is not None else sample_variation(card, seed)
         self.seed = seed
-        self.mjcf = _xml(card)
-        self.model = mujoco.MjModel.from_xml_string(self.mjcf)
-        nominal_data = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, nominal_data)
-        w, h = card.cameras.image_size
+        self._key, self.mjcf, pristine, self._nominal_cameras = _pristine(card)
+        self.model = copy.copy(pristine)
         self._names = tuple(f"cam{j}" for j in range(card.cameras.count))
-        self._nominal_cameras = tuple(
-            camera_from_mujoco(self.model, nominal_data, n, w, h) for n in self._names
-        )
         apply_variation(self.model, card, self.variation)
         self.data = mujoco.MjData(self.model)
         self._warnings = tuple(
@@ -94,7 +108,6 @@ class Plant:
         self._sensors = {k: slice(a, a + n) for k, (a, n) in sensor_layout().items()}
         self._inserted_depth = INSERTED_FRACTION * card.hole.board_thickness
         self._dirty = True
-        self._renderer: SceneRenderer | None = None
         self._crops = CropSet(
             self._nominal_cameras,
             NOMINAL_HOLE,
@@ -259,11 +272,9 @@ class Plant:
 
     # --- images ---------------------------------------------------------------
 
-    def _renderer_for(self) -> SceneRenderer:
-        if self._renderer is None:
-            w, h = self.card.cameras.image_size
-            self._renderer = SceneRenderer(self.model, w, h, shadows=self.card.cameras.shadows)
-        return self._renderer
+    def _renderer_for(self, width: int, height: int) -> SceneRenderer:
+        shadows = self.card.cameras.shadows
+        return shared_renderer(self.model, self._key, width, height, shadows)
 
     def render(self, groups: Sequence[int] | None = None) -> list[NDArray[np.uint8]]:
         """Every camera's full image ``uint8 [H, W, 3]`` (true cameras).
@@ -272,9 +283,9 @@ class Plant:
         ``(0, 1)`` the board alone; default: everything visible.
         """
         self._sync()
-        renderer = self._renderer_for()
+        renderer = self._renderer_for(*self.card.cameras.image_size)
         renderer.set_groups(VISIBLE_GROUPS if groups is None else groups)
-        return [renderer.render(self.data, n) for n in self._names]
+        return [renderer.render(self.model, self.data, n) for n in self._names]
 
     def crops(self, groups: Sequence[int] | None = None) -> NDArray[np.uint8]:
         """Crops ``uint8 [cams, r, r, 3]`` around the nominal ``h`` with the nominal calibration."""
@@ -292,17 +303,13 @@ class Plant:
     def render_camera(self, camera: str, width: int, height: int) -> NDArray[np.uint8]:
         """An image of any model camera (e.g. ``overview``) at another size (pictures only)."""
         self._sync()
-        renderer = SceneRenderer(self.model, width, height, shadows=self.card.cameras.shadows)
-        try:
-            return renderer.render(self.data, camera)
-        finally:
-            renderer.close()
+        renderer = self._renderer_for(width, height)
+        renderer.set_groups(VISIBLE_GROUPS)
+        return renderer.render(self.model, self.data, camera)
 
     def close(self) -> None:
-        """Free the renderer's GL context (the plant stays usable)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        """Free this thread's GL contexts (shared by plants of any card; made again on need)."""
+        close_shared_renderers()
 
     # --- state ----------------------------------------------------------------
 

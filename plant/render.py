@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections.abc import Sequence
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -25,8 +27,6 @@ from numpy.typing import NDArray
 
 from vsdata.camera import Camera
 from vsdata.crop import CropGeometry, crop_geometry, extract_crop
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 _FLIP = np.diag([1.0, -1.0, -1.0])
 
@@ -63,18 +63,50 @@ def camera_from_mujoco(
     )
 
 
+def _gl_context_class() -> Any:
+    """The GL context class for ``MUJOCO_GL`` (default ``egl``), whatever was imported first."""
+    backend = os.environ.get("MUJOCO_GL", "egl").lower()
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        GLContext = mujoco.GLContext
+    return GLContext
+
+
 class SceneRenderer:
-    """A :class:`mujoco.Renderer` of fixed size with shadows and reflections set once."""
+    """Offscreen renderer of fixed size: one GL context, shadows and reflections set once.
+
+    Built from the low-level API (``MjrContext``, ``mjv_updateScene``,
+    ``mjr_render``) so one context serves every model compiled from the same
+    MJCF (the variation changes no asset): :func:`shared_renderer` keeps one
+    per thread, MJCF and size, and a new plant does not pay for a new context.
+    """
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, shadows: bool = False):
-        self.model = model
+        if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
+            from plant.errors import ModelBuildError
+
+            raise ModelBuildError(
+                f"image {width}x{height} exceeds the offscreen buffer"
+                f" {model.vis.global_.offwidth}x{model.vis.global_.offheight} of the MJCF"
+            )
         self.width = width
         self.height = height
-        self._renderer = mujoco.Renderer(model, height=height, width=width)
-        flags = self._renderer.scene.flags
+        self._gl = _gl_context_class()(width, height)
+        self._gl.make_current()
+        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        self._scene = mujoco.MjvScene(model, maxgeom=max(1000, 4 * model.ngeom))
+        flags = self._scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._buffer = np.empty((height, width, 3), dtype=np.uint8)
         self.option = mujoco.MjvOption()
 
     def set_groups(self, groups: Sequence[int]) -> None:
@@ -83,15 +115,54 @@ class SceneRenderer:
         for g in range(len(self.option.geomgroup)):
             self.option.geomgroup[g] = 1 if g in show else 0
 
-    def render(self, data: mujoco.MjData, camera: str | int) -> NDArray[np.uint8]:
-        """One RGB image ``uint8 [H, W, 3]`` of ``camera`` (rows top to bottom)."""
-        self._renderer.update_scene(data, camera=camera, scene_option=self.option)
-        image: NDArray[np.uint8] = self._renderer.render()
-        return image
+    def render(
+        self, model: mujoco.MjModel, data: mujoco.MjData, camera: str | int
+    ) -> NDArray[np.uint8]:
+        """One RGB image ``uint8 [H, W, 3]`` (rows top to bottom) of a model camera."""
+        cam_id = camera
+        if isinstance(camera, str):
+            cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if not 0 <= int(cam_id) < model.ncam:
+            from plant.errors import ModelBuildError
+
+            raise ModelBuildError(f"the model has no camera {camera!r}")
+        self._gl.make_current()
+        self._camera.fixedcamid = int(cam_id)
+        mujoco.mjv_updateScene(
+            model, data, self.option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
+        mujoco.mjr_render(self._rect, self._scene, self._con)
+        mujoco.mjr_readPixels(self._buffer, None, self._rect, self._con)
+        return np.ascontiguousarray(self._buffer[::-1])
 
     def close(self) -> None:
-        """Free the GL context."""
-        self._renderer.close()
+        """Free the GL context (the renderer is unusable afterwards)."""
+        if self._con is not None:
+            self._gl.make_current()
+            self._con.free()
+            self._con = None
+            self._gl.free()
+
+
+_SHARED: dict[tuple[int, str, int, int, bool], SceneRenderer] = {}
+
+
+def shared_renderer(
+    model: mujoco.MjModel, mjcf_key: str, width: int, height: int, shadows: bool = False
+) -> SceneRenderer:
+    """This thread's renderer for models of the MJCF named by ``mjcf_key`` at this size."""
+    key = (threading.get_ident(), mjcf_key, width, height, bool(shadows))
+    renderer = _SHARED.get(key)
+    if renderer is None:
+        renderer = _SHARED[key] = SceneRenderer(model, width, height, shadows)
+    return renderer
+
+
+def close_shared_renderers() -> None:
+    """Free this thread's shared GL contexts (a later render creates them again)."""
+    me = threading.get_ident()
+    for key in [k for k in _SHARED if k[0] == me]:
+        _SHARED.pop(key).close()
 
 
 class CropSet:
