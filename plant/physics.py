@@ -34,6 +34,7 @@ from plant.render import (
     shared_renderer,
 )
 from plant.variation import Variation, apply_variation, sample_variation
+from vsdata import DatasetInfo
 from vsdata.camera import Camera
 from vsdata.cards import Card
 from vsdata.crop import CropGeometry
@@ -331,10 +332,8 @@ class Plant:
 
     # --- metadata -------------------------------------------------------------
 
-    def dataset_info(self, source: str = "sim", extra: dict[str, Any] | None = None) -> Any:
+    def dataset_info(self, source: str = "sim", extra: dict[str, Any] | None = None) -> DatasetInfo:
         """The :class:`vsdata.DatasetInfo` of data collected on this plant (nominal calibration)."""
-        from vsdata import DatasetInfo  # type: ignore[attr-defined,unused-ignore]
-
         cams = self.card.cameras
         meta = {
             "card": self.card.name,

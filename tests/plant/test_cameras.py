@@ -190,6 +190,22 @@ def test_true_cameras_carry_the_calibration_error() -> None:
     assert any(np.linalg.norm(pads_centre(c) - (r - 1) / 2) > 0.5 for c in crops)
 
 
+def test_dataset_info_carries_the_nominal_calibration_and_crop_geometry() -> None:
+    card = load_card("DSUB")
+    plant = Plant(card, seed=5)
+    info = plant.dataset_info(extra={"seed": 5})
+    assert info.component == "DSUB" and info.source == "sim"
+    assert info.card_fingerprint == card.fingerprint()
+    assert info.n_cameras == card.cameras.count
+    assert info.l == pytest.approx([0.0, 0.0, -1.0]) and info.h == pytest.approx(np.zeros(3))
+    assert info.extra["seed"] == 5
+    r, side = card.cameras.resolution, card.cameras.crop_side
+    for j, (cam, geo) in enumerate(zip(info.cameras, plant.crop_geometries, strict=True)):
+        assert cam.position == pytest.approx(plant.nominal_cameras[j].position)
+        assert info.U[j] == pytest.approx(geo.u)
+        assert info.f[j] == pytest.approx(r * info.z[j] / side)
+
+
 def test_camera_conversion_reads_the_model_pose() -> None:
     card = load_card("PH")
     plant = Plant(card, seed=1)
