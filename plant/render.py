@@ -144,14 +144,15 @@ class SceneRenderer:
             self._gl.free()
 
 
-_SHARED: dict[tuple[int, str, int, int, bool], SceneRenderer] = {}
+_SHARED: dict[tuple[int, int, str, int, int, bool], SceneRenderer] = {}
 
 
 def shared_renderer(
     model: mujoco.MjModel, mjcf_key: str, width: int, height: int, shadows: bool = False
 ) -> SceneRenderer:
     """This thread's renderer for models of the MJCF named by ``mjcf_key`` at this size."""
-    key = (threading.get_ident(), mjcf_key, width, height, bool(shadows))
+    # Keyed by process too: a forked child must not reuse its parent's GL context.
+    key = (os.getpid(), threading.get_ident(), mjcf_key, width, height, bool(shadows))
     renderer = _SHARED.get(key)
     if renderer is None:
         renderer = _SHARED[key] = SceneRenderer(model, width, height, shadows)
@@ -160,8 +161,8 @@ def shared_renderer(
 
 def close_shared_renderers() -> None:
     """Free this thread's shared GL contexts (a later render creates them again)."""
-    me = threading.get_ident()
-    for key in [k for k in _SHARED if k[0] == me]:
+    me = (os.getpid(), threading.get_ident())
+    for key in [k for k in _SHARED if k[:2] == me]:
         _SHARED.pop(key).close()
 
 

@@ -226,6 +226,8 @@ def test_renders_are_deterministic_and_lighting_scales_brightness() -> None:
     bright = Plant(card, dataclasses.replace(base, light_gain=1.3))
     a, b = dim.render(), dim.render()
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    twin = Plant(card, dataclasses.replace(base, light_gain=0.7))  # a second plant, same draw
+    assert np.array_equal(twin.crops(), dim.crops())
     assert bright.render()[0].mean() > 1.1 * a[0].mean()
 
 
