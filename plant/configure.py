@@ -182,7 +182,6 @@ def configure(
     began = time.monotonic()
     cell_time = 0.0
     collected = len(writer.insertion_ids) if writer is not None else 0
-    servo: tuple[Any, Any] | None = None
     residuals: list[float] = []
     servoed = 0
     samples = settings.samples or card.collection.samples
@@ -192,8 +191,14 @@ def configure(
         wall = time.monotonic() - began
         log(f"[insertion {i}, cell {cell_time:.1f} s, wall {wall:.0f} s] {message}")
 
+    servo = _already_deployed(card, registry)
+    if servo is not None:
+        report.servo_switched_on_at = 0
+        event(0, "servo-on", f"{servo[0].ref} is already deployed: servoing from the start")
+    first = _next_index(writer, card)
+    end = first + settings.max_insertions
     try:
-        for i in range(settings.max_insertions):
+        for i in range(first, end):
             finished = trainer.collect()
             if finished is not None:
                 servo = _after_training(finished, card, registry, report, event, i, servo)
@@ -209,7 +214,7 @@ def configure(
                 record = _one_insertion(card, plant, servo)
                 cell_time += record["time"]["total"]
                 if servo is None and record["success"]:
-                    writer = _collect(card, plant, data, writer, record, seed, samples)
+                    writer = _collect(card, plant, data, writer, record, seed, samples, i)
                     collected += 1
             finally:
                 plant.close()
@@ -247,14 +252,36 @@ def configure(
                 log("waiting for the running training to finish")
                 finished = trainer.collect(wait=True)
                 if finished is not None:
-                    servo = _after_training(
-                        finished, card, registry, report, event, settings.max_insertions, servo
-                    )
+                    servo = _after_training(finished, card, registry, report, event, end, servo)
+                    if servo is not None:
+                        report.servo_switched_on_at = end
     finally:
         trainer.stop()
     if servo is not None:
         report.deployed = servo[0].ref
     return report
+
+
+def _already_deployed(card: Card, registry: Path) -> tuple[Any, Any] | None:
+    from models.errors import ModelsError
+
+    try:
+        return load_servo_model(card.name, registry)
+    except ModelsError:
+        return None
+
+
+def _insertion_id(card: Card, index: int) -> str:
+    return f"{card.name}-cfg-{index:05d}"
+
+
+def _next_index(writer: DatasetWriter | None, card: Card) -> int:
+    """The first loop index whose insertion id is free, so a rerun grows the dataset."""
+    if writer is None:
+        return 0
+    prefix = f"{card.name}-cfg-"
+    used = [int(i[len(prefix) :]) for i in writer.insertion_ids if i.startswith(prefix)]
+    return max(used, default=-1) + 1
 
 
 def _after_training(
@@ -335,15 +362,15 @@ def _collect(
     record: dict[str, Any],
     seed: int,
     samples: int,
+    index: int,
 ) -> DatasetWriter:
     success = np.asarray(record["success_position"])
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC011EC7]))
     crops, offsets = sample_at_success(plant, card, success, rng, samples)
     if writer is None:
         writer = DatasetWriter.create(data, plant.dataset_info(source="configure"))
-    insertion_id = f"{card.name}-cfg-{seed}"
     writer.add_insertion(
-        insertion_id,
+        _insertion_id(card, index),
         crops=crops,
         offsets=offsets,
         success_tcp=success,
