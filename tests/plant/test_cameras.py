@@ -174,6 +174,33 @@ def test_moving_the_tcp_along_u_moves_the_part_right_in_that_crop(name: str) -> 
         assert abs(shift[1]) < 0.4
 
 
+@pytest.mark.parametrize("name", ["LED", "C2"])
+def test_pin_tips_render_where_the_tcp_puts_them(name: str) -> None:
+    """TCP at h + 1 mm: each pin's silhouette ends at its projected tip, centred on it."""
+    card = load_card(name)
+    plant = Plant(card, no_variation(card))
+    tcp = plant.nominal_hole + np.array([0.0, 0.0, 1.0e-3])
+    plant.reset(tcp)
+    tips = np.column_stack([card.pins.positions(), np.zeros(card.pins.count)]) + tcp
+    radius = card.pins.diameter / 2
+    for image, cam in zip(plant.render(groups=PART_ONLY), plant.nominal_cameras, strict=True):
+        mask = image.max(axis=-1) > 10
+        for tip in tips:
+            u, v = cam.project(tip)
+            # The lowest point in the image of a vertical cylinder's bottom rim: the rim
+            # point along the horizontal part of the camera's down axis.
+            down = cam.rotation[:, 1] * np.array([1.0, 1.0, 0.0])
+            low = cam.project(tip + radius * down / np.linalg.norm(down))[1]
+            col = round(float(u))
+            band = mask[:, col - 1 : col + 2]
+            bottom = np.nonzero(band.any(axis=1))[0].max()
+            assert bottom == pytest.approx(low, abs=1.0)
+            rows = mask[int(v) - 12 : int(v) - 2]
+            cols = np.nonzero(rows.any(axis=0))[0]
+            near = cols[np.abs(cols - u) < 8]
+            assert 0.5 * (near.min() + near.max()) == pytest.approx(u, abs=0.6)
+
+
 def test_true_cameras_carry_the_calibration_error() -> None:
     card = load_card("LED")
     plant = Plant(card, seed=3)
