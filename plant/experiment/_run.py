@@ -55,6 +55,7 @@ class ExperimentSettings:
     seed: int = 0
     inference_time: float | None = None  # None: charge the measured forward-pass time
     max_time: float = DEFAULT_MAX_TIME
+    control_period: float = 0.005  # the controllers tick at 200 Hz, a robot interface's rate
 
 
 def timing_model(card: Card, settings: ExperimentSettings) -> str:
@@ -75,7 +76,8 @@ def timing_model(card: Card, settings: ExperimentSettings) -> str:
         f"{settings.tolerance * 1e3:.2f} mm, {settings.n_iters} servo iterations, initial "
         f"errors uniform in a {settings.initial_error_radius * 1e3:.1f} mm disc on top of the "
         "plant's own variation (grasp offset, board offset, bent pins, lighting, camera "
-        "calibration error)."
+        f"calibration error). The controllers tick every {settings.control_period * 1e3:.0f} ms; "
+        "the physics steps every 1 ms."
     )
 
 
@@ -151,7 +153,12 @@ def _trial(
     else:
         controller = make_spiral(hole)
     outcome: Outcome = run_controller(
-        plant, controller, start=start, max_time=settings.max_time, record=False
+        plant,
+        controller,
+        start=start,
+        max_time=settings.max_time,
+        record=False,
+        control_period=settings.control_period,
     )
     truth = plant.true_success_tcp
     found = outcome.success_position
