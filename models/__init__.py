@@ -12,51 +12,108 @@ e = regressor.in_plane_error(crops)                 # least squares over the cam
 
 from __future__ import annotations
 
+import importlib
 import os
+from typing import TYPE_CHECKING, Any
 
-from models.architectures import (
-    ARCHITECTURES,
-    Architecture,
-    DeployModule,
-    RegressorNet,
-    architecture_names,
-    build_model,
-    count_parameters,
-    get_architecture,
-    load_torchvision_checkpoint,
-    model_config,
-    model_from_config,
-)
-from models.augment import AugmentConfig, Augmenter
-from models.errors import (
-    ArchitectureError,
-    CheckpointError,
-    ExportError,
-    GateError,
-    InputError,
-    IntegrityError,
-    ModelRefError,
-    ModelsError,
-    RegistryError,
-    TrainingError,
-)
-from models.export import load_torchscript, onnx_bytes, to_torchscript, torchscript_bytes
-from models.preprocess import Preprocessing
-from models.registry import DEPLOYED, ENV_VAR, ModelRef, Registry, default_root
-from models.regressor import Regressor
-from models.train import TrainConfig, TrainResult, train
+# The public names and the module each lives in.  They load on first use
+# (PEP 562), so ``vszoo --help`` and registry look-ups that need no network
+# do not pay for importing torch.
+_EXPORTS: dict[str, str] = {
+    "ARCHITECTURES": "models.architectures",
+    "Architecture": "models.architectures",
+    "DeployModule": "models.architectures",
+    "RegressorNet": "models.architectures",
+    "architecture_names": "models.architectures",
+    "build_model": "models.architectures",
+    "count_parameters": "models.architectures",
+    "get_architecture": "models.architectures",
+    "load_torchvision_checkpoint": "models.architectures",
+    "model_config": "models.architectures",
+    "model_from_config": "models.architectures",
+    "AugmentConfig": "models.augment",
+    "Augmenter": "models.augment",
+    "ArchitectureError": "models.errors",
+    "CheckpointError": "models.errors",
+    "ExportError": "models.errors",
+    "GateError": "models.errors",
+    "InputError": "models.errors",
+    "IntegrityError": "models.errors",
+    "ModelRefError": "models.errors",
+    "ModelsError": "models.errors",
+    "RegistryError": "models.errors",
+    "TrainingError": "models.errors",
+    "load_torchscript": "models.export",
+    "onnx_bytes": "models.export",
+    "to_torchscript": "models.export",
+    "torchscript_bytes": "models.export",
+    "Preprocessing": "models.preprocess",
+    "DEPLOYED": "models.registry",
+    "ENV_VAR": "models.registry",
+    "ModelRef": "models.registry",
+    "Registry": "models.registry",
+    "default_root": "models.registry",
+    "Regressor": "models.regressor",
+    "TrainConfig": "models.train",
+    "TrainResult": "models.train",
+    "train": "models.train",
+}
+
+if TYPE_CHECKING:
+    from models.architectures import (
+        ARCHITECTURES,
+        Architecture,
+        DeployModule,
+        RegressorNet,
+        architecture_names,
+        build_model,
+        count_parameters,
+        get_architecture,
+        load_torchvision_checkpoint,
+        model_config,
+        model_from_config,
+    )
+    from models.augment import AugmentConfig, Augmenter
+    from models.errors import (
+        ArchitectureError,
+        CheckpointError,
+        ExportError,
+        GateError,
+        InputError,
+        IntegrityError,
+        ModelRefError,
+        ModelsError,
+        RegistryError,
+        TrainingError,
+    )
+    from models.export import load_torchscript, onnx_bytes, to_torchscript, torchscript_bytes
+    from models.preprocess import Preprocessing
+    from models.registry import DEPLOYED, ENV_VAR, ModelRef, Registry, default_root
+    from models.regressor import Regressor
+    from models.train import TrainConfig, TrainResult, train
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'models' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
 
 def load_regressor(
     ref: str, registry: str | os.PathLike[str] | None = None, form: str = "torchscript"
 ) -> Regressor:
     """The sha256-checked deployable regressor ``ref`` names (``LED`` = ``LED@deployed``)."""
+    from models.registry import Registry
+
     return Registry(registry).load(ref, form=form)
 
 
 def regressor_from_training(result: TrainResult) -> Regressor:
     """A :class:`Regressor` of a model straight from :func:`train` (not published)."""
-    from models.regressor import geometry_record
+    from models.regressor import Regressor, geometry_record
 
     info = result.info
     meta = {

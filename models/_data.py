@@ -19,6 +19,9 @@ from models.errors import TrainingError
 from vsdata import Dataset, split_by_insertion
 from vsdata.errors import VsdataError
 
+TRUTH_EXTRA = "true_success_tcp"
+"""Insertion extra with the simulator's truly centred TCP position (sim datasets only)."""
+
 
 @dataclass(frozen=True)
 class SampleSet:
@@ -29,6 +32,9 @@ class SampleSet:
     offsets: NDArray[np.float64]  # [S, 3]
     insertion_of: NDArray[np.int32]  # [S], index into insertion_ids
     insertion_ids: tuple[str, ...]
+    # Simulator truth minus the search's success position, [S, 3]; NaN where not recorded.
+    # Evaluation only: it never enters training.
+    truth_shift: NDArray[np.float64]
 
     def __len__(self) -> int:
         return int(self.labels.shape[0])
@@ -41,6 +47,7 @@ class SampleSet:
             self.offsets[rows],
             self.insertion_of[rows],
             self.insertion_ids,
+            self.truth_shift[rows],
         )
 
     def concat(self, other: SampleSet) -> SampleSet:
@@ -52,6 +59,7 @@ class SampleSet:
             np.concatenate([self.offsets, other.offsets]),
             np.concatenate([self.insertion_of, other.insertion_of + shift]).astype(np.int32),
             self.insertion_ids + other.insertion_ids,
+            np.concatenate([self.truth_shift, other.truth_shift]),
         )
 
 
@@ -59,7 +67,7 @@ def load_samples(dataset: Dataset, insertion_ids: Sequence[str]) -> SampleSet:
     """Every sample of ``insertion_ids`` (in that order) from ``dataset``'s snapshot."""
     info = dataset.info
     cams, r = info.n_cameras, info.resolution
-    crops, labels, offsets, owner = [], [], [], []
+    crops, labels, offsets, owner, truth = [], [], [], [], []
     try:
         for k, ident in enumerate(insertion_ids):
             ins = dataset.insertion(ident)
@@ -67,6 +75,10 @@ def load_samples(dataset: Dataset, insertion_ids: Sequence[str]) -> SampleSet:
             labels.append(np.array(ins.labels, dtype=np.float32))
             offsets.append(np.array(ins.offsets, dtype=np.float64))
             owner.append(np.full(len(labels[-1]), k, dtype=np.int32))
+            shift = np.full(3, np.nan)
+            if TRUTH_EXTRA in ins.extras:  # simulator truth, for evaluation only
+                shift = np.asarray(ins.extras[TRUTH_EXTRA], np.float64) - ins.success_tcp
+            truth.append(np.tile(shift, (len(labels[-1]), 1)))
     except VsdataError as exc:
         raise TrainingError(f"cannot read the dataset: {exc}") from None
     if not crops:
@@ -76,6 +88,7 @@ def load_samples(dataset: Dataset, insertion_ids: Sequence[str]) -> SampleSet:
             np.zeros((0, 3), np.float64),
             np.zeros(0, np.int32),
             (),
+            np.zeros((0, 3), np.float64),
         )
     return SampleSet(
         np.concatenate(crops),
@@ -83,6 +96,7 @@ def load_samples(dataset: Dataset, insertion_ids: Sequence[str]) -> SampleSet:
         np.concatenate(offsets),
         np.concatenate(owner),
         tuple(insertion_ids),
+        np.concatenate(truth),
     )
 
 

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from models._data import SampleSet
 from models.architectures import RegressorNet
-from vsdata import DatasetInfo, error_from_labels, error_from_offsets
+from vsdata import DatasetInfo, error_from_labels, error_from_offsets, project_to_plane
 
 EVAL_BATCH = 512
 
@@ -57,7 +57,7 @@ def evaluate(
         float(np.linalg.norm((e_pred - e_true)[samples.insertion_of == k].mean(axis=0)) * 1e3)
         for k in np.unique(samples.insertion_of)
     ]
-    return {
+    out = {
         "mse_y": float(np.mean((y_pred - samples.labels) ** 2)),
         "rmse_y": float(np.sqrt(np.mean((y_pred - samples.labels) ** 2))),
         "rmse_mm": float(np.sqrt(np.mean(residual**2)) * 1e3),
@@ -66,3 +66,12 @@ def evaluate(
         "max_insertion_bias_mm": max(per_insertion),
         "samples": float(len(samples)),
     }
+    if np.all(np.isfinite(samples.truth_shift)):
+        # Against the simulator's truly centred position instead of the search's
+        # success position: the model's own accuracy, free of the label noise that
+        # the search tolerance leaves (evaluation only, sim data only).
+        e_truth = project_to_plane(samples.truth_shift, info.l) + e_true
+        out["true_rmse_mm"] = float(np.sqrt(np.mean(np.sum((e_pred - e_truth) ** 2, axis=1))) * 1e3)
+        label_bias = project_to_plane(samples.truth_shift, info.l)
+        out["label_noise_rms_mm"] = float(np.sqrt(np.mean(np.sum(label_bias**2, axis=1))) * 1e3)
+    return out

@@ -236,13 +236,12 @@ def load_torchvision_checkpoint(model: RegressorNet, path: str | os.PathLike[str
     skipped = sorted(k for k in state if k not in target)
     unexpected = [k for k in skipped if not k.startswith("fc.")]
     missing = sorted(k for k in target if k not in state)
-    if missing:
+    if missing or unexpected:
+        first = f"missing {missing[0]!r}" if missing else f"unexpected {unexpected[0]!r}"
         raise CheckpointError(
-            f"{where}: {len(missing)} backbone tensors missing (first {missing[0]!r}); "
-            "is it a checkpoint of the same ResNet depth?"
+            f"{where}: {len(missing)} backbone tensors missing, {len(unexpected)} unexpected"
+            f" (first {first}); is it a torchvision checkpoint of the same ResNet depth?"
         )
-    if unexpected:
-        raise CheckpointError(f"{where}: unexpected tensor {unexpected[0]!r} for this backbone")
     for key, tensor in target.items():
         if state[key].shape != tensor.shape:
             raise CheckpointError(

@@ -41,20 +41,20 @@ import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from models._modelcard import render_model_card
-from models.architectures import DeployModule, model_from_config
 from models.errors import ExportError, GateError, IntegrityError, ModelRefError, RegistryError
-from models.export import FORMATS, load_torchscript, onnx_bytes, torchscript_bytes, write_export
 from models.preprocess import Preprocessing
-from models.regressor import Regressor, geometry_record
-from models.train import TrainResult
-from vsdata import load_card
+from vsdata.cards import load_card
 from vsdata.errors import VsdataError
+
+if TYPE_CHECKING:  # torch loads only where a model is built, loaded or exported
+    from models.architectures import DeployModule
+    from models.regressor import Regressor
+    from models.train import TrainResult
 
 ENV_VAR = "PEGVS_REGISTRY"
 INDEX = "index.json"
@@ -314,6 +314,11 @@ class Registry:
             a for a, v in entry.get("aliases", {}).items() if v["version"] == version
         )
         preprocessing = Preprocessing.from_dict(meta["preprocessing"])
+        import torch
+
+        from models.export import load_torchscript
+        from models.regressor import Regressor
+
         module: torch.nn.Module
         if form == "torchscript":
             try:
@@ -326,6 +331,10 @@ class Registry:
 
     @staticmethod
     def _eager(weights: bytes, ref: str) -> DeployModule:
+        import torch
+
+        from models.architectures import DeployModule, model_from_config
+
         try:
             payload = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
             net = model_from_config(payload["model_config"])
@@ -396,6 +405,11 @@ class Registry:
                 f"component name {component!r} cannot be stored (letters, digits, _.-)"
             )
         deploy = result.deploy_module()
+        import torch
+
+        from models.export import torchscript_bytes
+        from models.regressor import geometry_record
+
         ts = torchscript_bytes(deploy)
         _check_export(deploy, ts, result.preprocessing)
         weights = io.BytesIO()
@@ -644,6 +658,8 @@ class Registry:
 
     def export(self, ref: str | ModelRef, fmt: str, out: str | os.PathLike[str]) -> Path:
         """Write the version's deployment form as ``torchscript`` or ``onnx`` to ``out``."""
+        from models.export import FORMATS, onnx_bytes, write_export
+
         if fmt not in FORMATS:
             raise ExportError(f"unknown export format {fmt!r} (known: {', '.join(FORMATS)})")
         self._require()
@@ -663,6 +679,10 @@ class Registry:
 
 def _check_export(module: DeployModule, ts: bytes, pre: Preprocessing) -> None:
     """Refuse to publish a TorchScript form that does not reproduce the eager model."""
+    import torch
+
+    from models.export import load_torchscript
+
     gen = torch.Generator().manual_seed(0)
     crops = torch.randint(
         0, 256, (2, pre.n_cameras, pre.resolution, pre.resolution, 3), generator=gen

@@ -16,7 +16,12 @@ Metrics: val RMSE of ``y``; val RMSE (mm) of the in-plane error reconstructed
 from all cameras (the deploy figure, compared with the card's gate); the
 predict-zero baseline; and, as a contrast, the same figure for a model trained
 and validated on a random *leaky* split of the samples, which mixes every
-insertion into both sides and so flatters the model.
+insertion into both sides and so flatters the model.  On simulated data whose
+insertions record the simulator's truly centred TCP (extra
+``true_success_tcp``), also ``val_true_rmse_mm``: the error against that truth
+instead of the search's success position, and ``val_label_noise_rms_mm``, how
+far the success positions themselves lie from it (the floor that the label
+figure cannot go below; evaluation only, never used in training).
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -223,7 +228,9 @@ class _Run:
         self.train_set = self.train_set.concat(extra)
         self.images, self.labels = self._images(self.train_set)
 
-    def run(self, refresh: Any = None) -> dict[str, Any]:
+    def run(
+        self, refresh: Any = None, on_epoch: Callable[[dict[str, float]], bool | None] | None = None
+    ) -> dict[str, Any]:
         """Train to early stopping; returns the run's record (best epoch, history, timing)."""
         cfg, net = self.cfg, self.net
         torch.manual_seed(cfg.seed)
@@ -283,6 +290,8 @@ class _Run:
                     "seconds": time.monotonic() - start,
                     "train_insertions": len(self.train_set.insertion_ids),
                 }
+                if "true_rmse_mm" in val:
+                    record["val_true_rmse_mm"] = val["true_rmse_mm"]
                 history.append(record)
                 if val["mse_y"] < best_loss:
                     best_loss, best_epoch, stale = val["mse_y"], epoch + 1, 0
@@ -300,6 +309,9 @@ class _Run:
                     gate_seconds = record["seconds"]
                 if stale >= cfg.patience:
                     stop_reason = "early_stopping"
+                    break
+                if on_epoch is not None and on_epoch(dict(record)):
+                    stop_reason = "callback"
                     break
                 if cfg.max_seconds and time.monotonic() - start >= cfg.max_seconds:
                     stop_reason = "max_seconds"
@@ -323,13 +335,16 @@ def train(
     card: Card | str | os.PathLike[str] | None = None,
     config: TrainConfig | None = None,
     progress: bool = True,
+    on_epoch: Callable[[dict[str, float]], bool | None] | None = None,
     **overrides: Any,
 ) -> TrainResult:
     """Train the regressor of the dataset's component; see the module docstring.
 
     ``card`` defaults to the dataset's component; ``config`` defaults to the
     card's training settings with ``overrides`` (``arch=``, ``max_epochs=``,
-    ``max_seconds=``, ``leaky_contrast=``, ``refresh=``, ...).
+    ``max_seconds=``, ``leaky_contrast=``, ``refresh=``, ...).  ``on_epoch``
+    is called with each epoch's record of the main run (epoch, train and val
+    loss, val mm, seconds); returning True stops training there.
     """
     try:
         dataset = data if isinstance(data, Dataset) else Dataset.open(data)
@@ -372,7 +387,7 @@ def train(
                 run.add_training(load_samples(dataset, new))
                 added.extend(new)
 
-        record = main.run(refresh if cfg.refresh else None)
+        record = main.run(refresh if cfg.refresh else None, on_epoch)
         model = main.net
         val_metrics = evaluate(predict_images(model, val_set.crops), val_set, info)
         train_metrics = evaluate(predict_images(model, main.train_set.crops), main.train_set, info)
@@ -394,6 +409,9 @@ def train(
             "seconds_to_gate": record["seconds_to_gate"],
             "parameters": count_parameters(model),
         }
+        if "true_rmse_mm" in val_metrics:  # sim data: against the simulator's truth
+            metrics["val_true_rmse_mm"] = val_metrics["true_rmse_mm"]
+            metrics["val_label_noise_rms_mm"] = val_metrics["label_noise_rms_mm"]
         if split.test:
             test_set = load_samples(dataset, split.test)
             test = evaluate(predict_images(model, test_set.crops), test_set, info)

@@ -1,0 +1,315 @@
+"""The registry: versions, aliases, references, immutability, integrity, the gate, concurrency."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models import (
+    GateError,
+    InputError,
+    IntegrityError,
+    ModelRef,
+    ModelRefError,
+    Registry,
+    RegistryError,
+    TrainResult,
+    default_root,
+    load_regressor,
+)
+from tests.models.conftest import REPO, write_card
+from vsdata import Dataset
+
+
+@pytest.fixture
+def registry(tmp_path: Path, trained: TrainResult) -> Registry:
+    reg = Registry(tmp_path / "zoo")
+    reg.publish(trained)
+    reg.publish(trained)
+    return reg
+
+
+def _sha_of_tree(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_refs_parse_and_print() -> None:
+    assert ModelRef.parse("LED") == ModelRef("LED")
+    assert str(ModelRef.parse("LED")) == "LED@deployed"
+    assert ModelRef.parse("LED@candidate") == ModelRef("LED", alias="candidate")
+    assert ModelRef.parse("C1/12") == ModelRef("C1", version=12)
+    for bad in ("", "LED/", "LED/x", "LED@", "LED@Bad", "LED/1/2", "@deployed", "a b"):
+        with pytest.raises(ModelRefError, match=r"bad model reference.*COMPONENT@ALIAS"):
+            ModelRef.parse(bad)
+    with pytest.raises(ModelRefError, match="versions start at 1"):
+        ModelRef.parse("LED/0")
+
+
+def test_default_root_follows_the_environment(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("PEGVS_REGISTRY", str(tmp_path / "env-zoo"))
+    assert default_root() == tmp_path / "env-zoo"
+    assert Registry().root == tmp_path / "env-zoo"
+    monkeypatch.delenv("PEGVS_REGISTRY")
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert default_root() == tmp_path / "xdg" / "pegvs" / "registry"
+
+
+def test_versions_aliases_and_resolution(registry: Registry, trained: TrainResult) -> None:
+    rows = registry.list_versions()
+    assert [r["ref"] for r in rows] == ["LED/1", "LED/2"]
+    assert rows[1]["aliases"] == ["candidate"] and rows[0]["aliases"] == []  # candidate moved
+    assert registry.resolve("LED/1") == ("LED", 1)
+    assert registry.resolve("LED@candidate") == ("LED", 2)
+    assert registry.resolve("LED@latest") == ("LED", 2)
+    with pytest.raises(ModelRefError, match=r"LED has no 'deployed' version.*versions: 1, 2"):
+        registry.resolve("LED")
+    registry.promote("LED/1", "staging")
+    assert registry.resolve("LED@staging") == ("LED", 1)
+    registry.promote("LED@candidate", "staging")  # an alias moves
+    assert registry.resolve("LED@staging") == ("LED", 2)
+    assert registry.aliases("LED")["staging"]["previous"] == 1
+    with pytest.raises(ModelRefError, match=r"LED has no version 7 \(versions: 1, 2\)"):
+        registry.resolve("LED/7")
+    with pytest.raises(ModelRefError, match=r"no component 'PH' in registry .*components: LED"):
+        registry.resolve("PH")
+    with pytest.raises(ModelRefError, match="no 'prod' version"):
+        registry.load("LED@prod")
+    with pytest.raises(RegistryError, match="'latest' always names the newest"):
+        registry.promote("LED/1", "latest")
+    with pytest.raises(RegistryError, match="bad alias 'Prod!'"):
+        registry.promote("LED/1", "Prod!")
+    with pytest.raises(GateError, match="publish cannot set 'deployed'"):
+        registry.publish(trained, alias="deployed")
+    events = registry.events()
+    assert [e["event"] for e in events] == ["publish", "publish", "promote", "promote"]
+
+
+def test_versions_are_immutable(registry: Registry, trained: TrainResult) -> None:
+    v1 = registry.root / "LED" / "1"
+    before = _sha_of_tree(v1)
+    for path in v1.iterdir():
+        assert not path.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH), path
+    registry.publish(trained)
+    registry.promote("LED/1", "old")
+    assert _sha_of_tree(v1) == before
+    # a leftover version directory (an interrupted publish) is never reused
+    (registry.root / "LED" / "4").mkdir()
+    row = registry.publish(trained)
+    assert row["version"] == 5
+    assert any("LED/4: on disk but not in the index" in p for p in registry.verify())
+
+
+def test_version_files_and_model_card(
+    registry: Registry, trained: TrainResult, synth_root: Path
+) -> None:
+    from models._modelcard import parse_header
+
+    folder = registry.root / "LED" / "2"
+    names = {p.name for p in folder.iterdir()}
+    assert names == {
+        "weights.pt",
+        "model.torchscript.pt",
+        "metadata.json",
+        "metrics.json",
+        "training.json",
+        "dataset.json",
+        "MODEL_CARD.md",
+        "manifest.json",
+    }
+    card = (folder / "MODEL_CARD.md").read_text()
+    header = parse_header(card)
+    assert header["component"] == "LED" and header["version"] == 2
+    assert header["architecture"] == "compact"
+    assert header["dataset_fingerprint"] == Dataset.open(synth_root).fingerprint()
+    assert header["val_rmse_mm"] == pytest.approx(trained.metrics["val_rmse_mm"])
+    for section in ("## Intended use", "## Data", "## Metrics", "## Limits", "predict-zero"):
+        assert section in card
+    training = json.loads((folder / "training.json").read_text())
+    assert training["config"]["arch"] == "compact" and len(training["history"]) == 2
+    meta = registry.metadata("LED/2")
+    assert meta["preprocessing"]["resolution"] == 32
+    assert np.allclose(meta["geometry"]["U"], trained.info.U)
+
+
+def test_load_gives_a_deployable_regressor(registry: Registry, synth_root: Path) -> None:
+    crops = np.asarray(Dataset.open(synth_root).insertion("ins000").crops[:5])
+    scripted = registry.load("LED/2")
+    eager = registry.load("LED/2", form="eager")
+    assert scripted.ref == "LED/2" and scripted.version == 2 and scripted.component == "LED"
+    y = scripted(crops)
+    assert y.shape == (5, 2) and y.dtype == np.float32
+    np.testing.assert_allclose(y, eager(crops), atol=1e-5)
+    np.testing.assert_allclose(scripted(crops[3]), y[3], atol=1e-6)
+    e = scripted.in_plane_error(crops)
+    assert e.shape == (5, 3) and np.allclose(e[:, 2], 0.0, atol=1e-12)  # in the plane (l = -z)
+    assert scripted.metrics["val_rmse_mm"] > 0
+    with pytest.raises(InputError, match="uint8"):
+        scripted(crops.astype(np.float32))
+    with pytest.raises(InputError, match=r"\[B, 2, 32, 32, 3\], got \[5, 2, 16, 16, 3\]"):
+        scripted(crops[:, :, :16, :16])
+    with pytest.raises(RegistryError, match="unknown form"):
+        registry.load("LED/2", form="onnx")
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        ("flip", "weights.pt fails its sha256 check"),
+        ("truncate", "model.torchscript.pt is truncated"),
+        ("delete", "metrics.json is missing"),
+        ("manifest", "manifest.json does not match the index"),
+    ],
+)
+def test_tampered_or_truncated_artifacts_are_refused(
+    registry: Registry, damage: str, message: str
+) -> None:
+    folder = registry.root / "LED" / "1"
+    target = {
+        "flip": "weights.pt",
+        "truncate": "model.torchscript.pt",
+        "delete": "metrics.json",
+        "manifest": "manifest.json",
+    }[damage]
+    path = folder / target
+    path.chmod(0o644)
+    data = path.read_bytes()
+    if damage == "flip":
+        path.write_bytes(data[:1000] + bytes([data[1000] ^ 1]) + data[1001:])
+    elif damage == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "delete":
+        path.unlink()
+    else:
+        path.write_bytes(data.replace(b'"version": 1', b'"version": 1 '))
+    with pytest.raises(IntegrityError, match=message):
+        registry.load("LED/1")
+    with pytest.raises(IntegrityError, match=message):
+        registry.metadata("LED/1")
+    assert any(message in p for p in registry.verify())
+    registry.load("LED/2")  # the other version is untouched and loads
+
+
+def test_unlisted_file_is_reported(registry: Registry) -> None:
+    assert registry.verify() == []
+    (registry.root / "LED" / "2" / "extra.bin").write_bytes(b"x")
+    assert registry.verify() == ["LED/2: unlisted file 'extra.bin'"]
+
+
+def test_the_deploy_gate(registry: Registry, tmp_path: Path) -> None:
+    gate = registry.gate("LED/1")
+    assert gate["threshold_mm"] == pytest.approx(0.075) and gate["passed"] is False
+    assert str(REPO / "cards" / "LED.toml") in gate["threshold_source"]
+    with pytest.raises(GateError, match=r"LED/1 fails the deploy gate: .* not below 0.0750 mm"):
+        registry.promote("LED/1", "deployed")
+    with pytest.raises(ModelRefError):
+        registry.resolve("LED")  # the refusal changed nothing
+    record = registry.promote("LED/1", "deployed", force=True, reason="bring-up")
+    assert record["forced"] is True and record["reason"] == "bring-up"
+    assert registry.aliases("LED")["deployed"]["forced"] is True
+    assert registry.aliases("LED")["deployed"]["gate"]["passed"] is False
+    last = registry.events()[-1]
+    assert last["event"] == "promote" and last["forced"] is True and last["alias"] == "deployed"
+    assert load_regressor("LED", registry=registry.root).ref == "LED/1"
+    # other aliases need no gate
+    assert registry.promote("LED/1", "candidate")["forced"] is False
+
+
+def test_a_model_below_the_threshold_deploys_and_the_card_governs(
+    tmp_path: Path, wide: tuple[Path, TrainResult]
+) -> None:
+    card, result = wide
+    registry = Registry(tmp_path / "zoo")
+    registry.publish(result)
+    assert result.passes_gate
+    record = registry.promote("WIDE/1", "deployed")
+    assert record["forced"] is False and record["gate"]["passed"] is True
+    assert registry.resolve("WIDE") == ("WIDE", 1)
+    # tighten the card's gate: the registry re-reads it, the same model no longer passes
+    text = card.read_text()
+    try:
+        card.write_text(text.replace("gate_fraction = 0.9", "gate_fraction = 0.0001"))
+        with pytest.raises(GateError, match="fails the deploy gate"):
+            registry.promote("WIDE/1", "deployed")
+    finally:
+        card.write_text(text)
+
+
+def test_missing_registry_and_bad_input(tmp_path: Path) -> None:
+    empty = Registry(tmp_path / "none")
+    with pytest.raises(RegistryError, match=r"no registry at .*none.*PEGVS_REGISTRY"):
+        empty.list_versions()
+    with pytest.raises(RegistryError, match="no registry"):
+        empty.load("LED/1")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "index.json").write_text("{not json")
+    with pytest.raises(RegistryError, match="unreadable index"):
+        Registry(tmp_path / "bad").list_versions()
+
+
+PUBLISHER = textwrap.dedent(
+    """
+    import sys
+    import torch
+    torch.set_num_threads(1)
+    from models import Registry, train
+    result = train(sys.argv[1], card="LED", max_epochs=1, leaky_contrast=False, progress=False)
+    registry = Registry(sys.argv[2])
+    import pathlib, time
+    go = pathlib.Path(sys.argv[3])
+    while not go.exists():  # start together
+        time.sleep(0.01)
+    for _ in range(int(sys.argv[4])):
+        registry.publish(result)
+    registry.promote("LED@latest", "candidate")
+    """
+)
+
+
+@pytest.mark.slow
+def test_concurrent_publishes_lose_nothing(tmp_path: Path, synth_root: Path) -> None:
+    root = tmp_path / "zoo"
+    go = tmp_path / "go"
+    procs, per = 4, 3
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    children = [
+        subprocess.Popen(
+            [sys.executable, "-c", PUBLISHER, str(synth_root), str(root), str(go), str(per)],
+            env=env,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(procs)
+    ]
+    import time
+
+    time.sleep(1.0)
+    go.touch()
+    for child in children:
+        _, err = child.communicate(timeout=600)
+        assert child.returncode == 0, err
+    registry = Registry(root)
+    rows = registry.list_versions()
+    assert [r["version"] for r in rows] == list(range(1, procs * per + 1))
+    assert registry.verify() == []
+    assert len([e for e in registry.events() if e["event"] == "publish"]) == procs * per
+    assert len({e["pid"] for e in registry.events()}) == procs
+    assert not any((root / ".staging").iterdir())
+    for r in rows:
+        registry.load(r["ref"])
+
+
+def test_write_card_helper_makes_a_valid_card(tmp_path: Path) -> None:
+    from vsdata import load_card
+
+    card = load_card(write_card(tmp_path, "WIDE", 2.5, 0.9))
+    assert card.name == "WIDE" and card.gate_threshold == pytest.approx(0.9 * 2.0e-3)
