@@ -1,11 +1,14 @@
 """Benchmark: self-supervised collection in simulation, and the spiral search's attempts.
 
 1. Labelled samples per second of ``vsdata build --source sim`` (the CLI, in a
-   subprocess, ``--resolution 128``, the card's 2 cameras and 100 samples per
-   insertion), against two baselines measured in the same run: the rate of
-   the renderer alone (``Plant.crops()`` in a loop, the ceiling of any
-   collector that renders every sample) and the rate of the spiral searches
-   alone (physics, per insertion).  Figure to reach: >= 100 samples/s.
+   subprocess, ``--resolution 128``, the card's 2 cameras, its insertions and
+   100 samples per insertion), against baselines measured in the same run: the
+   rate of the renderer alone (``Plant.crops()`` in a loop, the ceiling of any
+   collector that renders every sample), the rate of the spiral searches alone
+   (physics, per insertion), and with ``--against REV`` the same build run by
+   the code of git revision ``REV`` (its files unpacked to a temporary tree
+   put first on ``PYTHONPATH``), right after this tree's, on the same machine
+   load.  Figure to reach: >= 100 samples/s.
 2. Spiral attempts vs initial error for tolerance 0.1 mm against the
    ``(|e| / eps)^2`` law: on the pure grid (attempts until a node within
    ``eps / 2`` of the error, i.e. a hole of exactly the tolerance) and on the
@@ -16,7 +19,8 @@
 
 Prints the figures and writes ``bench/collect.json``.
 
-    python bench/collect.py [--card LED] [--insertions 4] [--directions 4] [--quick]
+    python bench/collect.py [--card LED] [--insertions N] [--directions 4] [--quick]
+                            [--against REV]
 """
 
 from __future__ import annotations
@@ -46,15 +50,29 @@ HERE = Path(__file__).resolve().parent
 EPS = 1e-4  # the paper's search tolerance, 0.1 mm
 
 
-def bench_build(card_name: str, insertions: int, samples: int, resolution: int) -> dict[str, Any]:
-    """Run ``vsdata build --source sim`` and time it end to end and in-process."""
+def bench_build(
+    card_name: str, insertions: int, samples: int, resolution: int, tree: Path | None = None
+) -> dict[str, Any]:
+    """Run ``vsdata build --source sim`` and time it end to end and in-process.
+
+    ``tree``: a source tree of another revision, put first on ``PYTHONPATH`` (its
+    ``plant``, ``vsdata`` and ``cards`` then run instead of this checkout's).
+    """
     tmp = Path(tempfile.mkdtemp(prefix="bench_collect_"))
     out = tmp / "ds"
     cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "sim", "--out", str(out)]
     cmd += ["--card", card_name, "--insertions", str(insertions), "--samples", str(samples)]
     cmd += ["--resolution", str(resolution), "--json", "--quiet"]
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")]).rstrip(
+            os.pathsep
+        )
+    load = list(os.getloadavg())
     began = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=os.environ)
+    # Run from the tree: ``python -m`` puts the working directory first on sys.path.
+    cwd = tree if tree is not None else HERE.parent
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     wall = time.perf_counter() - began
     shutil.rmtree(tmp, ignore_errors=True)
     if proc.returncode != 0:
@@ -62,6 +80,7 @@ def bench_build(card_name: str, insertions: int, samples: int, resolution: int) 
     summary = json.loads(proc.stdout)
     return {
         "command": " ".join(cmd[1:]),
+        "load_average_before": load,
         "insertions": summary["insertions"],
         "samples": summary["samples"],
         "failed_searches": len(summary["failed_searches"]),
@@ -71,6 +90,18 @@ def bench_build(card_name: str, insertions: int, samples: int, resolution: int) 
         "samples_per_second_end_to_end": summary["samples"] / wall,
         "samples_per_second_in_build": summary["samples_per_second"],
     }
+
+
+def unpack_revision(rev: str) -> Path:
+    """The files of git revision ``rev`` of this repository, unpacked to a temporary tree."""
+    tree = Path(tempfile.mkdtemp(prefix="bench_collect_rev_"))
+    archive = subprocess.run(
+        ["git", "-C", str(HERE.parent), "archive", rev], capture_output=True, check=False
+    )
+    if archive.returncode != 0:
+        raise SystemExit(f"bench/collect.py: git archive {rev}: {archive.stderr.decode().strip()}")
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+    return tree
 
 
 def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str, Any]:
@@ -118,7 +149,7 @@ def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
 def grid_law(errors_mm: list[float], directions: int = 720) -> dict[str, Any]:
     """Attempts of the hex spiral until a node within eps/2 of the error (a hole of exactly eps)."""
     nodes = hex_spiral_nodes(EPS, max(errors_mm) * 1e-3 + 2 * EPS)
-    rows = []
+    rows: list[dict[str, Any]] = []
     phis = np.linspace(0, 2 * np.pi, directions, endpoint=False)
     for e_mm in errors_mm:
         pts = e_mm * 1e-3 * np.stack([np.cos(phis), np.sin(phis)], axis=1)
@@ -149,7 +180,7 @@ def grid_law(errors_mm: list[float], directions: int = 720) -> dict[str, Any]:
 def plant_law(card_name: str, errors_mm: list[float], directions: int) -> dict[str, Any]:
     """Attempts on the plant with the hole estimate |e| from the true insertion position."""
     card = load_card(card_name)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for e_mm in errors_mm:
         att, times = [], []
         for k in range(directions):
@@ -215,12 +246,22 @@ def main() -> None:
     """Run the benchmarks, print the figures, write bench/collect.json."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--card", default="LED")
-    parser.add_argument("--insertions", type=int, default=4)
+    parser.add_argument(
+        "--insertions", type=int, default=None, help="insertions to build (default: the card's)"
+    )
     parser.add_argument("--samples", type=int, default=100)
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--directions", type=int, default=4)
     parser.add_argument("--quick", action="store_true", help="fewer errors (a smoke run)")
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        default=None,
+        help="also run the build with the code of this git revision (e.g. HEAD~3), same load",
+    )
     args = parser.parse_args()
+    if args.insertions is None:
+        args.insertions = load_card(args.card).collection.insertions
 
     print(f"== collection: vsdata build --source sim, {args.card}, r = {args.resolution}")
     render = bench_render(args.card, args.resolution)
@@ -236,8 +277,31 @@ def main() -> None:
         f"vsdata build: {build['samples']} samples in {build['wall_seconds_end_to_end']:.1f} s:"
         f" {build['samples_per_second_end_to_end']:.1f} samples/s end to end,"
         f" {build['samples_per_second_in_build']:.1f} samples/s in the build"
-        f" (target >= 100; renderer ceiling {render['samples_per_second']:.1f})"
+        f" (target >= 100; renderer ceiling {render['samples_per_second']:.1f};"
+        f" load {build['load_average_before'][0]:.1f})"
     )
+    against = None
+    if args.against is not None:
+        tree = unpack_revision(args.against)
+        try:
+            against = bench_build(args.card, args.insertions, args.samples, args.resolution, tree)
+        finally:
+            shutil.rmtree(tree, ignore_errors=True)
+        against["revision"] = args.against
+        against["commit"] = subprocess.run(
+            ["git", "-C", str(HERE.parent), "rev-parse", args.against],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        gain = build["samples_per_second_end_to_end"] / against["samples_per_second_end_to_end"]
+        against["speedup_end_to_end"] = gain
+        print(
+            f"the same build at {args.against}: {against['samples_per_second_end_to_end']:.1f}"
+            f" samples/s end to end, {against['samples_per_second_in_build']:.1f} in the build"
+            f" (load {against['load_average_before'][0]:.1f}); this tree:"
+            f" x{gain:.2f}"
+        )
 
     errors = [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0] if not args.quick else [0.0, 0.2, 0.5]
     print("== spiral attempts vs initial error, tolerance 0.1 mm")
@@ -272,6 +336,7 @@ def main() -> None:
             "resolution": args.resolution,
             "cameras": load_card(args.card).cameras.count,
             "build": build,
+            "build_against_revision": against,
             "baseline_render": render,
             "baseline_search": search,
             "target_samples_per_second": 100,

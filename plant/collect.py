@@ -6,9 +6,10 @@ a cell without servoing does), then at the position where the search
 succeeded the sampling of the paper — the direction uniform in the plane, the
 magnitude ``U(0, offset_radius)``, an offset along ``-l`` of
 ``U(0, offset_depth)`` (from the card) — and a crop from every camera at each
-sample.  The TCP is retracted out of the holes, then driven to each sample by
-the position actuators and held until it has settled (the time this takes is
-not charged to any insertion clock).
+sample.  The TCP is retracted out of the holes by the position actuators, then
+put at each sample (:meth:`plant.physics.Plant.place`: the robot's path between
+samples is not simulated, and its time is not charged to any insertion clock)
+and held by the actuators until it has settled.
 
 The labels come from the search's success position only: ``offsets`` are the
 measured TCP minus that position.  The simulator's truth (``true_hole``, and
@@ -42,6 +43,7 @@ from plant.controllers import SpiralSearch
 from plant.controllers.grid import plane_basis
 from plant.errors import PlantError
 from plant.physics import Plant
+from plant.render import close_shared_renderers
 from plant.variation import sample_variation
 from vsdata import DatasetWriter, split_by_insertion
 from vsdata.cards import Card, load_card
@@ -64,7 +66,7 @@ target at the surface, and the labels depend on the in-plane offset alone)."""
 SETTLE_SPEED = 1e-4
 """... moving slower than this (m/s)."""
 SETTLE_CHUNK = 5
-"""Physics steps between settle checks."""
+"""Physics steps between settle checks (a placed TCP is held at least this long)."""
 SETTLE_MAX_STEPS = 400
 """A sample that has not settled after this many steps is an error (pins caught)."""
 MAX_TRIES_FACTOR = 2
@@ -116,9 +118,12 @@ def collection_search(
     return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop)
 
 
-def settle_at(plant: Plant, target: FloatArray) -> FloatArray:
-    """Drive the TCP to ``target`` and hold until settled; returns the measured TCP."""
+def settle_at(plant: Plant, target: FloatArray, place: bool = False) -> FloatArray:
+    """Drive the TCP to ``target`` (or, with ``place``, put it there at rest) and hold until
+    settled; returns the measured TCP."""
     plant.set_target(target)
+    if place:
+        plant.place(target)
     lv = plant.l
     steps = 0
     while True:
@@ -174,7 +179,8 @@ def sample_at_success(
     """Retract out of the holes, then crops ``[N, cams, r, r, 3]`` and offsets ``[N, 3]``.
 
     The offsets are drawn with :func:`sample_offsets` from the card's collection
-    ranges; the recorded offset of each sample is the measured TCP minus ``success``.
+    ranges; the TCP is placed at each and held until settled (:func:`settle_at`), and
+    the recorded offset of each sample is the measured TCP minus ``success``.
     ``on_sample`` is called after each sample (progress).
     """
     l_vec = plant.l
@@ -186,7 +192,7 @@ def sample_at_success(
     crops = np.empty((samples, card.cameras.count, r, r, 3), dtype=np.uint8)
     offsets = np.empty((samples, 3))
     for k in range(samples):
-        tcp = settle_at(plant, success + wanted[k])
+        tcp = settle_at(plant, success + wanted[k], place=True)
         offsets[k] = tcp - success
         crops[k] = plant.crops()
         if on_sample is not None:
@@ -220,61 +226,59 @@ def collect_insertion(
     """Collect insertion ``index`` of a build seeded ``seed`` (deterministic).
 
     Returns the record, or why there is none: a failed spiral search, or a
-    :class:`PlantError` of the simulation (e.g. a sample that did not settle).
+    :class:`PlantError` of the simulation (e.g. a sample that did not settle).  The
+    thread's GL context stays for the next insertion (:meth:`Plant.close` frees it).
     """
     s = insertion_seed(seed, index)
     variation = sample_variation(card, s)
     plant = Plant(card, variation, seed=s)
-    try:
-        search = collection_search(card, plant.nominal_hole, plant.l)
-        outcome = run_controller(plant, search, control_period=SEARCH_CONTROL_PERIOD, record=False)
-        if not outcome.success or outcome.success_position is None:
-            why = (
-                "jammed"
-                if outcome.info.get("jammed")
-                else "timed out"
-                if outcome.timed_out
-                else ("not found within the search radius")
-            )
-            return FailedInsertion(index, f"spiral search failed: {why}", outcome)
-        success = outcome.success_position
-        rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
-        try:
-            crops, offsets = sample_at_success(plant, card, success, rng, samples, on_sample)
-        except PlantError as exc:
-            return FailedInsertion(index, f"sampling failed: {exc}", outcome)
-        extras = {
-            "true_hole": plant.true_hole,
-            "true_success_tcp": plant.true_success_tcp,
-        }
-        source = {
-            "kind": "sim",
-            "card": card.name,
-            "card_fingerprint": card.fingerprint(),
-            "build_seed": int(seed),
-            "index": int(index),
-            "seed": s,
-            "variation": variation.to_dict(),
-            "search": {
-                **{k: v for k, v in outcome.info.items() if k != "phase"},
-                "time": outcome.time.as_dict(),
-                "tolerance": card.collection.search_tolerance,
-                "radius": card.collection.search_radius,
-                "hole_estimate": plant.nominal_hole.tolist(),
-            },
-        }
-        return InsertionRecord(
-            insertion_id=insertion_id(card, seed, index),
-            crops=crops,
-            offsets=offsets,
-            success_tcp=success,
-            attempts=outcome.attempts,
-            source=source,
-            extras=extras,
-            outcome=outcome,
+    search = collection_search(card, plant.nominal_hole, plant.l)
+    outcome = run_controller(plant, search, control_period=SEARCH_CONTROL_PERIOD, record=False)
+    if not outcome.success or outcome.success_position is None:
+        why = (
+            "jammed"
+            if outcome.info.get("jammed")
+            else "timed out"
+            if outcome.timed_out
+            else ("not found within the search radius")
         )
-    finally:
-        plant.close()
+        return FailedInsertion(index, f"spiral search failed: {why}", outcome)
+    success = outcome.success_position
+    rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
+    try:
+        crops, offsets = sample_at_success(plant, card, success, rng, samples, on_sample)
+    except PlantError as exc:
+        return FailedInsertion(index, f"sampling failed: {exc}", outcome)
+    extras = {
+        "true_hole": plant.true_hole,
+        "true_success_tcp": plant.true_success_tcp,
+    }
+    source = {
+        "kind": "sim",
+        "card": card.name,
+        "card_fingerprint": card.fingerprint(),
+        "build_seed": int(seed),
+        "index": int(index),
+        "seed": s,
+        "variation": variation.to_dict(),
+        "search": {
+            **{k: v for k, v in outcome.info.items() if k != "phase"},
+            "time": outcome.time.as_dict(),
+            "tolerance": card.collection.search_tolerance,
+            "radius": card.collection.search_radius,
+            "hole_estimate": plant.nominal_hole.tolist(),
+        },
+    }
+    return InsertionRecord(
+        insertion_id=insertion_id(card, seed, index),
+        crops=crops,
+        offsets=offsets,
+        success_tcp=success,
+        attempts=outcome.attempts,
+        source=source,
+        extras=extras,
+        outcome=outcome,
+    )
 
 
 def with_resolution(card: Card, resolution: int | None) -> Card:
@@ -371,6 +375,7 @@ def collect(
         interrupted = True
         raise
     finally:
+        close_shared_renderers()
         splits = _set_splits(writer, written, val_fraction, seed)
         writer.close()
         if interrupted and progress:

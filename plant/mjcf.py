@@ -13,8 +13,9 @@ World frame and conventions (SI units, metres):
 * The board is built from boxes: one rectangular cell per hole, each made of
   4 frame boxes and 4 diagonal boxes that leave an octagonal hole of inradius
   ``hole.diameter / 2`` (MuJoCo collides convex geoms only), and filler boxes
-  around the cells.  Copper pads/barrels, traces and a silkscreen outline are
-  visual-only geoms (``contype = conaffinity = 0``).
+  around the cells.  The cameras see none of these boxes but a visual mesh of
+  the solder mask with the same octagonal holes; copper pads/barrels, traces and
+  a silkscreen outline are visual-only geoms (``contype = conaffinity = 0``).
 * The TCP body ``tcp`` has three slide joints ``tcp_jx/jy/jz`` along the world
   axes, driven by the position actuators ``tcp_x/tcp_y/tcp_z``.  The joints'
   zero is the world origin, so ``ctrl = target TCP position`` in world
@@ -28,10 +29,12 @@ World frame and conventions (SI units, metres):
   is the pin root (``z = pins.length`` in the part frame); the pin geom hangs
   below it.  A bent pin is a rotation of that body about its root
   (``body_quat``).
-* Geom groups: 0 board collision boxes (green mask), 1 board visuals (pads,
-  traces, silkscreen), 2 the part and the gripper (pins, body, fingers), 3
-  the invisible seat; sites in 5.  Hiding groups in ``mjvOption.geomgroup``
-  renders the board or the part alone.
+* Geom groups: 0 the board's solder mask (green), 1 its copper and print
+  (pads, traces, silkscreen), 2 the part and the gripper (pins, body,
+  fingers), 3 hidden collision geometry (the board boxes, the seat and its
+  stop); sites in 5.  Groups 0-2 are what MuJoCo shows by default (the FMU's
+  ``mjv_defaultOption``); hiding groups in ``mjvOption.geomgroup`` renders the
+  board or the part alone.
 * Collision filtering: only the pins and the ``seat`` geom (an invisible stop
   under the component body at the standoff height) collide: the pins with the
   board boxes (pins ``contype=1 conaffinity=0``, board boxes
@@ -42,8 +45,14 @@ World frame and conventions (SI units, metres):
   with a tight convex-collision tolerance (``ccd_tolerance`` 1e-9 m: the
   default 1e-6 is the size of the penetrations here and gave contact normals
   of the wrong sign).
-* The pads, barrels, traces and silkscreen are three mesh geoms (``copper``,
-  ``traces``, ``silk``): one geom each keeps the per-step kinematics cheap.
+* The mask, the copper (pads and barrels), traces and silkscreen are four mesh
+  geoms (``mask``, ``copper``, ``traces``, ``silk``), the gripper's fingers one
+  (``gripper``) and a dome body one (``body``), built by :mod:`plant._meshes`:
+  one geom each keeps the per-step kinematics cheap, and the renderer here
+  (Mesa llvmpipe) pays per vertex and per draw call.  MuJoCo's own primitives
+  (pins, cylinder and box bodies) are tessellated no finer than their
+  silhouettes need (``quality numquads = 1, numstacks = 2``: with directional
+  lights only, subdividing a flat face changes no pixel).
 
 Sensors (``sensordata`` layout, see :func:`sensor_layout`):
 
@@ -64,7 +73,6 @@ asks; no multisampling.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -72,6 +80,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from plant._meshes import Mesh, dome_mesh, mask_mesh
 from vsdata.camera import look_at
 from vsdata.cards import Card
 
@@ -245,15 +254,25 @@ def board_boxes(card: Card) -> list[_Box]:
     boxes: list[_Box] = []
     for x, y in lay.holes:
         boxes += hole_cell_boxes(float(x), float(y), hx, hy, card.hole.diameter / 2.0, t)
+    for rx0, rx1, ry0, ry1 in filler_rects(lay):
+        boxes.append(_aabox(rx0, rx1, ry0, ry1, -t, 0.0))
+    return boxes
+
+
+def filler_rects(lay: BoardLayout) -> list[tuple[float, float, float, float]]:
+    """The board outside the hole cells as rectangles ``(x0, x1, y0, y1)``: beside each row
+    of cells, above the top row and below the bottom one."""
+    hy = lay.cell_half[1]
     x0, x1, y0, y1 = lay.extent
+    out = []
     for yc, xmin, xmax in lay.rows:
-        boxes.append(_aabox(x0, xmin, yc - hy, yc + hy, -t, 0.0))
-        boxes.append(_aabox(xmax, x1, yc - hy, yc + hy, -t, 0.0))
+        out.append((x0, xmin, yc - hy, yc + hy))
+        out.append((xmax, x1, yc - hy, yc + hy))
     top = max(r[0] for r in lay.rows) + hy
     bottom = min(r[0] for r in lay.rows) - hy
-    boxes.append(_aabox(x0, x1, top, y1, -t, 0.0))
-    boxes.append(_aabox(x0, x1, y0, bottom, -t, 0.0))
-    return boxes
+    out.append((x0, x1, top, y1))
+    out.append((x0, x1, y0, bottom))
+    return out
 
 
 def camera_poses(card: Card) -> list[tuple[str, FloatArray, FloatArray]]:
@@ -344,7 +363,15 @@ def build_mjcf(card: Card) -> str:
     x.leaf("size", memory="8M")
     x.leaf("statistic", extent="0.3", center="0 0 0")
     x.open("visual")
-    x.leaf("quality", offsamples="0", shadowsize="4096" if cams.shadows else "0")
+    # Primitives as few vertices as their silhouettes need (the renderer's cost is per vertex;
+    # every light is directional, so subdividing flat faces changes no pixel).
+    x.leaf(
+        "quality",
+        offsamples="0",
+        shadowsize="4096" if cams.shadows else "0",
+        numquads="1",
+        numstacks="2",
+    )
     x.leaf("global", offwidth="1280", offheight="1024")
     x.leaf("map", znear="0.15", zfar="4")
     x.leaf(
@@ -359,7 +386,7 @@ def build_mjcf(card: Card) -> str:
         "geom",
         contype="0",
         conaffinity="1",
-        group="0",
+        group="3",
         material="mask",
         condim="1",
         friction=_v(FRICTION),
@@ -395,8 +422,8 @@ def build_mjcf(card: Card) -> str:
     x.leaf("material", name="pin", rgba=_rgba(card.pins.colour), specular="0.8", shininess="0.9")
     x.leaf("material", name="body", rgba=_rgba(card.body.colour), specular="0.3", shininess="0.5")
     x.leaf("material", name="gripper", rgba="0.25 0.26 0.28 1", specular="0.2", shininess="0.3")
-    for name, mesh in _board_meshes(card).items():
-        mesh.asset(x, name)
+    for name, mesh in (*_board_meshes(card).items(), *_part_meshes(card).items()):
+        x.leaf("mesh", name=name, **mesh.attributes(), inertia="shell")
     x.close("asset")
 
     x.open("worldbody")
@@ -463,66 +490,25 @@ def build_mjcf(card: Card) -> str:
     return x.text()
 
 
-class _Mesh:
-    """Triangles accumulated into one visual mesh (one geom: cheap kinematics, same pixels)."""
+def _board_meshes(card: Card) -> dict[str, Mesh]:
+    """The board's solder mask, copper (pads and barrels), traces and silkscreen as four meshes.
 
-    def __init__(self) -> None:
-        self.vertices: list[tuple[float, float, float]] = []
-        self.faces: list[tuple[int, int, int]] = []
-
-    def quad(self, *corners: tuple[float, float, float]) -> None:
-        """A quad, its corners counter-clockwise seen from the side it faces."""
-        i = len(self.vertices)
-        self.vertices.extend(corners)
-        self.faces += [(i, i + 1, i + 2), (i, i + 2, i + 3)]
-
-    def box(self, b: _Box) -> None:
-        """The six faces of a (z-rotated) box."""
-        c, s = math.cos(b.yaw), math.sin(b.yaw)
-        hx, hy, hz = b.half
-
-        def p(sx: float, sy: float, sz: float) -> tuple[float, float, float]:
-            x, y = sx * hx, sy * hy
-            return (b.centre[0] + c * x - s * y, b.centre[1] + s * x + c * y, b.centre[2] + sz * hz)
-
-        self.quad(p(-1, -1, 1), p(1, -1, 1), p(1, 1, 1), p(-1, 1, 1))  # top
-        self.quad(p(-1, -1, -1), p(-1, 1, -1), p(1, 1, -1), p(1, -1, -1))  # bottom
-        self.quad(p(-1, -1, -1), p(1, -1, -1), p(1, -1, 1), p(-1, -1, 1))  # -y
-        self.quad(p(1, 1, -1), p(-1, 1, -1), p(-1, 1, 1), p(1, 1, 1))  # +y
-        self.quad(p(1, -1, -1), p(1, 1, -1), p(1, 1, 1), p(1, -1, 1))  # +x
-        self.quad(p(-1, 1, -1), p(-1, -1, -1), p(-1, -1, 1), p(-1, 1, 1))  # -x
-
-    def pad(self, cx: float, cy: float, r_in: float, r_out: float, z0: float, z1: float) -> None:
-        """A plated hole: the annular pad on top (at ``z1``), the barrel facing the axis down
-        to ``z0``, and the pad's outer rim."""
-        n = 32
-        ring = [2.0 * math.pi * k / n for k in range(n + 1)]
-
-        def at(r: float, a: float, z: float) -> tuple[float, float, float]:
-            return (cx + r * math.cos(a), cy + r * math.sin(a), z)
-
-        for a, b in itertools.pairwise(ring):
-            self.quad(at(r_in, a, z1), at(r_out, a, z1), at(r_out, b, z1), at(r_in, b, z1))
-            self.quad(at(r_in, a, z1), at(r_in, b, z1), at(r_in, b, z0), at(r_in, a, z0))
-            self.quad(at(r_out, a, z0), at(r_out, b, z0), at(r_out, b, z1), at(r_out, a, z1))
-
-    def asset(self, x: _Xml, name: str) -> None:
-        x.leaf(
-            "mesh",
-            name=name,
-            vertex=" ".join(_v(p) for p in self.vertices),
-            face=" ".join(f"{a} {b} {c}" for a, b, c in self.faces),
-            inertia="shell",
-        )
-
-
-def _board_meshes(card: Card) -> dict[str, _Mesh]:
-    """The board's copper (pads and barrels), traces and silkscreen as three meshes."""
+    Traces and silkscreen are their top faces only: their sides stand 2-3 um above the mask,
+    far below a pixel.
+    """
     lay = board_layout(card)
     t = card.hole.board_thickness
     r_hole = card.hole.diameter / 2.0
     r_pad = card.hole.pad_diameter / 2.0
-    copper, trace, silk = _Mesh(), _Mesh(), _Mesh()
+    mask = mask_mesh(
+        [(float(hx), float(hy)) for hx, hy in lay.holes],
+        lay.cell_half,
+        r_hole,
+        filler_rects(lay),
+        lay.extent,
+        t,
+    )
+    copper, trace, silk = Mesh(), Mesh(), Mesh()
     for k, (hx, hy) in enumerate(lay.holes):
         # The barrel sits 2 um inside the collision octagon so the copper hides its walls.
         copper.pad(float(hx), float(hy), r_hole - 2e-6, r_pad, -t, COPPER_THICKNESS)
@@ -531,10 +517,11 @@ def _board_meshes(card: Card) -> dict[str, _Mesh]:
         y_a = float(hy) + sign * r_pad * 0.8
         y_b = float(hy) + sign * (r_pad + 4e-3)
         lo, hi = min(y_a, y_b), max(y_a, y_b)
-        trace.box(_aabox(float(hx) - 2e-4, float(hx) + 2e-4, lo, hi, -0.2e-3, TRACE_HEIGHT))
+        b = _aabox(float(hx) - 2e-4, float(hx) + 2e-4, lo, hi, -0.2e-3, TRACE_HEIGHT)
+        trace.top(b.centre, b.half, b.yaw)
     for b in _silkscreen(card):
-        silk.box(b)
-    return {"copper": copper, "traces": trace, "silk": silk}
+        silk.top(b.centre, b.half, b.yaw)
+    return {"mask": mask, "copper": copper, "traces": trace, "silk": silk}
 
 
 def _board(x: _Xml, card: Card) -> None:
@@ -552,6 +539,10 @@ def _board(x: _Xml, card: Card) -> None:
         conaffinity="2",
         group="3",
         rgba="0 0 0 0",
+    )
+    # What the cameras see of the board: the mask (group 0) and its copper and print (group 1).
+    x.leaf(
+        "geom", name="mask", type="mesh", mesh="mask", class_="visual", material="mask", group="0"
     )
     for name, material in (("copper", "copper"), ("traces", "trace"), ("silk", "silk")):
         x.leaf("geom", name=name, type="mesh", mesh=name, class_="visual", material=material)
@@ -579,24 +570,14 @@ def _tcp(x: _Xml, card: Card, force_limit: float) -> None:
     pins = card.pins
     body = card.body
     length = pins.length
-    sx, sy, sz = body.size
+    sx, sy, _ = body.size
     x.open("body", name="tcp", pos="0 0 0")
     x.leaf("inertial", pos="0 0 0", mass=_f(TCP_MASS), diaginertia="1e-3 1e-3 1e-3")
     for axis, vec in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")):
         x.leaf("joint", name=f"tcp_j{axis}", type="slide", axis=vec)
-    # Gripper fingers clamp the body along its narrower horizontal side (visual only).
-    clamp_y = sy <= sx
-    reach = (sy if clamp_y else sx) / 2
-    finger_w = min(0.5 * (sx if clamp_y else sy), 6e-3) / 2
-    z_lo = length + 0.5 * sz
-    z_hi = length + sz + 15e-3
-    for s in (-1.0, 1.0):
-        c = s * (reach + 1.0e-3 + 0.15e-3)
-        if clamp_y:
-            b = _aabox(-finger_w, finger_w, c - 1e-3, c + 1e-3, z_lo, z_hi)
-        else:
-            b = _aabox(c - 1e-3, c + 1e-3, -finger_w, finger_w, z_lo, z_hi)
-        x.box(b, name=f"finger{int(s > 0)}", class_="partvis", material="gripper")
+    x.leaf(
+        "geom", name="gripper", type="mesh", mesh="gripper", class_="partvis", material="gripper"
+    )
     x.open("body", name="part", pos="0 0 0")
     x.leaf("inertial", pos=_v((0, 0, length)), mass=_f(PART_MASS), diaginertia="1e-6 1e-6 1e-6")
     x.leaf("site", name="ft_site", pos="0 0 0", quat=_Q_FLIP_X, size="0.0005", group="5")
@@ -627,6 +608,43 @@ def _tcp(x: _Xml, card: Card, force_limit: float) -> None:
     _component_body(x, card)
     x.close("body")
     x.close("body")
+
+
+def _fingers(card: Card) -> list[_Box]:
+    """The gripper's two fingers, clamping the body along its narrower horizontal side."""
+    length = card.pins.length
+    sx, sy, sz = card.body.size
+    clamp_y = sy <= sx
+    reach = (sy if clamp_y else sx) / 2
+    finger_w = min(0.5 * (sx if clamp_y else sy), 6e-3) / 2
+    z_lo = length + 0.5 * sz
+    z_hi = length + sz + 15e-3
+    out = []
+    for s in (-1.0, 1.0):
+        c = s * (reach + 1.0e-3 + 0.15e-3)
+        if clamp_y:
+            out.append(_aabox(-finger_w, finger_w, c - 1e-3, c + 1e-3, z_lo, z_hi))
+        else:
+            out.append(_aabox(c - 1e-3, c + 1e-3, -finger_w, finger_w, z_lo, z_hi))
+    return out
+
+
+DOME_SLICES = 28
+"""Segments around the dome body's mesh (MuJoCo's own primitives use 28 too)."""
+
+
+def _part_meshes(card: Card) -> dict[str, Mesh]:
+    """The gripper's fingers as one mesh, and the dome body (flange, cylinder, hemisphere)."""
+    gripper = Mesh()
+    for b in _fingers(card):
+        gripper.box(b.centre, b.half, b.yaw)
+    out = {"gripper": gripper}
+    body = card.body
+    if body.shape == "dome":
+        r = body.size[0] / 2
+        cyl_h = max(body.size[2] - r, 1e-4)
+        out["dome"] = dome_mesh(r, card.pins.length, cyl_h, 1.16 * r, 1.0e-3, DOME_SLICES)
+    return out
 
 
 def _component_body(x: _Xml, card: Card) -> None:
@@ -673,22 +691,5 @@ def _component_body(x: _Xml, card: Card) -> None:
             rgba="0.82 0.82 0.84 1",
         )
         return
-    # dome: flange, cylinder, hemispherical top
-    cyl_h = max(sz - r, 1e-4)
-    x.leaf(
-        "geom",
-        name="body_flange",
-        type="cylinder",
-        size=_v((1.16 * r, 0.5e-3)),
-        pos=_v((0, 0, z0 + 0.5e-3)),
-        **vis,
-    )
-    x.leaf(
-        "geom",
-        name="body",
-        type="cylinder",
-        size=_v((r, cyl_h / 2)),
-        pos=_v((0, 0, z0 + cyl_h / 2)),
-        **vis,
-    )
-    x.leaf("geom", name="body_dome", type="sphere", size=_f(r), pos=_v((0, 0, z0 + cyl_h)), **vis)
+    # dome: flange, cylinder and hemispherical top in one mesh (see _part_meshes)
+    x.leaf("geom", name="body", type="mesh", mesh="dome", **vis)

@@ -143,6 +143,17 @@ class Plant:
             raise SimulationError(f"TCP target must be 3 finite numbers, got {p!r}")
         self.data.ctrl[:3] = target
 
+    def place(self, p: ArrayLike) -> None:
+        """Put the TCP at rest at ``p`` (world, metres) with its target there, the time running on.
+
+        The robot's path to ``p`` is not simulated: for moves whose time nothing is charged
+        for (the collection's samples), held afterwards by :meth:`step` like any target.
+        """
+        self.set_target(p)
+        self.data.qpos[:3] = self.data.ctrl[:3]
+        self.data.qvel[:] = 0.0
+        self._dirty = True
+
     @property
     def target(self) -> FloatArray:
         """The current TCP target."""

@@ -1,9 +1,11 @@
 """Offscreen rendering of the plant and the conversion of MuJoCo cameras to OpenCV calibrations.
 
-Rendering goes through :class:`mujoco.Renderer` (``MUJOCO_GL=egl`` by
+Rendering goes through MuJoCo's OpenGL renderer (``MUJOCO_GL=egl`` by
 default here).  Shadows and reflections are off unless the card asks for
-shadows, and the MJCF turns multisampling off, so 2 cameras at 256 px render
-at hundreds of frames per second on a CPU.
+shadows, and the MJCF turns multisampling off and keeps the scene to a dozen
+geoms of few vertices (see :mod:`plant.mjcf`), so a camera at the cards' 160 px
+renders in about a millisecond on a 2-core CPU (Mesa llvmpipe, whose cost is
+per vertex and per draw call more than per pixel).
 
 A MuJoCo camera looks along its -z axis with +y up; the OpenCV camera of
 :class:`vsdata.camera.Camera` has x right, y down, z forward, so
