@@ -54,9 +54,9 @@ _EXPORTS: dict[str, str] = {
     "Registry": "models.registry",
     "default_root": "models.registry",
     "Regressor": "models.regressor",
-    "TrainConfig": "models.train",
-    "TrainResult": "models.train",
-    "train": "models.train",
+    "TrainConfig": "models.training",
+    "TrainResult": "models.training",
+    "train": "models.training",
 }
 
 if TYPE_CHECKING:
@@ -90,7 +90,7 @@ if TYPE_CHECKING:
     from models.preprocess import Preprocessing
     from models.registry import DEPLOYED, ENV_VAR, ModelRef, Registry, default_root
     from models.regressor import Regressor
-    from models.train import TrainConfig, TrainResult, train
+    from models.training import TrainConfig, TrainResult, train
 
 
 def __getattr__(name: str) -> Any:

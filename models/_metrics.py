@@ -16,13 +16,12 @@ import torch
 from numpy.typing import NDArray
 
 from models._data import SampleSet
-from models.architectures import RegressorNet
 from vsdata import DatasetInfo, error_from_labels, error_from_offsets, project_to_plane
 
 EVAL_BATCH = 512
 
 
-def predict_images(net: RegressorNet, crops: NDArray[np.uint8]) -> NDArray[np.float32]:
+def predict_images(net: torch.nn.Module, crops: NDArray[np.uint8]) -> NDArray[np.float32]:
     """``y [S, cams]`` of crops ``uint8 [S, cams, r, r, 3]`` (eval mode, no gradients)."""
     s, cams = crops.shape[:2]
     flat = torch.from_numpy(np.ascontiguousarray(crops)).reshape(s * cams, *crops.shape[2:])

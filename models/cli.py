@@ -147,7 +147,7 @@ def _mm(value: Any) -> str:
 def _cmd_train(args: argparse.Namespace) -> int:
     from models.augment import AugmentConfig
     from models.registry import DEPLOYED, Registry
-    from models.train import train
+    from models.training import train
 
     overrides: dict[str, Any] = {
         "arch": args.arch,

@@ -54,7 +54,7 @@ from vsdata.errors import VsdataError
 if TYPE_CHECKING:  # torch loads only where a model is built, loaded or exported
     from models.architectures import DeployModule
     from models.regressor import Regressor
-    from models.train import TrainResult
+    from models.training import TrainResult
 
 ENV_VAR = "PEGVS_REGISTRY"
 INDEX = "index.json"

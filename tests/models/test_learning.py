@@ -1,0 +1,66 @@
+"""Real learning on rendered simulator data: the compact model generalises to new insertions.
+
+The dataset comes from the simulated cell through ``vsdata build --source sim``
+(spiral search, then the paper's sampling around where it succeeded), so the
+labels carry the search's own error (the success position lies anywhere in the
+region where the pins go in).  The val figure against those labels therefore
+has a floor near that label noise; the simulator's truth, recorded for
+evaluation only, shows the model's own accuracy.  Finally the published model,
+loaded from the registry, corrects fresh renders of an insertion it never saw.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models import Registry, train
+from vsdata import load_card
+
+CLEARANCE_MM = 0.3  # LED: 0.8 mm holes, 0.5 mm pins
+
+
+@pytest.mark.slow
+def test_compact_model_learns_the_in_plane_error(sim_root: Path, tmp_path: Path) -> None:
+    result = train(sim_root, card="LED", max_epochs=40, progress=False)
+    m = result.metrics
+    # against the self-supervised labels (the deploy figure), on insertions never trained on
+    assert m["val_rmse_mm"] < 0.6 * CLEARANCE_MM, m
+    assert m["val_rmse_mm"] < 0.35 * m["val_zero_rmse_mm"], m
+    # against the simulator's truth (evaluation only): the model's own error
+    assert m["val_true_rmse_mm"] < 0.35 * CLEARANCE_MM, m
+    assert m["val_label_noise_rms_mm"] > 0.0
+    # the leaky contrast is reported next to it
+    assert math.isfinite(m["leaky_val_rmse_mm"]) and m["leaky_val_rmse_mm"] > 0
+
+    # publish, load the exported form from the registry, and servo fresh renders of an
+    # insertion the model never saw (another variation seed than the dataset's)
+    registry = Registry(tmp_path / "zoo")
+    row = registry.publish(result)
+    regressor = registry.load(row["ref"])
+    from plant.physics import Plant
+    from plant.variation import sample_variation
+
+    card = load_card("LED")
+    plant = Plant(card, sample_variation(card, 987_654))
+    try:
+        rng = np.random.default_rng(11)
+        target = plant.true_success_tcp
+        before, after = [], []
+        for _ in range(12):
+            radius, angle = rng.uniform(0.3e-3, 1.0e-3), rng.uniform(0, 2 * math.pi)
+            error = np.array([radius * math.cos(angle), radius * math.sin(angle), 0.0])
+            tcp = target - error + np.array([0.0, 0.0, rng.uniform(0.0, 1e-3)])
+            plant.reset(start=tcp)
+            e = regressor.in_plane_error(plant.crops())
+            before.append(np.linalg.norm(error[:2]))
+            after.append(np.linalg.norm((error - e)[:2]))
+    finally:
+        plant.close()
+    rms_before = float(np.sqrt(np.mean(np.square(before))) * 1e3)
+    rms_after = float(np.sqrt(np.mean(np.square(after))) * 1e3)
+    assert rms_after < 0.35 * rms_before, (rms_before, rms_after)
+    assert rms_after < 0.5 * CLEARANCE_MM, (rms_before, rms_after)
