@@ -1,18 +1,33 @@
 /* A plain C FMI host for the pegvs FMU: dlopen, no Python, runs under an empty environment.
  *
  *   host FMU_DIR [--steps N] [--dt S] [--seed S] [--target X Y Z] [--ramp X Y Z]
- *                [--trace] [--cycles K] [--crops K]
+ *                [--trace] [--cycles K [--rss-every M]] [--crops K]
  *
  * FMU_DIR is an unpacked FMU (FMI 2.0 or 3.0, found from binaries/).  The host sets the
  * seed, then the target (or, with --ramp, moves the target linearly from the start
  * position to X Y Z over the run), takes N communication steps of S seconds and prints
  * one JSON line: the final outputs, the wall time and steps per second.  --trace prints
  * "t tcp.x tcp.y tcp.z force depth inserted" after every step first.  --cycles K
- * instantiates and frees the FMU K times and reports the resident set size before and
- * after.  --crops K (FMI 3.0) reads every camera crop K times, re-stepping in between,
+ * instantiates, initializes, steps once and frees the FMU K times (with --crops, every
+ * camera crop is read in each cycle too, so each cycle creates and destroys a GL context)
+ * after one warm-up cycle, and reports the resident set size before and after and, with
+ * --rss-every M, after every M cycles: "rss_kib", "heap_bytes" and "fds", each a list of
+ * readings after 0, M, 2M, ... cycles.  rss_kib is the resident set size read after
+ * malloc_trim(0) has returned the allocator's free memory to the system, so that it counts
+ * memory in use rather than free heap the allocator kept; heap_bytes is what glibc's
+ * mallinfo2 says is allocated and not freed (every arena, mmapped blocks included; -1
+ * without glibc 2.33; exact only with GLIBC_TUNABLES=glibc.malloc.tcache_count=0, since
+ * chunks parked in the per-thread cache count as allocated); fds is the number of open
+ * file descriptors.  The stepping run reports the same two readings (rss_*_kib,
+ * heap_*_bytes) before and after its N steps.  --crops K
+ * (FMI 3.0, without --cycles) reads every camera crop K times, re-stepping in between,
  * and reports milliseconds per image.  Exit code 0 on success, 1 on an FMI error. */
 #define _GNU_SOURCE
+#include <dirent.h>
 #include <dlfcn.h>
+#ifdef __GLIBC__
+#include <malloc.h>
+#endif
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -129,7 +144,29 @@ static double now(void) {
   return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* Bytes malloc'd and not yet freed, in every arena (glibc), or -1 where unknown. */
+static long long heap_bytes(void) {
+#if defined(__GLIBC__) && __GLIBC_PREREQ(2, 33)
+  struct mallinfo2 mi = mallinfo2();
+  return (long long)(mi.uordblks + mi.hblkhd);
+#else
+  return -1;
+#endif
+}
+
+static long open_fds(void) {
+  long n = 0;
+  DIR* d = opendir("/proc/self/fd");
+  if (!d) return -1;
+  for (struct dirent* e = readdir(d); e; e = readdir(d)) n += e->d_name[0] != '.';
+  closedir(d);
+  return n - 1; /* the directory stream's own descriptor */
+}
+
 static long rss_kib(void) {
+#ifdef __GLIBC__
+  malloc_trim(0);
+#endif
   FILE* f = fopen("/proc/self/statm", "r");
   long pages = 0, resident = 0;
   if (f) {
@@ -235,11 +272,11 @@ static void free_instance(fmiInstance c) {
 int main(int argc, char** argv) {
   if (argc < 2 || strcmp(argv[1], "--help") == 0) {
     fprintf(stderr, "usage: host FMU_DIR [--steps N] [--dt S] [--seed S] [--target X Y Z] "
-                    "[--ramp X Y Z] [--trace] [--cycles K] [--crops K]\n");
+                    "[--ramp X Y Z] [--trace] [--cycles K [--rss-every M]] [--crops K]\n");
     return argc < 2 ? 2 : 0;
   }
   const char* dir = argv[1];
-  long steps = 1000, cycles = 0, crops = 0;
+  long steps = 1000, cycles = 0, crops = 0, rss_every = 0;
   double dt = 0.001, target[3] = {0, 0, 0}, ramp[3] = {0, 0, 0};
   int seed = 0, have_target = 0, have_ramp = 0, trace = 0;
   for (int i = 2; i < argc; i++) {
@@ -248,6 +285,7 @@ int main(int argc, char** argv) {
     else if (!strcmp(argv[i], "--seed") && i + 1 < argc) seed = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--cycles") && i + 1 < argc) cycles = atol(argv[++i]);
     else if (!strcmp(argv[i], "--crops") && i + 1 < argc) crops = atol(argv[++i]);
+    else if (!strcmp(argv[i], "--rss-every") && i + 1 < argc) rss_every = atol(argv[++i]);
     else if (!strcmp(argv[i], "--trace")) trace = 1;
     else if ((!strcmp(argv[i], "--target") || !strcmp(argv[i], "--ramp")) && i + 3 < argc) {
       double* dst = !strcmp(argv[i], "--target") ? target : ramp;
@@ -322,9 +360,20 @@ int main(int argc, char** argv) {
       }
       free_instance(w);
     }
-    long before = rss_kib();
-    double t0 = now();
+    long nsample = rss_every > 0 ? cycles / rss_every + 1 : 0;
+    long* rss = nsample ? calloc((size_t)nsample, sizeof(long)) : NULL;
+    long* fds = nsample ? calloc((size_t)nsample, sizeof(long)) : NULL;
+    long long* heap = nsample ? calloc((size_t)nsample, sizeof(long long)) : NULL;
+    if (nsample && (!rss || !fds || !heap)) die("out of memory");
     uint8_t* buf = crops > 0 ? malloc((size_t)64 << 20) : NULL;
+    if (crops > 0 && !buf) die("out of memory");
+    long before = rss_kib();
+    if (nsample) {
+      rss[0] = before;
+      heap[0] = heap_bytes();
+      fds[0] = open_fds();
+    }
+    double t0 = now();
     for (long i = 0; i < cycles; i++) {
       fmiInstance c = instantiate("cycle");
       initialize(c, seed, NULL);
@@ -337,12 +386,29 @@ int main(int argc, char** argv) {
         }
       }
       free_instance(c);
+      if (nsample && (i + 1) % rss_every == 0) {
+        long k = (i + 1) / rss_every;
+        rss[k] = rss_kib();
+        heap[k] = heap_bytes();
+        fds[k] = open_fds();
+      }
     }
-    free(buf);
     double wall = now() - t0;
+    free(buf);
     long after = rss_kib();
-    printf("{\"fmi\": %d, \"cycles\": %ld, \"rss_before_kib\": %ld, \"rss_after_kib\": %ld, "
-           "\"seconds\": %.6f}\n", g_fmi, cycles, before, after, wall);
+    printf("{\"fmi\": %d, \"cycles\": %ld, \"crops\": %s, \"rss_before_kib\": %ld, "
+           "\"rss_after_kib\": %ld, \"seconds\": %.6f, \"rss_every\": %ld",
+           g_fmi, cycles, crops > 0 ? "true" : "false", before, after, wall, rss_every);
+    printf(", \"rss_kib\": [");
+    for (long k = 0; k < nsample; k++) printf("%s%ld", k ? ", " : "", rss[k]);
+    printf("], \"heap_bytes\": [");
+    for (long k = 0; k < nsample; k++) printf("%s%lld", k ? ", " : "", heap[k]);
+    printf("], \"fds\": [");
+    for (long k = 0; k < nsample; k++) printf("%s%ld", k ? ", " : "", fds[k]);
+    printf("]}\n");
+    free(rss);
+    free(heap);
+    free(fds);
     return 0;
   }
 
@@ -355,6 +421,7 @@ int main(int argc, char** argv) {
   fmiVR vo[5] = {VR_TCP, VR_TCP + 1, VR_TCP + 2, VR_FORCE, VR_DEPTH};
   double out[5];
   long rss0 = rss_kib();
+  long long heap0 = heap_bytes();
   double t = 0.0, t0 = now();
   for (long i = 0; i < steps; i++) {
     if (have_ramp) {
@@ -372,6 +439,7 @@ int main(int argc, char** argv) {
   }
   double wall = now() - t0;
   long rss1 = rss_kib();
+  long long heap1 = heap_bytes();
   get_real(c, vo, 5, out);
   double crop_ms = -1.0;
   if (crops > 0) {
@@ -403,9 +471,10 @@ int main(int argc, char** argv) {
   printf("{\"fmi\": %d, \"steps\": %ld, \"mujoco_steps\": %lld, \"dt\": %.9g, \"seconds\": %.6f, "
          "\"steps_per_s\": %.1f, \"tcp\": [%.17g, %.17g, %.17g], \"force\": %.17g, "
          "\"depth\": %.17g, \"inserted\": %s, \"rss_start_kib\": %ld, \"rss_end_kib\": %ld, "
-         "\"crop_ms\": %.4f}\n",
+         "\"heap_start_bytes\": %lld, \"heap_end_bytes\": %lld, \"crop_ms\": %.4f}\n",
          g_fmi, steps, steps_taken(c), dt, wall, (double)steps / (wall > 0 ? wall : 1e-12), out[0],
-         out[1], out[2], out[3], out[4], inserted(c) ? "true" : "false", rss0, rss1, crop_ms);
+         out[1], out[2], out[3], out[4], inserted(c) ? "true" : "false", rss0, rss1, heap0, heap1,
+         crop_ms);
   free_instance(c);
   return 0;
 }

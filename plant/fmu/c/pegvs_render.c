@@ -195,13 +195,15 @@ typedef struct pv_render {
   mjvOption opt;
   mjvCamera cam;
   mjrContext con;
-  int have_mjr;
+  int have_scene, have_mjr; /* set before the make call: a MuJoCo error inside it leaves a
+                               partly made scene/context that pv_render_free still frees */
   int cam_id[PV_MAX_CAMERAS];
   uint64_t crop_gen[PV_MAX_CAMERAS]; /* generation each crop was rendered at, 0 = never */
   uint8_t* crop[PV_MAX_CAMERAS];
   uint8_t* rgb;   /* raw read-back, bottom-up rows */
   uint8_t* big;   /* oversampled crop */
   int max_w, max_h;
+  int ready;      /* pv_render_create finished */
 } pv_render;
 
 static int pv_make_current(pv_render* r) {
@@ -293,6 +295,7 @@ static int pv_render_create(pv_instance* inst) {
   mjv_defaultOption(&r->opt);
   mjv_defaultCamera(&r->cam);
   mjr_defaultContext(&r->con);
+  r->have_scene = 1;
   mjv_makeScene(inst->m, &r->scn, 10000);
   /* plant/render.py SceneRenderer: shadows as the card says, no reflections, no skybox */
   r->scn.flags[mjRND_SHADOW] = (mjtByte)(cfg->render_shadows != 0);
@@ -304,10 +307,10 @@ static int pv_render_create(pv_instance* inst) {
   int had_env = gl_env != NULL;
   if (had_env) snprintf(saved, sizeof(saved), "%s", gl_env);
   setenv("MUJOCO_GL", r->backend == 1 ? "egl" : "osmesa", 1);
+  r->have_mjr = 1;
   mjr_makeContext(inst->m, &r->con, mjFONTSCALE_150);
   if (had_env) setenv("MUJOCO_GL", saved, 1);
   else unsetenv("MUJOCO_GL");
-  r->have_mjr = 1;
   mjr_setBuffer(mjFB_OFFSCREEN, &r->con);
   pv_restore_current(r);
   if (r->con.currentBuffer != mjFB_OFFSCREEN) {
@@ -322,6 +325,7 @@ static int pv_render_create(pv_instance* inst) {
     if (!r->crop[j]) return PV_ERROR;
   }
   if (!r->rgb || !r->big) return PV_ERROR;
+  r->ready = 1;
   pv_log(inst, PV_OK, "logInfo", "rendering with %s", r->backend == 1 ? "EGL" : "OSMesa");
   return PV_OK;
 }
@@ -329,13 +333,12 @@ static int pv_render_create(pv_instance* inst) {
 void pv_render_free(pv_instance* inst) {
   pv_render* r = inst->render;
   if (!r) return;
-  if (r->have_mjr && pv_make_current(r)) {
+  /* the GL objects of MuJoCo's context can only be deleted with our context current */
+  if (r->have_mjr && r->backend && pv_make_current(r)) {
     mjr_freeContext(&r->con);
-    mjv_freeScene(&r->scn);
     pv_restore_current(r);
-  } else if (r->have_mjr) {
-    mjv_freeScene(&r->scn);
   }
+  if (r->have_scene) mjv_freeScene(&r->scn);
   if (r->backend == 1) {
     if (g_egl.GetCurrentContext() == r->egl_ctx) {
       g_egl.MakeCurrent(g_egl.display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
@@ -474,6 +477,9 @@ int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n)
   if (!r || r->crop_gen[cam] != inst->generation) {
     pv_render_args a = {cam};
     int status = pv_guarded(inst, pv_render_impl, &a);
+    /* a MuJoCo error inside pv_render_create jumps past its clean-up: free the half-made
+       renderer here, so that it neither leaks nor is used by the next call */
+    if (inst->render && !inst->render->ready) pv_render_free(inst);
     if (status != PV_OK) return status;
     r = inst->render;
   }

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -35,6 +37,21 @@ def fmu2(card: Card, fmu_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def fmu3(card: Card, fmu_dir: Path) -> Path:
     return export_fmu(card, 3, fmu_dir / "LED3.fmu", n_seeds=20)
+
+
+def run_host(
+    host: Path, fmu_dir: Path, *args: str, env: tuple[str, ...] = (), timeout: float = 300
+) -> dict[str, Any]:
+    """Run the C host on ``fmu_dir`` in an empty environment (plus ``env``); its JSON line."""
+    res = subprocess.run(
+        ["env", "-i", *env, str(host), str(fmu_dir), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert res.returncode == 0, res.stderr
+    out: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])
+    return out
 
 
 def unpack(fmu: Path, dest: Path) -> Path:
