@@ -8,16 +8,21 @@ Figures (all on this machine, in this run):
 - ``glue``: simulated seconds per wall second of :class:`plant.Plant` driven at
   1 kHz by a scripted attempt loop (set_target, step(1), readings() every
   physics step: the plant's own cost, no controller).
-- ``spiral``: simulated seconds per wall second of complete spiral searches
+- ``spiral``: simulated seconds per wall second (and per CPU second of this
+  process: the machine is shared) of complete spiral searches
   (``plant.cell.spiral_insert``: the pure controller + the plant) for several
-  plant variations, at control periods of 1, 2 and 5 ms.
+  plant variations, at control periods of 1, 2, 4 (the cell's default,
+  ``plant.cell.DEFAULT_CONTROL_PERIOD``) and 5 ms.
 - ``render``: camera images per second (2 cameras, the card's image size) and
   crop sets per second.
 
-Target: real-time factor >= 20 during the spiral search.  Writes
+Target: real-time factor >= 20 during the spiral search at the cell's default
+control period.  With ``--against REV`` the same benchmark of git revision
+``REV`` (its files unpacked to a temporary tree) runs right after, on the same
+machine load, and its figures are stored beside these.  Writes
 ``bench/physics.json`` next to this file.
 
-    python bench/physics.py [--cards LED,DSUB] [--seeds 3]
+    python bench/physics.py [--cards LED,DSUB] [--seeds 3] [--against REV]
 """
 
 from __future__ import annotations
@@ -26,7 +31,10 @@ import argparse
 import json
 import os
 import platform
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -37,11 +45,12 @@ import mujoco
 import numpy as np
 
 from plant import Plant, build_mjcf, no_variation
-from plant.cell import spiral_insert
+from plant.cell import DEFAULT_CONTROL_PERIOD, spiral_insert
 from vsdata.cards import BUILTIN_CARDS, Card, load_card
 
 TARGET_RTF = 20.0
-PERIODS = (0.001, 0.002, 0.005)
+PERIODS = tuple(sorted({0.001, 0.002, DEFAULT_CONTROL_PERIOD, 0.005}))
+HERE = Path(__file__).resolve().parent
 
 
 def bare_steps_per_second(card: Card, pressed: bool, steps: int = 20000) -> float:
@@ -89,13 +98,14 @@ def glue_rtf(card: Card, attempts: int = 12) -> dict[str, float]:
 
 def spiral_rtf(card: Card, seeds: int, period: float) -> dict[str, Any]:
     """Complete spiral searches on varied plants: simulated time over wall time."""
-    sim = wall = 0.0
+    sim = wall = cpu = 0.0
     attempts, successes = [], 0
     for seed in range(1, seeds + 1):
         plant = Plant(card, seed=seed)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = spiral_insert(plant, card, control_period=period)
         wall += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         sim += out.time.total
         attempts.append(out.attempts)
         successes += int(out.success)
@@ -103,7 +113,9 @@ def spiral_rtf(card: Card, seeds: int, period: float) -> dict[str, Any]:
         "control_period_s": period,
         "simulated_s": sim,
         "wall_s": wall,
+        "cpu_s": cpu,
         "rtf": sim / wall,
+        "rtf_cpu": sim / cpu,
         "attempts": attempts,
         "successes": successes,
         "runs": seeds,
@@ -126,11 +138,61 @@ def render_rates(card: Card, frames: int = 60) -> dict[str, float]:
     return {"images_per_s": images, "crop_sets_per_s": crops, "cameras": card.cameras.count}
 
 
+def unpack_revision(rev: str) -> Path:
+    """The files of git revision ``rev`` of this repository, unpacked to a temporary tree."""
+    tree = Path(tempfile.mkdtemp(prefix="bench_physics_rev_"))
+    archive = subprocess.run(["git", "-C", str(HERE.parent), "archive", rev], capture_output=True)
+    if archive.returncode != 0:
+        raise SystemExit(f"bench/physics.py: git archive {rev}: {archive.stderr.decode().strip()}")
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+    return tree
+
+
+def run_against(rev: str, cards: str, seeds: int) -> dict[str, Any]:
+    """This benchmark as revision ``rev`` has it, on its own code (PYTHONPATH and cwd)."""
+    commit = subprocess.run(
+        ["git", "-C", str(HERE.parent), "rev-parse", rev], capture_output=True, text=True
+    ).stdout.strip()
+    tree = unpack_revision(rev)
+    try:
+        env = dict(os.environ, PYTHONPATH=str(tree))
+        load = list(os.getloadavg())
+        proc = subprocess.run(
+            [sys.executable, "bench/physics.py", "--cards", cards, "--seeds", str(seeds)],
+            cwd=tree,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        if proc.returncode != 0:
+            raise SystemExit(f"bench/physics.py: the run at {rev} failed: {proc.stderr.strip()}")
+        theirs = json.loads((tree / "bench" / "physics.json").read_text())
+    finally:
+        shutil.rmtree(tree, ignore_errors=True)
+    print(proc.stdout, end="")
+    return {
+        "revision": rev,
+        "commit": commit,
+        "load_average_before": load,
+        "spiral_rtf_by_period": theirs["spiral_rtf_by_period"],
+        "glue_rtf": {name: e["glue"]["rtf"] for name, e in theirs["cards"].items()},
+        "bare_steps_per_s_free": {
+            name: e["bare"]["steps_per_s_free"] for name, e in theirs["cards"].items()
+        },
+        "render_images_per_s": {
+            name: e["render"]["images_per_s"] for name, e in theirs["cards"].items()
+        },
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark, print the figures, write bench/physics.json."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cards", default=",".join(BUILTIN_CARDS))
     parser.add_argument("--seeds", type=int, default=3, help="plant variations per card")
+    parser.add_argument(
+        "--against", metavar="REV", default=None, help="also run this git revision's benchmark"
+    )
     args = parser.parse_args(argv)
     cards = [load_card(n) for n in args.cards.split(",") if n]
     results: dict[str, Any] = {
@@ -141,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             "mujoco": mujoco.__version__,
         },
         "target_rtf": TARGET_RTF,
+        "default_control_period_s": DEFAULT_CONTROL_PERIOD,
         "cards": {},
     }
     for card in cards:
@@ -171,19 +234,48 @@ def main(argv: list[str] | None = None) -> int:
             + f" | render {entry['render']['images_per_s']:.0f} img/s",
             flush=True,
         )
-    summary = {}
+    summary, summary_cpu = {}, {}
     for period_index, period in enumerate(PERIODS):
-        sim = sum(e["spiral"][period_index]["simulated_s"] for e in results["cards"].values())
-        wall = sum(e["spiral"][period_index]["wall_s"] for e in results["cards"].values())
-        summary[f"{period * 1e3:.0f}ms"] = sim / wall
+        runs = [e["spiral"][period_index] for e in results["cards"].values()]
+        sim = sum(r["simulated_s"] for r in runs)
+        summary[f"{period * 1e3:.0f}ms"] = sim / sum(r["wall_s"] for r in runs)
+        summary_cpu[f"{period * 1e3:.0f}ms"] = sim / sum(r["cpu_s"] for r in runs)
     results["spiral_rtf_by_period"] = summary
+    results["spiral_rtf_cpu_by_period"] = summary_cpu
+    default = f"{DEFAULT_CONTROL_PERIOD * 1e3:.0f}ms"
+    results["spiral_rtf_at_default_period"] = summary[default]
     met = [k for k, v in summary.items() if v >= TARGET_RTF]
     results["target_met_at_periods"] = met
     print(
-        "spiral RTF over all cards: "
+        "spiral RTF over all cards (wall): "
         + ", ".join(f"{k}: {v:.1f}" for k, v in summary.items())
-        + f"  (target >= {TARGET_RTF:.0f}: met at {', '.join(met) or 'no period'})"
+        + f"  (target >= {TARGET_RTF:.0f}: met at {', '.join(met) or 'no period'};"
+        + f" the cell's default is {default}); per CPU second: "
+        + ", ".join(f"{k}: {v:.1f}" for k, v in summary_cpu.items())
     )
+    if args.against is not None:
+        against = results["against"] = run_against(args.against, args.cards, args.seeds)
+        theirs = against["spiral_rtf_by_period"]
+        # The load changes between the two runs: the bare MJCF (the same physics in both)
+        # measures how fast the machine was for each, so the ratio is also given normalised.
+        ours_bare = float(
+            np.mean([e["bare"]["steps_per_s_free"] for e in results["cards"].values()])
+        )
+        their_bare = float(np.mean(list(against["bare_steps_per_s_free"].values())))
+        ratio = {k: summary[k] / theirs[k] for k in summary if k in theirs}
+        against["speedup"] = ratio
+        against["speedup_normalised_by_bare"] = {
+            k: v * their_bare / ours_bare for k, v in ratio.items()
+        }
+        print(
+            f"at {args.against}: spiral RTF "
+            + ", ".join(f"{k}: {v:.1f}" for k, v in theirs.items())
+            + "; this tree / that: "
+            + ", ".join(f"{k}: x{v:.2f}" for k, v in ratio.items())
+            + f" (bare MJCF {ours_bare:.0f} vs {their_bare:.0f} steps/s: normalised "
+            + ", ".join(f"{k}: x{v:.2f}" for k, v in against["speedup_normalised_by_bare"].items())
+            + ")"
+        )
     out = Path(__file__).with_suffix(".json")
     tmp = out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(results, indent=2) + "\n")

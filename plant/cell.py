@@ -4,7 +4,9 @@
 :mod:`plant.fmu`): every control tick it observes the plant, asks the
 controller for a command, and steps the physics for one control period with
 the command's setpoint — in one ``mj_step`` call of several steps where the
-period spans several physics steps.  An image capture holds the TCP for the
+period spans several physics steps (:data:`DEFAULT_CONTROL_PERIOD`: 4 ms, a
+robot interface's rate).  The observation comes from one ``Plant.readings()``
+call where the plant has it.  An image capture holds the TCP for the
 card's exposure time before the crops are taken; a command's computation time
 (inference) holds it too.  Every simulated second is charged to one category
 of :class:`plant.clock.SimClock`, so the breakdown sums to the elapsed
@@ -14,8 +16,9 @@ simulated time.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,6 +29,8 @@ from plant.errors import ControllerError
 from vsdata.cards import Card
 
 FloatArray = NDArray[np.float64]
+_Reading = tuple[float, FloatArray, float, float | None, bool]
+"""One tick's ``(t, tcp, force along l, depth or None, inserted)``."""
 
 
 class DrivenPlant(Protocol):
@@ -62,6 +67,11 @@ class DrivenPlant(Protocol):
 
     def crops(self) -> NDArray[np.uint8]: ...
 
+
+DEFAULT_CONTROL_PERIOD = 0.004
+"""Default control period (s): 250 Hz, the cycle of industrial robots' external motion
+interfaces (KUKA RSI and ABB EGM run 4 ms; a UR's RTDE 2 ms on e-Series, 8 ms on CB3).  The
+cell observes and commands once per period; the physics runs four 1 ms steps in between."""
 
 DEFAULT_MAX_TIME = 3600.0
 """Simulated seconds after which a run is stopped as timed out (a full spiral search of the
@@ -138,11 +148,12 @@ def run_controller(
     """Run ``controller`` on ``plant`` until its command says done (or ``max_time`` passes).
 
     ``start`` is what :meth:`Controller.reset` gets (default: the TCP where it is
-    now); ``control_period`` defaults to one physics step and is rounded to a whole
-    number of steps; ``exposure_time`` defaults to the card's.
+    now); ``control_period`` defaults to :data:`DEFAULT_CONTROL_PERIOD` and is rounded
+    to a whole number of physics steps (at least one); ``exposure_time`` defaults to
+    the card's.
     """
     dt_step = float(plant.timestep)
-    period = dt_step if control_period is None else float(control_period)
+    period = DEFAULT_CONTROL_PERIOD if control_period is None else float(control_period)
     if not (math.isfinite(period) and period > 0):
         raise ControllerError(f"control period must be positive, got {control_period!r}")
     n_steps = max(1, round(period / dt_step))
@@ -163,12 +174,10 @@ def run_controller(
     captures = 0
     command: Command | None = None
     timed_out = False
+    read = _reader(plant)
     while True:
-        t = plant.time
-        tcp = plant.tcp_position
-        force = plant.force_along_l
-        inserted = plant.inserted
-        obs = Observation(t=t, tcp=tcp, force=force, inserted=inserted, crops=crops)
+        t, tcp, force, depth, inserted = read()
+        obs = Observation(t=t, tcp=tcp, force=force, inserted=inserted, crops=crops, depth=depth)
         crops = None
         command = controller.step(obs)
         if record:
@@ -249,6 +258,22 @@ def spiral_insert(
         max_time=max_time,
         record=record,
     )
+
+
+def _reader(
+    plant: DrivenPlant,
+) -> Callable[[], tuple[float, FloatArray, float, float | None, bool]]:
+    """What the loop reads each tick: ``(t, tcp, force, depth, inserted)``, in one call of
+    :meth:`plant.physics.Plant.readings` where the plant has it (a wrapper forwarding to a
+    Plant too), else from the protocol's properties (depth unknown)."""
+    readings = getattr(plant, "readings", None)
+    if callable(readings):
+        return cast(Callable[[], _Reading], readings)
+
+    def properties() -> _Reading:
+        return plant.time, plant.tcp_position, plant.force_along_l, None, plant.inserted
+
+    return properties
 
 
 def _whole_steps(seconds: float, dt_step: float) -> int:

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from plant.cell import Outcome, run_controller
+from plant.cell import DEFAULT_CONTROL_PERIOD, Outcome, run_controller
 from plant.controllers import SpiralSearch
 from plant.controllers.grid import plane_basis
 from plant.errors import PlantError
@@ -52,8 +52,8 @@ from vsdata.progress import Progress
 
 FloatArray = NDArray[np.float64]
 
-SEARCH_CONTROL_PERIOD = 0.002
-"""Control period of the spiral search during collection (s): two physics steps per tick."""
+SEARCH_CONTROL_PERIOD = DEFAULT_CONTROL_PERIOD
+"""Control period of the spiral search during collection (s): the cell's robot-interface rate."""
 SEARCH_HOP_HEIGHT = 0.5e-3
 """Between attempts the collection's search retracts this far above the board (m), not the
 card's full approach height: the pins clear the surface and each attempt takes ~0.2 s of

@@ -17,6 +17,7 @@ never queries.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -107,6 +108,10 @@ class Plant:
         )
         self._bad_seen = 0
         self._sensors = {k: slice(a, a + n) for k, (a, n) in sensor_layout().items()}
+        # readings(): the TCP slice and the addresses of the force and depth components along l
+        self._tcp_slice = self._sensors["tcp_pos"]
+        self._force_adr = self._sensors["force"].start + 2
+        self._depth_adr = self._sensors["depth"].start + 2
         self._inserted_depth = INSERTED_FRACTION * card.hole.board_thickness
         self._dirty = True
         self._crops = CropSet(
@@ -139,7 +144,7 @@ class Plant:
     def set_target(self, p: ArrayLike) -> None:
         """Set the TCP target position (world, metres): the position actuators' setpoints."""
         target = np.asarray(p, dtype=np.float64)
-        if target.shape != (3,) or not np.isfinite(target).all():
+        if target.shape != (3,) or not all(map(math.isfinite, target.tolist())):
             raise SimulationError(f"TCP target must be 3 finite numbers, got {p!r}")
         self.data.ctrl[:3] = target
 
@@ -160,14 +165,25 @@ class Plant:
         return self.data.ctrl[:3].copy()
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` MuJoCo steps."""
+        """Advance ``n`` MuJoCo steps.
+
+        Right after a query (``mj_forward`` of this very state) only the controls can
+        have changed, so the first step skips the position and velocity stages (collision
+        detection included) that ``mj_forward`` has just computed: ``mj_step2`` then
+        gives bit for bit what ``mj_step`` would.
+        """
         if n <= 0:
             if n < 0:
                 raise SimulationError(f"cannot step a negative number of steps ({n})")
             return
-        mujoco.mj_step(self.model, self.data, nstep=n)
+        if not self._dirty:
+            mujoco.mj_step2(self.model, self.data)
+            n -= 1
+        if n:
+            mujoco.mj_step(self.model, self.data, nstep=n)
         self._dirty = True
-        bad = sum(w.number for w in self._warnings)
+        w0, w1, w2 = self._warnings
+        bad = w0.number + w1.number + w2.number
         if bad != self._bad_seen:
             self._bad_seen = bad
             raise SimulationError(
@@ -219,18 +235,20 @@ class Plant:
         return self.insertion_depth > self._inserted_depth
 
     def readings(self) -> Readings:
-        """Time, TCP position, force along l, depth and the inserted flag in one call."""
+        """Time, TCP position, force along l, depth and the inserted flag in one call
+        (what the cell reads every control tick: one sync, no per-property overhead)."""
+        data = self.data
         if self._dirty:
-            mujoco.mj_forward(self.model, self.data)
+            mujoco.mj_forward(self.model, data)
             self._dirty = False
-        s = self.data.sensordata
-        depth = float(s[self._sensors["depth"]][2])
+        s = data.sensordata
+        depth = float(s[self._depth_adr])
         return Readings(
-            t=float(self.data.time),
-            tcp=s[self._sensors["tcp_pos"]].copy(),
-            force=float(s[self._sensors["force"]][2]),
-            depth=depth,
-            inserted=depth > self._inserted_depth,
+            float(data.time),
+            s[self._tcp_slice].copy(),
+            float(s[self._force_adr]),
+            depth,
+            depth > self._inserted_depth,
         )
 
     @property
