@@ -120,6 +120,8 @@ class _Trainer:
             "--deploy",
             "--json",
             "--quiet",
+            # the leaky-split contrast is a second training: a report, not a decision
+            "--no-leaky-contrast",
             *self.extra,
         ]
         self.process = subprocess.Popen(

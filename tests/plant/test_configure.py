@@ -24,7 +24,6 @@ LOOP = [
     "--retrain-every",
     "50",
     "--train-arg=--epochs=2",
-    "--train-arg=--no-leaky-contrast",
     "--json",
 ]
 
