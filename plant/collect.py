@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.cell import DEFAULT_CONTROL_PERIOD, Outcome, run_controller
-from plant.controllers import SpiralSearch
+from plant.controllers import Controller, SpiralSearch
 from plant.controllers.grid import plane_basis
 from plant.errors import PlantError
 from plant.physics import Plant
@@ -216,23 +216,72 @@ class FailedInsertion:
         return out
 
 
+class CollectionHooks:
+    """Ways into one insertion's collection for whoever watches it (e.g. a bag recorder).
+
+    :func:`collect_insertion` calls them in this order: :meth:`wrap_plant`,
+    :meth:`started`, :meth:`controller`, the search, then on success
+    :meth:`succeeded` and :meth:`wrap_sampler` before the sampling, and
+    :meth:`ended` last in every case.  This base class changes nothing: the
+    plant is driven as it is and the search is :func:`collection_search`.
+    """
+
+    def wrap_plant(self, plant: Plant) -> Plant:
+        """The plant the search drives: ``plant`` itself or a wrapper forwarding to it."""
+        return plant
+
+    def started(self, plant: Plant, source: dict[str, Any]) -> None:
+        """Before the search, with the insertion's provenance (seeds, variation)."""
+
+    def controller(self, card: Card, plant: Plant) -> Controller:
+        """The search's controller (``plant`` is the real one: its nominal hole and ``l``)."""
+        return collection_search(card, plant.nominal_hole, plant.l)
+
+    def succeeded(self, plant: Plant, outcome: Outcome, extras: dict[str, FloatArray]) -> None:
+        """The search inserted; ``extras`` hold the simulator's truth (evaluation only)."""
+
+    def wrap_sampler(self, plant: Plant) -> Plant:
+        """The plant the sampling drives, given the one the search drove."""
+        return plant
+
+    def ended(self, plant: Plant, result: InsertionRecord | FailedInsertion) -> None:
+        """The insertion is over: its record, or why there is none."""
+
+
 def collect_insertion(
     card: Card,
     seed: int,
     index: int,
     samples: int,
     on_sample: Callable[[], None] | None = None,
+    *,
+    hooks: CollectionHooks | None = None,
 ) -> InsertionRecord | FailedInsertion:
     """Collect insertion ``index`` of a build seeded ``seed`` (deterministic).
 
     Returns the record, or why there is none: a failed spiral search, or a
-    :class:`PlantError` of the simulation (e.g. a sample that did not settle).  The
-    thread's GL context stays for the next insertion (:meth:`Plant.close` frees it).
+    :class:`PlantError` of the simulation (e.g. a sample that did not settle).
+    ``hooks`` let a caller wrap the plant and the controller and follow the
+    insertion (:class:`CollectionHooks`; ``vsplant record`` logs a bag this way).
+    The thread's GL context stays for the next insertion (:meth:`Plant.close`
+    frees it).
     """
+    hooks = CollectionHooks() if hooks is None else hooks
     s = insertion_seed(seed, index)
     variation = sample_variation(card, s)
-    plant = Plant(card, variation, seed=s)
-    search = collection_search(card, plant.nominal_hole, plant.l)
+    real = Plant(card, variation, seed=s)
+    plant = hooks.wrap_plant(real)
+    source: dict[str, Any] = {
+        "kind": "sim",
+        "card": card.name,
+        "card_fingerprint": card.fingerprint(),
+        "build_seed": int(seed),
+        "index": int(index),
+        "seed": s,
+        "variation": variation.to_dict(),
+    }
+    hooks.started(real, dict(source))
+    search = hooks.controller(card, real)
     outcome = run_controller(plant, search, control_period=SEARCH_CONTROL_PERIOD, record=False)
     if not outcome.success or outcome.success_position is None:
         why = (
@@ -242,34 +291,32 @@ def collect_insertion(
             if outcome.timed_out
             else ("not found within the search radius")
         )
-        return FailedInsertion(index, f"spiral search failed: {why}", outcome)
+        failed = FailedInsertion(index, f"spiral search failed: {why}", outcome)
+        hooks.ended(real, failed)
+        return failed
     success = outcome.success_position
+    extras = {
+        "true_hole": real.true_hole,
+        "true_success_tcp": real.true_success_tcp,
+    }
+    hooks.succeeded(real, outcome, extras)
     rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
     try:
-        crops, offsets = sample_at_success(plant, card, success, rng, samples, on_sample)
+        crops, offsets = sample_at_success(
+            hooks.wrap_sampler(plant), card, success, rng, samples, on_sample
+        )
     except PlantError as exc:
-        return FailedInsertion(index, f"sampling failed: {exc}", outcome)
-    extras = {
-        "true_hole": plant.true_hole,
-        "true_success_tcp": plant.true_success_tcp,
+        failed = FailedInsertion(index, f"sampling failed: {exc}", outcome)
+        hooks.ended(real, failed)
+        return failed
+    source["search"] = {
+        **{k: v for k, v in outcome.info.items() if k != "phase"},
+        "time": outcome.time.as_dict(),
+        "tolerance": card.collection.search_tolerance,
+        "radius": card.collection.search_radius,
+        "hole_estimate": real.nominal_hole.tolist(),
     }
-    source = {
-        "kind": "sim",
-        "card": card.name,
-        "card_fingerprint": card.fingerprint(),
-        "build_seed": int(seed),
-        "index": int(index),
-        "seed": s,
-        "variation": variation.to_dict(),
-        "search": {
-            **{k: v for k, v in outcome.info.items() if k != "phase"},
-            "time": outcome.time.as_dict(),
-            "tolerance": card.collection.search_tolerance,
-            "radius": card.collection.search_radius,
-            "hole_estimate": plant.nominal_hole.tolist(),
-        },
-    }
-    return InsertionRecord(
+    record = InsertionRecord(
         insertion_id=insertion_id(card, seed, index),
         crops=crops,
         offsets=offsets,
@@ -279,6 +326,8 @@ def collect_insertion(
         extras=extras,
         outcome=outcome,
     )
+    hooks.ended(real, record)
+    return record
 
 
 def with_resolution(card: Card, resolution: int | None) -> Card:

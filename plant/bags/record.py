@@ -1,13 +1,14 @@
 """``vsplant record``: run the simulated cell's collection and log it as a ROS bag.
 
-The recording runs *the* collection procedure of :mod:`plant.collect` — the
-same insertion seeds and variations, the same spiral search (or the servo
-followed by the spiral search), the same :func:`plant.collect.sample_at_success`
-— with two transparent wrappers that only watch: :class:`RecordingPlant`
-forwards every call to the real :class:`~plant.physics.Plant` and logs the TCP
-pose, target and wrench (at ``rate`` Hz, and at every capture) and the full
-images of every capture; :class:`RecordingController` forwards to the pure
-controller and turns its commands into insertion events.  A dataset built
+The recording runs *the* collection procedure,
+:func:`plant.collect.collect_insertion` — the same insertion seeds and
+variations, the same spiral search (or the servo followed by the spiral
+search), the same sampling — through its :class:`plant.collect.CollectionHooks`,
+with two transparent wrappers that only watch: :class:`RecordingPlant` forwards
+every call to the real :class:`~plant.physics.Plant` and logs the TCP pose,
+target and wrench (at ``rate`` Hz, and at every capture) and the full images of
+every capture; :class:`RecordingController` forwards to the pure controller
+and turns its commands into insertion events.  A dataset built
 from the bag therefore equals the one the sim source writes for the same
 seed.  Stamps are simulated time; insertion ``k`` is offset so the bag's
 clock runs on (each plant starts at t = 0).
@@ -38,20 +39,20 @@ from plant.bags._events import (
     SUCCESS,
 )
 from plant.bags.writer import BagWriter
-from plant.cell import run_controller
+from plant.cell import Outcome
 from plant.collect import (
     MAX_TRIES_FACTOR,
-    SEARCH_CONTROL_PERIOD,
+    CollectionHooks,
+    FailedInsertion,
+    InsertionRecord,
+    collect_insertion,
     collection_search,
     insertion_id,
-    insertion_seed,
-    sample_at_success,
 )
 from plant.controllers import Command, Controller, Observation
-from plant.errors import BagError, PlantError
+from plant.errors import BagError
 from plant.physics import Plant
-from plant.render import CropSet
-from plant.variation import sample_variation
+from plant.render import CropSet, close_shared_renderers
 from vsdata.cards import Card
 from vsdata.progress import Progress
 
@@ -252,6 +253,65 @@ def _controller(card: Card, plant: Plant, servo: ServoSetup | None) -> Controlle
     return ServoThenSpiral(vs, lambda c: collection_search(card, c, plant.l))
 
 
+class _BagHooks(CollectionHooks):
+    """The collection of one insertion, logged: the plant and the controller wrapped,
+    the insertion's events around them."""
+
+    def __init__(
+        self, bag: BagWriter, iid: str, base: int, rate: float, servo: ServoSetup | None
+    ) -> None:
+        self.bag, self.iid, self.base, self.rate, self.servo = bag, iid, base, rate, servo
+        self.log: InsertionLog | None = None
+
+    def _log(self) -> InsertionLog:
+        if self.log is None:  # pragma: no cover - wrap_plant comes first
+            raise BagError("the recording's log is used before the plant is wrapped")
+        return self.log
+
+    def wrap_plant(self, plant: Plant) -> Plant:
+        """The :class:`RecordingPlant` of this insertion's log."""
+        self.log = InsertionLog(self.bag, self.iid, self.base, plant.l, self.rate)
+        return cast(Plant, RecordingPlant(plant, self.log))
+
+    def started(self, plant: Plant, source: dict[str, Any]) -> None:
+        """``insertion_start`` (with the controller), the nominal hole, the TCP at t = 0."""
+        log = self._log()
+        source["controller"] = (
+            "spiral" if self.servo is None else f"servo+spiral ({self.servo.model})"
+        )
+        log.event(0.0, INSERTION_START, source=source)
+        log.hole(0.0, plant.nominal_hole)
+        log.state(0.0, plant.tcp_position, plant.force_along_l, rate_limited=False)
+
+    def controller(self, card: Card, plant: Plant) -> Controller:
+        """The collection's search, or the servo followed by it, its commands logged."""
+        return RecordingController(_controller(card, plant, self.servo), self._log())
+
+    def succeeded(self, plant: Plant, outcome: Outcome, extras: dict[str, FloatArray]) -> None:
+        """``success`` with the success position and the simulator's truth."""
+        tcp = outcome.success_position
+        self._log().event(
+            plant.time,
+            SUCCESS,
+            attempt=outcome.attempts,
+            attempts=outcome.attempts,
+            tcp=None if tcp is None else tcp.tolist(),
+            extras={k: v.tolist() for k, v in extras.items()},
+        )
+
+    def wrap_sampler(self, plant: Plant) -> Plant:
+        """The recording plant with sample start/end events around each capture."""
+        return cast(Plant, _SampleEvents(cast(RecordingPlant, plant), self._log()))
+
+    def ended(self, plant: Plant, result: InsertionRecord | FailedInsertion) -> None:
+        """``failure`` (why) where there is no record, then ``insertion_end``."""
+        log = self._log()
+        if isinstance(result, FailedInsertion):
+            attempts = 0 if result.outcome is None else result.outcome.attempts
+            log.event(plant.time, FAILURE, attempts=attempts, reason=result.reason)
+        log.event(plant.time, INSERTION_END, success=isinstance(result, InsertionRecord))
+
+
 def record_insertion(
     bag: BagWriter,
     card: Card,
@@ -263,72 +323,15 @@ def record_insertion(
     servo: ServoSetup | None = None,
     rate: float = DEFAULT_RATE,
 ) -> tuple[bool, int, int]:
-    """Record insertion ``index`` as :func:`plant.collect.collect_insertion` collects it.
-
-    Returns ``(succeeded, attempts, last stamp)``.
-    """
-    s = insertion_seed(seed, index)
-    variation = sample_variation(card, s)
-    real = Plant(card, variation, seed=s)
-    iid = insertion_id(card, seed, index)
-    log = InsertionLog(bag, iid, base, real.l, rate)
-    plant = RecordingPlant(real, log)
-    as_plant = cast(Plant, plant)
-    try:
-        source = {
-            "kind": "sim",
-            "card": card.name,
-            "card_fingerprint": card.fingerprint(),
-            "build_seed": int(seed),
-            "index": int(index),
-            "seed": s,
-            "variation": variation.to_dict(),
-            "controller": "spiral" if servo is None else f"servo+spiral ({servo.model})",
-        }
-        log.event(0.0, INSERTION_START, source=source)
-        log.hole(0.0, real.nominal_hole)
-        log.state(0.0, real.tcp_position, real.force_along_l, rate_limited=False)
-        controller = RecordingController(_controller(card, real, servo), log)
-        outcome = run_controller(
-            as_plant, controller, control_period=SEARCH_CONTROL_PERIOD, record=False
-        )
-        t = real.time
-        if not outcome.success or outcome.success_position is None:
-            why = (
-                "jammed"
-                if outcome.info.get("jammed")
-                else ("timed out" if outcome.timed_out else "not found within the search radius")
-            )
-            log.event(t, FAILURE, attempts=outcome.attempts, reason=f"spiral search failed: {why}")
-            log.event(t, INSERTION_END, success=False)
-            return False, outcome.attempts, _finish(log)
-        success = outcome.success_position
-        extras = {
-            "true_hole": real.true_hole.tolist(),
-            "true_success_tcp": real.true_success_tcp.tolist(),
-        }
-        log.event(
-            t,
-            SUCCESS,
-            attempt=outcome.attempts,
-            attempts=outcome.attempts,
-            tcp=success.tolist(),
-            extras=extras,
-        )
-        rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
-        sampler = _SampleEvents(plant, log)
-        try:
-            sample_at_success(cast(Plant, sampler), card, success, rng, samples)
-        except PlantError as exc:
-            log.event(
-                real.time, FAILURE, attempts=outcome.attempts, reason=f"sampling failed: {exc}"
-            )
-            log.event(real.time, INSERTION_END, success=False)
-            return False, outcome.attempts, _finish(log)
-        log.event(real.time, INSERTION_END, success=True)
-        return True, outcome.attempts, _finish(log)
-    finally:
-        real.close()
+    """Record insertion ``index``: :func:`plant.collect.collect_insertion` with hooks that
+    log it.  Returns ``(succeeded, attempts, last stamp)``."""
+    hooks = _BagHooks(bag, insertion_id(card, seed, index), base, rate, servo)
+    result = collect_insertion(card, seed, index, samples, hooks=hooks)
+    if isinstance(result, InsertionRecord):
+        ok, attempts = True, result.attempts
+    else:
+        ok, attempts = False, 0 if result.outcome is None else result.outcome.attempts
+    return ok, attempts, _finish(hooks._log())
 
 
 def _finish(log: InsertionLog) -> int:
@@ -443,6 +446,7 @@ def record(
                 base = end + to_ns(GAP)
                 index += 1
         images, messages = bag.images_written, bag.messages_written
+    close_shared_renderers()  # the insertions share this thread's GL context
     wall = time.perf_counter() - began
     return {
         "bag": str(out),
