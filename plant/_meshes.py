@@ -169,32 +169,31 @@ class Mesh:
         }
 
 
+def _corner(radius: float, angle: float) -> Vec2:
+    """The octagon corner of inradius ``radius`` at ``angle`` (an odd multiple of 22.5 deg)."""
+    return (radius * _OCT_R * math.cos(angle), radius * _OCT_R * math.sin(angle))
+
+
 def _rect_polygons(cx: float, cy: float, hx: float, hy: float, radius: float) -> list[list[Vec2]]:
     """The cell ``[cx±hx] x [cy±hy]`` minus the octagon of inradius ``radius`` as 8 convex
-    polygons (counter-clockwise): each between the rays through two octagon corners."""
+    polygons (counter-clockwise), each between the rays through two octagon corners."""
     corners = [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)]
-    corner_angles = [math.atan2(y, x) % (2.0 * math.pi) for x, y in corners]
     out = []
     for k in range(8):
         a0 = math.pi / 8.0 + k * math.pi / 4.0
         a1 = a0 + math.pi / 4.0
-        poly: list[Vec2] = []
-        for a in (a0,):
-            poly.append((radius * _OCT_R * math.cos(a), radius * _OCT_R * math.sin(a)))
         hits = []
-        for a in (a0, a1):
-            d = (math.cos(a), math.sin(a))
-            t = min(hx / abs(d[0]) if d[0] else math.inf, hy / abs(d[1]) if d[1] else math.inf)
-            hits.append((t * d[0], t * d[1]))
-        poly.append(hits[0])
-        between = sorted(
-            (((ca - a0) % (2.0 * math.pi)), c)
-            for ca, c in zip(corner_angles, corners, strict=True)
-            if 1e-12 < (ca - a0) % (2.0 * math.pi) < a1 - a0 - 1e-12
+        for a in (a0, a1):  # where the rays through the two octagon corners leave the cell
+            dx, dy = math.cos(a), math.sin(a)
+            t = min(hx / abs(dx) if dx else math.inf, hy / abs(dy) if dy else math.inf)
+            hits.append((t * dx, t * dy))
+        between = sorted(  # the cell's corners between the two rays, by angle
+            ((math.atan2(y, x) - a0) % (2.0 * math.pi), (x, y))
+            for x, y in corners
+            if 1e-12 < (math.atan2(y, x) - a0) % (2.0 * math.pi) < a1 - a0 - 1e-12
         )
-        poly += [c for _, c in between]
-        poly.append(hits[1])
-        poly.append((radius * _OCT_R * math.cos(a1), radius * _OCT_R * math.sin(a1)))
+        poly = [_corner(radius, a0), hits[0], *(c for _, c in between), hits[1]]
+        poly.append(_corner(radius, a1))
         out.append([(cx + x, cy + y) for x, y in poly])
     return out
 
@@ -220,8 +219,8 @@ def mask_mesh(
         for k in range(8):  # the hole's walls, facing its axis
             a0 = math.pi / 8.0 + k * math.pi / 4.0
             a1 = a0 + math.pi / 4.0
-            p0 = (cx + radius * _OCT_R * math.cos(a0), cy + radius * _OCT_R * math.sin(a0))
-            p1 = (cx + radius * _OCT_R * math.cos(a1), cy + radius * _OCT_R * math.sin(a1))
+            (x0, y0), (x1, y1) = _corner(radius, a0), _corner(radius, a1)
+            p0, p1 = (cx + x0, cy + y0), (cx + x1, cy + y1)
             mid = a0 + math.pi / 8.0
             mesh.polygon(
                 [(*p0, z_bot), (*p0, z_top), (*p1, z_top), (*p1, z_bot)],
