@@ -49,7 +49,7 @@ def _compact(widths: list[int] | tuple[int, ...] = DEFAULT_WIDTHS) -> nn.Module:
 ARCHITECTURES: dict[str, Architecture] = {
     "compact": Architecture(
         "compact",
-        "5 stride-2 conv3x3+BN+ReLU, global average pool (about 0.2 M parameters); CPU default",
+        "5 stride-2 conv3x3+BN+ReLU, global average pool (about 0.26 M parameters); CPU default",
         _compact,
         {"widths": list(DEFAULT_WIDTHS)},
         None,

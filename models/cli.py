@@ -144,6 +144,19 @@ def _mm(value: Any) -> str:
     return f"{value:.4f}" if isinstance(value, int | float) else "-"
 
 
+def _extras(m: dict[str, Any]) -> str:
+    """The figures beside the val error: zero baseline, simulator truth, leaky contrast."""
+    parts = [f"predict-zero {_mm(m.get('val_zero_rmse_mm'))} mm"]
+    if m.get("val_true_rmse_mm") is not None:
+        parts.append(
+            f"vs simulator truth {_mm(m['val_true_rmse_mm'])} mm,"
+            f" label noise {_mm(m.get('val_label_noise_rms_mm'))} mm"
+        )
+    if m.get("leaky_val_rmse_mm") is not None:
+        parts.append(f"leaky split {_mm(m['leaky_val_rmse_mm'])} mm")
+    return ", ".join(parts)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from models.augment import AugmentConfig
     from models.registry import DEPLOYED, Registry
@@ -180,8 +193,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         gate = "passes" if m["passes_gate"] else "fails"
         print(
             f"{row['ref']}: val in-plane RMSE {_mm(m['val_rmse_mm'])} mm "
-            f"(predict-zero {_mm(m['val_zero_rmse_mm'])} mm,"
-            f" leaky split {_mm(m.get('leaky_val_rmse_mm'))} mm); "
+            f"({_extras(m)}); "
             f"{gate} the gate {_mm(m['gate_threshold_mm'])} mm;"
             f" aliases: {', '.join(row['aliases']) or '-'}" + ("; deployed" if deployed else "")
         )
@@ -224,9 +236,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
         f"  created        {meta['created']}",
         f"  input          {pre['n_cameras']} cameras x {pre['resolution']} px"
         f" over {pre['crop_side'] * 1e3:.2f} mm",
-        f"  val error      {_mm(m.get('val_rmse_mm'))} mm"
-        f" (predict-zero {_mm(m.get('val_zero_rmse_mm'))} mm,"
-        f" leaky split {_mm(m.get('leaky_val_rmse_mm'))} mm)",
+        f"  val error      {_mm(m.get('val_rmse_mm'))} mm ({_extras(m)})",
         f"  gate           {_mm(m.get('gate_threshold_mm'))} mm:"
         f" {'passes' if m.get('passes_gate') else 'fails'}",
         f"  dataset        {meta['dataset']['fingerprint']} ({meta['dataset']['source']},"

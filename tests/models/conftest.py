@@ -18,8 +18,8 @@ from vsdata import Dataset
 REPO = Path(__file__).resolve().parents[2]
 LED_CARD = REPO / "cards" / "LED.toml"
 
-SIM_INSERTIONS = 8
-SIM_SAMPLES = 60
+SIM_INSERTIONS = 10
+SIM_SAMPLES = 100
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -89,7 +89,7 @@ def _build_sim_with_source(out: Path) -> None:
 
 @pytest.fixture(scope="session")
 def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small rendered LED dataset from the simulated cell (built once per session)."""
+    """The LED card's rendered dataset (10 x 100, built once per session by the sim source)."""
     out = tmp_path_factory.mktemp("sim") / "LED"
     _build_sim_with_source(out)
     ds = Dataset.open(out)
