@@ -1,8 +1,7 @@
 """Self-supervised collection in simulation: the ``sim`` source of ``vsdata build``.
 
 Per insertion: a fresh plant variation drawn from the insertion's seed, a
-spiral search from the plant's initial error (centred on the nominal hole, as
-a cell without servoing does), then at the position where the search
+spiral search from the plant's initial error, then at the position where the search
 succeeded the sampling of the paper — the direction uniform in the plane, the
 magnitude ``U(0, offset_radius)``, an offset along ``-l`` of
 ``U(0, offset_depth)`` (from the card) — and a crop from every camera at each
@@ -12,7 +11,16 @@ samples is not simulated, and its time is not charged to any insertion clock)
 and held by the actuators until it has settled.
 
 The labels come from the search's success position only: ``offsets`` are the
-measured TCP minus that position.  The simulator's truth (``true_hole``, and
+measured TCP minus that position.  That position is only exact up to the
+clearance: the spiral inserts at the first node inside the region where the
+pins go in, on the side it approaches from.  Centred on the nominal hole,
+that side would be the nominal side of the true hole — which the cameras see
+(the holes' offset from the crop centre) — so the regressor would learn to
+stop short, at the edge of the region.  The collection therefore centres each
+search on the nominal hole plus an offset drawn uniformly from a disc of the
+sampling radius (:func:`search_estimate`), which the images do not show: the
+label error keeps its size but loses its direction, and the mean squared
+error regresses the centre (Sec. III-C of the paper).  The simulator's truth (``true_hole``, and
 ``true_success_tcp``, the TCP position that centres the pins over the holes)
 is stored in the insertion's extras for evaluation and never used as a label.
 
@@ -105,6 +113,20 @@ def sample_offsets(
         np.cos(phi)[:, None] * basis[0] + np.sin(phi)[:, None] * basis[1]
     )
     out: FloatArray = inplane - lift[:, None] * lv
+    return out
+
+
+def search_estimate(card: Card, plant: Plant) -> FloatArray:
+    """Where the collection's search is centred: the nominal hole plus a disc offset.
+
+    Drawn from the plant's seed (deterministic per insertion), uniform
+    in a disc of ``collection.offset_radius``; see the module docstring for why.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(plant.seed), 0x5EA2C4]))
+    angle = rng.uniform(0.0, 2.0 * math.pi)
+    radius = card.collection.offset_radius * math.sqrt(rng.uniform())
+    u, v = plane_basis(plant.l)
+    out: FloatArray = plant.nominal_hole + radius * (math.cos(angle) * u + math.sin(angle) * v)
     return out
 
 
@@ -235,7 +257,7 @@ class CollectionHooks:
 
     def controller(self, card: Card, plant: Plant) -> Controller:
         """The search's controller (``plant`` is the real one: its nominal hole and ``l``)."""
-        return collection_search(card, plant.nominal_hole, plant.l)
+        return collection_search(card, search_estimate(card, plant), plant.l)
 
     def succeeded(self, plant: Plant, outcome: Outcome, extras: dict[str, FloatArray]) -> None:
         """The search inserted; ``extras`` hold the simulator's truth (evaluation only)."""
@@ -314,7 +336,7 @@ def collect_insertion(
         "time": outcome.time.as_dict(),
         "tolerance": card.collection.search_tolerance,
         "radius": card.collection.search_radius,
-        "hole_estimate": real.nominal_hole.tolist(),
+        "hole_estimate": search_estimate(card, real).tolist(),
     }
     record = InsertionRecord(
         insertion_id=insertion_id(card, seed, index),

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.cell import run_controller
-from plant.collect import sample_at_success
+from plant.collect import sample_at_success, search_estimate
 from plant.controllers import SpiralSearch
 from plant.controllers.servo import ServoThenSpiral, VisualServo
 from plant.errors import ExperimentError
@@ -331,8 +331,8 @@ def _one_insertion(card: Card, plant: Plant, servo: tuple[Any, Any] | None) -> d
         return SpiralSearch.from_card(card, centre, l)
 
     controller: SpiralSearch | ServoThenSpiral
-    if servo is None:
-        controller = make_spiral(hole)
+    if servo is None:  # a collecting insertion: the search centred as the sim source does
+        controller = make_spiral(search_estimate(card, plant))
     else:
         regressor, g = servo
         controller = ServoThenSpiral(

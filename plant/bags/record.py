@@ -48,6 +48,7 @@ from plant.collect import (
     collect_insertion,
     collection_search,
     insertion_id,
+    search_estimate,
 )
 from plant.controllers import Command, Controller, Observation
 from plant.errors import BagError
@@ -235,7 +236,7 @@ class ServoSetup:
 def _controller(card: Card, plant: Plant, servo: ServoSetup | None) -> Controller:
     """The collection's spiral search, or the servo followed by it."""
     if servo is None:
-        return collection_search(card, plant.nominal_hole, plant.l)
+        return collection_search(card, search_estimate(card, plant), plant.l)
     from plant.controllers.servo import ServoThenSpiral, VisualServo
     from plant.motion import MotionLimits
 

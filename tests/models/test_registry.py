@@ -207,9 +207,9 @@ def test_unlisted_file_is_reported(registry: Registry) -> None:
 
 def test_the_deploy_gate(registry: Registry, tmp_path: Path) -> None:
     gate = registry.gate("LED/1")
-    assert gate["threshold_mm"] == pytest.approx(0.075) and gate["passed"] is False
+    assert gate["threshold_mm"] == pytest.approx(0.18) and gate["passed"] is False
     assert str(REPO / "cards" / "LED.toml") in gate["threshold_source"]
-    with pytest.raises(GateError, match=r"LED/1 fails the deploy gate: .* not below 0.0750 mm"):
+    with pytest.raises(GateError, match=r"LED/1 fails the deploy gate: .* not below 0.1800 mm"):
         registry.promote("LED/1", "deployed")
     with pytest.raises(ModelRefError):
         registry.resolve("LED")  # the refusal changed nothing

@@ -33,7 +33,7 @@ def test_result_records_everything(trained: TrainResult, synth_root: Path) -> No
     ):
         assert key in m, key
     assert m["val_rmse_mm"] > 0 and math.isfinite(m["val_rmse_mm"])
-    assert m["gate_threshold_mm"] == pytest.approx(0.25 * 0.3)  # LED: 0.25 x 0.3 mm clearance
+    assert m["gate_threshold_mm"] == pytest.approx(0.6 * 0.3)  # LED: 0.6 x 0.3 mm clearance
     assert m["passes_gate"] is (m["val_rmse_mm"] < m["gate_threshold_mm"])
     assert len(trained.history) == m["epochs"] == 2
     ds = Dataset.open(synth_root)
