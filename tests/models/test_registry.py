@@ -26,7 +26,7 @@ from models import (
     load_regressor,
 )
 from tests.models.conftest import REPO, write_card
-from vsdata import Dataset
+from vsdata import Dataset, load_card
 
 
 @pytest.fixture
@@ -206,10 +206,13 @@ def test_unlisted_file_is_reported(registry: Registry) -> None:
 
 
 def test_the_deploy_gate(registry: Registry, tmp_path: Path) -> None:
+    threshold = load_card("LED").gate_threshold * 1e3
     gate = registry.gate("LED/1")
-    assert gate["threshold_mm"] == pytest.approx(0.18) and gate["passed"] is False
+    assert gate["threshold_mm"] == pytest.approx(threshold) and gate["passed"] is False
     assert str(REPO / "cards" / "LED.toml") in gate["threshold_source"]
-    with pytest.raises(GateError, match=r"LED/1 fails the deploy gate: .* not below 0.1800 mm"):
+    with pytest.raises(
+        GateError, match=rf"LED/1 fails the deploy gate: .* not below {threshold:.4f}"
+    ):
         registry.promote("LED/1", "deployed")
     with pytest.raises(ModelRefError):
         registry.resolve("LED")  # the refusal changed nothing
@@ -309,7 +312,5 @@ def test_concurrent_publishes_lose_nothing(tmp_path: Path, synth_root: Path) -> 
 
 
 def test_write_card_helper_makes_a_valid_card(tmp_path: Path) -> None:
-    from vsdata import load_card
-
     card = load_card(write_card(tmp_path, "WIDE", 2.5, 0.9))
     assert card.name == "WIDE" and card.gate_threshold == pytest.approx(0.9 * 2.0e-3)

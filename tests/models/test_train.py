@@ -33,7 +33,8 @@ def test_result_records_everything(trained: TrainResult, synth_root: Path) -> No
     ):
         assert key in m, key
     assert m["val_rmse_mm"] > 0 and math.isfinite(m["val_rmse_mm"])
-    assert m["gate_threshold_mm"] == pytest.approx(0.6 * 0.3)  # LED: 0.6 x 0.3 mm clearance
+    led = load_card("LED")
+    assert m["gate_threshold_mm"] == pytest.approx(led.deploy.gate_fraction * led.clearance * 1e3)
     assert m["passes_gate"] is (m["val_rmse_mm"] < m["gate_threshold_mm"])
     assert len(trained.history) == m["epochs"] == 2
     ds = Dataset.open(synth_root)
