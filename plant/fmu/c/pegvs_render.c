@@ -92,6 +92,63 @@ typedef struct {
 static pv_osmesa g_osm;
 static int g_osm_state = 0;
 
+/* Idle OSMesa contexts kept for the next instance.  Mesa's OSMesaDestroyContext (22.x)
+ * does not free the framebuffer that OSMesaMakeCurrent made for the context: valgrind
+ * counts ~200 bytes definitely lost per destroyed context, so instantiate/free cycles
+ * would grow without bound.  A freed instance's context (its MuJoCo GL objects deleted
+ * by mjr_freeContext) waits here instead and is bound to the next instance's buffer;
+ * only contexts beyond PV_OSM_IDLE are destroyed.  The idle ones are destroyed when this
+ * library is unloaded (fmpy unloads it with every instance) or the process exits: by an
+ * atexit handler, which glibc runs at dlclose of the registering library, and which,
+ * registered after OSMesa's own (made with its first context), runs before OSMesa tears
+ * down its screen at exit.  A spin lock, since instances may be made and freed on
+ * different threads. */
+#define PV_OSM_IDLE 4
+static OSMesaContext g_osm_idle[PV_OSM_IDLE];
+static int g_osm_nidle = 0;
+static int g_osm_drain_registered = 0;
+static volatile char g_osm_lock = 0;
+
+static void pv_osm_lock(void) {
+  while (__atomic_test_and_set(&g_osm_lock, __ATOMIC_ACQUIRE)) {
+  }
+}
+
+static void pv_osm_unlock(void) { __atomic_clear(&g_osm_lock, __ATOMIC_RELEASE); }
+
+static void pv_osm_drain(void) {
+  pv_osm_lock();
+  int n = g_osm_nidle;
+  OSMesaContext idle[PV_OSM_IDLE];
+  memcpy(idle, g_osm_idle, sizeof(idle));
+  g_osm_nidle = 0;
+  pv_osm_unlock();
+  for (int i = 0; i < n; i++) g_osm.DestroyContext(idle[i]);
+}
+
+static OSMesaContext pv_osm_take(void) {
+  OSMesaContext c = NULL;
+  pv_osm_lock();
+  if (g_osm_nidle > 0) c = g_osm_idle[--g_osm_nidle];
+  int need_drain = !g_osm_drain_registered;
+  g_osm_drain_registered = 1;
+  pv_osm_unlock();
+  if (!c) c = g_osm.CreateContextExt(PV_OSMESA_RGBA, 24, 8, 0, NULL);
+  if (need_drain) atexit(pv_osm_drain);
+  return c;
+}
+
+static void pv_osm_give_back(OSMesaContext c) {
+  if (!c) return;
+  /* not current anywhere while idle (OSMesa's "release": no context, no buffer) */
+  if (g_osm.GetCurrentContext() == c) g_osm.MakeCurrent(NULL, NULL, 0, 0, 0);
+  pv_osm_lock();
+  int kept = g_osm_nidle < PV_OSM_IDLE;
+  if (kept) g_osm_idle[g_osm_nidle++] = c;
+  pv_osm_unlock();
+  if (!kept) g_osm.DestroyContext(c);
+}
+
 static int pv_egl_load(char* why, size_t nwhy) {
   if (g_egl_state) return g_egl_state > 0;
   g_egl_state = -1;
@@ -275,11 +332,11 @@ static int pv_render_create(pv_instance* inst) {
     if (api != EGL_OPENGL_API && api != EGL_NONE) g_egl.BindAPI(api);
   }
   if (!r->backend && try_osm && pv_osmesa_load(why_osm, sizeof(why_osm))) {
-    r->osm_ctx = g_osm.CreateContextExt(PV_OSMESA_RGBA, 24, 8, 0, NULL);
     r->osm_w = r->max_w;
     r->osm_h = r->max_h;
     r->osm_buffer = malloc((size_t)r->osm_w * (size_t)r->osm_h * 4);
-    if (r->osm_ctx && r->osm_buffer) r->backend = 2;
+    r->osm_ctx = r->osm_buffer ? pv_osm_take() : NULL;
+    if (r->osm_ctx) r->backend = 2;
     else snprintf(why_osm, sizeof(why_osm), "OSMesaCreateContextExt failed");
   }
   if (!r->backend) {
@@ -345,7 +402,7 @@ void pv_render_free(pv_instance* inst) {
     }
     g_egl.DestroyContext(g_egl.display, r->egl_ctx);
   } else if (r->backend == 2) {
-    g_osm.DestroyContext(r->osm_ctx);
+    pv_osm_give_back(r->osm_ctx);
   }
   free(r->osm_buffer);
   free(r->rgb);

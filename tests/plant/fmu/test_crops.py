@@ -57,15 +57,20 @@ def _osmesa_available() -> bool:
 
 @pytest.mark.skipif(not _osmesa_available(), reason="libOSMesa (Debian libosmesa6) not installed")
 def test_osmesa_fallback_renders_the_same_crops(card: Card, fmu3: Path, tmp_path: Path) -> None:
-    """In a process of its own: MuJoCo binds its GL functions once per process."""
+    """In a process of its own: MuJoCo binds its GL functions once per process.  A second
+    instance, made after the first is freed, renders on the first one's OSMesa context
+    (kept idle, see pegvs_render.c) and must give the same bytes."""
     out = tmp_path / "crops.npy"
     script = (
         "import sys, numpy as np\n"
         "from plant.fmu.cosim import FmuPlant\n"
-        "with FmuPlant(sys.argv[1], seed=2, logging=True) as fmu:\n"
-        "    fmu.set_target(np.array([3e-4, 2e-4, 4e-4]))\n"
-        "    fmu.step(100)\n"
-        "    np.save(sys.argv[2], fmu.crops())\n"
+        "crops = []\n"
+        "for _ in range(2):\n"
+        "    with FmuPlant(sys.argv[1], seed=2, logging=True) as fmu:\n"
+        "        fmu.set_target(np.array([3e-4, 2e-4, 4e-4]))\n"
+        "        fmu.step(100)\n"
+        "        crops.append(fmu.crops())\n"
+        "np.save(sys.argv[2], np.stack(crops))\n"
     )
     env = dict(os.environ, PEGVS_FMU_GL="osmesa")
     res = subprocess.run(
@@ -80,6 +85,18 @@ def test_osmesa_fallback_renders_the_same_crops(card: Card, fmu3: Path, tmp_path
     plant = Plant(card, sample_variation(card, 2))
     plant.set_target(np.array([3e-4, 2e-4, 4e-4]))
     plant.step(100)
-    diff = np.abs(np.load(out).astype(int) - plant.crops().astype(int))
+    first, second = np.load(out)
+    np.testing.assert_array_equal(second, first)
+    diff = np.abs(first.astype(int) - plant.crops().astype(int))
     assert diff.max() <= 2
     plant.close()
+
+
+def test_a_new_instance_renders_what_a_freed_one_did(fmu3: Path) -> None:
+    crops = []
+    for _ in range(2):
+        with FmuPlant(fmu3, seed=2) as fmu:
+            fmu.set_target(np.array([3e-4, 2e-4, 4e-4]))
+            fmu.step(100)
+            crops.append(fmu.crops())
+    np.testing.assert_array_equal(crops[1], crops[0])

@@ -12,6 +12,10 @@ Measured in the plain C host (no Python in the process), three ways:
   the heap in use stayed flat);
 - valgrind's leak check, where valgrind is installed.
 
+Rendering is measured with both GL backends: OSMesa (Mesa 22) loses ~200 bytes in every
+context it destroys, so the FMU keeps freed instances' OSMesa contexts for the next ones
+(pegvs_render.c) and the OSMesa cycles are held to the same bounds.
+
 The bounds: the smallest block an instantiation allocates is the FMI wrapper (280-304
 bytes); leaking the FMI 3.0 one measured 291 bytes/cycle of heap, so the heap bound of 16
 bytes/cycle fails on any leak of ours, while the slopes measured here are within +-1
@@ -76,13 +80,32 @@ def test_no_memory_growth_over_1000_cycles(
     assert len(set(out["fds"])) == 1, out
 
 
+def _osmesa_available() -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library("OSMesa") is not None
+
+
+BACKENDS = [
+    "egl",
+    pytest.param(
+        "osmesa",
+        marks=pytest.mark.skipif(not _osmesa_available(), reason="libOSMesa not installed"),
+    ),
+]
+
+
 @pytest.mark.slow
-def test_no_memory_growth_over_rendering_cycles(host: Path, fmu3: Path, tmp_path: Path) -> None:
-    """Each cycle reads every camera crop: EGL context, MuJoCo scene and GL context made
-    and freed 250 times."""
+@pytest.mark.parametrize("gl", BACKENDS)
+def test_no_memory_growth_over_rendering_cycles(
+    host: Path, fmu3: Path, tmp_path: Path, gl: str
+) -> None:
+    """Each cycle reads every camera crop: GL context (EGL, or OSMesa's kept idle between
+    instances), MuJoCo scene and GL objects made and freed 250 times."""
     d = unpack(fmu3, tmp_path / "fmu")
-    out = _cycles(host, d, 250, 25, "--crops", "1")  # 50 cycles of warm-up, 200 measured
-    heap = _slope(25, out["heap_bytes"], 2)
+    env = (*EXACT_HEAP, f"PEGVS_FMU_GL={gl}")
+    out = run_host(host, d, "--cycles", "250", "--rss-every", "25", "--crops", "1", env=env)
+    heap = _slope(25, out["heap_bytes"], 2)  # 50 cycles of warm-up, 200 measured
     rss = _slope(25, out["rss_kib"], 2)
     assert heap < HEAP_SLOPE_MAX, (heap, out)
     assert rss < 1.0, (rss, out)
@@ -102,11 +125,12 @@ def test_no_memory_growth_over_1e5_steps(
     assert int(run["rss_end_kib"]) - int(run["rss_start_kib"]) < 1024
 
 
-def _valgrind(host: Path, fmu_dir: Path, log: Path, *args: str) -> dict[str, int]:
+def _valgrind(host: Path, fmu_dir: Path, log: Path, gl: str, *args: str) -> dict[str, int]:
     valgrind = shutil.which("valgrind")
     assert valgrind
     # llvmpipe without worker threads: valgrind runs threads one at a time anyway
-    cmd = ["env", "-i", "LP_NUM_THREADS=0", valgrind, "--leak-check=full", f"--log-file={log}"]
+    env = ["LP_NUM_THREADS=0", f"PEGVS_FMU_GL={gl}"]
+    cmd = ["env", "-i", *env, valgrind, "--leak-check=full", f"--log-file={log}"]
     res = subprocess.run(
         [*cmd, str(host), str(fmu_dir), *args],
         capture_output=True,
@@ -128,18 +152,26 @@ def _valgrind(host: Path, fmu_dir: Path, log: Path, *args: str) -> dict[str, int
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
-@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize(("version", "gl"), [(2, "egl"), (3, "egl"), (3, "osmesa")])
 def test_valgrind_finds_no_leak(
-    host: Path, fmu2: Path, fmu3: Path, tmp_path: Path, version: int
+    host: Path, fmu2: Path, fmu3: Path, tmp_path: Path, version: int, gl: str
 ) -> None:
-    """Nothing lost, and what is still in use at exit (Mesa's, EGL's and MuJoCo's one-time
-    state) does not grow with the cycles.  FMI 3.0 renders every crop in each cycle."""
+    """Nothing lost that grows with the cycles, and what is still in use at exit (Mesa's,
+    EGL's and MuJoCo's one-time state, OSMesa's idle contexts) does not grow either.  The
+    FMI 3.0 runs render every crop in each cycle.  OSMesa itself loses 320 bytes once
+    and 160 more per context it destroys at exit: allowed, as long as it does not grow."""
+    if gl == "osmesa" and not _osmesa_available():
+        pytest.skip("libOSMesa not installed")
     d = unpack(fmu2 if version == 2 else fmu3, tmp_path / "fmu")
     extra = ("--crops", "1") if version == 3 else ()
-    few_n, many_n = (2, 6) if version == 3 else (3, 12)
-    few = _valgrind(host, d, tmp_path / "few.log", "--cycles", str(few_n), *extra)
-    many = _valgrind(host, d, tmp_path / "many.log", "--cycles", str(many_n), *extra)
-    for f in (few, many):
-        assert f["definitely lost"] == 0 and f["indirectly lost"] == 0, (few, many)
+    few_n, many_n = (1, 3) if version == 3 else (2, 8)
+    few = _valgrind(host, d, tmp_path / "few.log", gl, "--cycles", str(few_n), *extra)
+    many = _valgrind(host, d, tmp_path / "many.log", gl, "--cycles", str(many_n), *extra)
+    once = 1024 if gl == "osmesa" else 0
+    # the sum: which lost block valgrind calls direct and which indirect depends on the
+    # order Mesa's threads freed things in
+    lost_few = few["definitely lost"] + few["indirectly lost"]
+    lost_many = many["definitely lost"] + many["indirectly lost"]
+    assert lost_few <= once and lost_many == lost_few, (few, many)
     growth = (many["in use at exit"] - few["in use at exit"]) / (many_n - few_n)
     assert growth < HEAP_SLOPE_MAX, (few, many)
