@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-debs=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libtbb12)
+debs=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libtbb12 valgrind)
 missing=()
 for p in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
