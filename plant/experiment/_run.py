@@ -150,8 +150,8 @@ def _trial(
             inference_time=settings.inference_time,
         )
         controller: ServoThenSpiral | SpiralSearch = ServoThenSpiral(servo, make_spiral)
-    else:
-        controller = make_spiral(hole)
+    else:  # the search centred where the cell believes the hole is: off by the sampled error
+        controller = make_spiral(hole + offset)
     outcome: Outcome = run_controller(
         plant,
         controller,
