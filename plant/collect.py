@@ -62,10 +62,15 @@ FloatArray = NDArray[np.float64]
 
 SEARCH_CONTROL_PERIOD = DEFAULT_CONTROL_PERIOD
 """Control period of the spiral search during collection (s): the cell's robot-interface rate."""
-SEARCH_HOP_HEIGHT = 0.5e-3
+SEARCH_HOP_HEIGHT = 0.2e-3
 """Between attempts the collection's search retracts this far above the board (m), not the
-card's full approach height: the pins clear the surface and each attempt takes ~0.2 s of
-simulated time instead of ~0.3 s."""
+card's full approach height: the pins clear the surface (the board top is the contact plane
+exactly; the variation moves nothing along ``l``)."""
+SEARCH_GUARD_HEIGHT = 0.05e-3
+"""The collection's search descends fast to this height above the board (m), then at the
+guarded speed (the controller's default is 0.2 mm).  With :data:`SEARCH_HOP_HEIGHT` an
+attempt takes ~0.14 s of simulated time instead of ~0.23 s (0.5 mm hop, 0.2 mm guard), with
+the same attempts and success positions on every card (checked over several insertions)."""
 SETTLE_TOLERANCE = 1e-6
 """A sample's TCP counts as settled within this in-plane distance of its target (m)...
 
@@ -135,9 +140,11 @@ def collection_search(
     hole_estimate: FloatArray,
     l: FloatArray,  # noqa: E741 - the paper's name
 ) -> SpiralSearch:
-    """The spiral search the collection runs (the card's, with :data:`SEARCH_HOP_HEIGHT`)."""
+    """The spiral search the collection runs: the card's, with :data:`SEARCH_HOP_HEIGHT` and
+    :data:`SEARCH_GUARD_HEIGHT`."""
     hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
-    return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop)
+    guard = min(SEARCH_GUARD_HEIGHT, hop)
+    return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop, guard_height=guard)
 
 
 def settle_at(plant: Plant, target: FloatArray, place: bool = False) -> FloatArray:
