@@ -7,8 +7,11 @@
    collector that renders every sample), the rate of the spiral searches alone
    (physics, per insertion), and with ``--against REV`` the same build run by
    the code of git revision ``REV`` (its files unpacked to a temporary tree
-   put first on ``PYTHONPATH``), right after this tree's, on the same machine
-   load.  Figure to reach: >= 100 samples/s.
+   put first on ``PYTHONPATH``).  The builds run ``--rounds`` times,
+   alternating the two trees so that both see the same swings of the shared
+   machine's load; the medians are reported, and the samples per CPU second of
+   the build process (its threads included), which the load hardly moves.
+   Figure to reach: >= 100 samples/s.
 2. Spiral attempts vs initial error for tolerance 0.1 mm against the
    ``(|e| / eps)^2`` law: on the pure grid (attempts until a node within
    ``eps / 2`` of the error, i.e. a hole of exactly the tolerance) and on the
@@ -20,7 +23,7 @@
 Prints the figures and writes ``bench/collect.json``.
 
     python bench/collect.py [--card LED] [--insertions N] [--directions 4] [--quick]
-                            [--against REV]
+                            [--against REV] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -69,11 +73,14 @@ def bench_build(
             os.pathsep
         )
     load = list(os.getloadavg())
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     began = time.perf_counter()
     # Run from the tree: ``python -m`` puts the working directory first on sys.path.
     cwd = tree if tree is not None else HERE.parent
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     wall = time.perf_counter() - began
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     shutil.rmtree(tmp, ignore_errors=True)
     if proc.returncode != 0:
         raise SystemExit(f"bench/collect.py: vsdata build failed: {proc.stderr.strip()}")
@@ -89,6 +96,8 @@ def bench_build(
         "wall_seconds_in_build": summary["wall_seconds"],
         "samples_per_second_end_to_end": summary["samples"] / wall,
         "samples_per_second_in_build": summary["samples_per_second"],
+        "cpu_seconds": cpu,
+        "samples_per_cpu_second": summary["samples"] / cpu,
     }
 
 
@@ -118,9 +127,10 @@ def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str
 
 
 def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
-    """Baseline: the collection's spiral searches alone (physics, from each plant's own error)."""
+    """Baseline: the collection's spiral searches alone (physics and controller), the very
+    searches of the build (:class:`plant.collect.CollectionHooks`' controller)."""
     from plant.cell import run_controller
-    from plant.collect import SEARCH_CONTROL_PERIOD, collection_search, insertion_seed
+    from plant.collect import SEARCH_CONTROL_PERIOD, CollectionHooks, insertion_seed
     from plant.variation import sample_variation
 
     card = load_card(card_name)
@@ -130,7 +140,7 @@ def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
         s = insertion_seed(0, i)
         plant = Plant(card, sample_variation(card, s), seed=s)
         began = time.perf_counter()
-        search_ctl = collection_search(card, plant.nominal_hole, plant.l)
+        search_ctl = CollectionHooks().controller(card, plant)
         outcome = run_controller(
             plant, search_ctl, control_period=SEARCH_CONTROL_PERIOD, record=False
         )
@@ -242,6 +252,35 @@ def plant_law(card_name: str, errors_mm: list[float], directions: int) -> dict[s
     }
 
 
+def _print_build(label: str, build: dict[str, Any], render: dict[str, Any]) -> None:
+    print(
+        f"{label}: {build['samples']} samples in {build['wall_seconds_end_to_end']:.1f} s:"
+        f" {build['samples_per_second_end_to_end']:.1f} samples/s end to end,"
+        f" {build['samples_per_second_in_build']:.1f} in the build,"
+        f" {build['samples_per_cpu_second']:.1f} per CPU second,"
+        f" {build['mean_attempts']:.1f} spiral attempts per insertion"
+        f" (target >= 100; renderer ceiling {render['samples_per_second']:.1f};"
+        f" load {build['load_average_before'][0]:.1f})"
+    )
+
+
+def _median_build(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The rounds' medians of the rates and times, with every round kept under ``rounds``."""
+    out = dict(runs[0])
+    for key in (
+        "wall_seconds_end_to_end",
+        "wall_seconds_in_build",
+        "samples_per_second_end_to_end",
+        "samples_per_second_in_build",
+        "cpu_seconds",
+        "samples_per_cpu_second",
+    ):
+        out[key] = float(np.median([r[key] for r in runs]))
+    out["load_average_before"] = runs[0]["load_average_before"]
+    out["rounds"] = runs
+    return out
+
+
 def main() -> None:
     """Run the benchmarks, print the figures, write bench/collect.json."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -259,6 +298,9 @@ def main() -> None:
         default=None,
         help="also run the build with the code of this git revision (e.g. HEAD~3), same load",
     )
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="builds per tree, alternating (default 3)"
+    )
     args = parser.parse_args()
     if args.insertions is None:
         args.insertions = load_card(args.card).collection.insertions
@@ -269,24 +311,32 @@ def main() -> None:
     search = bench_search(args.card, args.insertions)
     print(
         f"baseline spiral searches alone: {search['wall_seconds_per_insertion']:.2f} s wall"
-        f" per insertion ({search['sim_seconds_per_insertion']:.1f} s simulated,"
+        f" per insertion ({np.mean(search['attempts']):.1f} attempts,"
+        f" {search['sim_seconds_per_insertion']:.1f} s simulated,"
         f" real-time factor {search['real_time_factor']:.1f})"
     )
-    build = bench_build(args.card, args.insertions, args.samples, args.resolution)
-    print(
-        f"vsdata build: {build['samples']} samples in {build['wall_seconds_end_to_end']:.1f} s:"
-        f" {build['samples_per_second_end_to_end']:.1f} samples/s end to end,"
-        f" {build['samples_per_second_in_build']:.1f} samples/s in the build"
-        f" (target >= 100; renderer ceiling {render['samples_per_second']:.1f};"
-        f" load {build['load_average_before'][0]:.1f})"
-    )
+    tree = unpack_revision(args.against) if args.against is not None else None
+    ours: list[dict[str, Any]] = []
+    theirs: list[dict[str, Any]] = []
+    try:
+        # Rounds alternate this tree's build and the other revision's, so that both see
+        # the same swings of the machine's load; the medians are the figures.
+        for _ in range(args.rounds):
+            ours.append(bench_build(args.card, args.insertions, args.samples, args.resolution))
+            _print_build("vsdata build", ours[-1], render)
+            if tree is not None:
+                theirs.append(
+                    bench_build(args.card, args.insertions, args.samples, args.resolution, tree)
+                )
+                _print_build(f"  the same at {args.against}", theirs[-1], render)
+    finally:
+        if tree is not None:
+            shutil.rmtree(tree, ignore_errors=True)
+    build = _median_build(ours)
+    _print_build(f"median of {args.rounds}", build, render)
     against = None
     if args.against is not None:
-        tree = unpack_revision(args.against)
-        try:
-            against = bench_build(args.card, args.insertions, args.samples, args.resolution, tree)
-        finally:
-            shutil.rmtree(tree, ignore_errors=True)
+        against = _median_build(theirs)
         against["revision"] = args.against
         against["commit"] = subprocess.run(
             ["git", "-C", str(HERE.parent), "rev-parse", args.against],
@@ -294,13 +344,13 @@ def main() -> None:
             text=True,
             check=True,
         ).stdout.strip()
-        gain = build["samples_per_second_end_to_end"] / against["samples_per_second_end_to_end"]
-        against["speedup_end_to_end"] = gain
+        for key in ("samples_per_second_end_to_end", "samples_per_cpu_second"):
+            against[f"speedup_{key}"] = build[key] / against[key]
         print(
-            f"the same build at {args.against}: {against['samples_per_second_end_to_end']:.1f}"
-            f" samples/s end to end, {against['samples_per_second_in_build']:.1f} in the build"
-            f" (load {against['load_average_before'][0]:.1f}); this tree:"
-            f" x{gain:.2f}"
+            f"  at {args.against} (median): {against['samples_per_second_end_to_end']:.1f}"
+            f" samples/s end to end, {against['samples_per_cpu_second']:.1f} per CPU second;"
+            f" this tree: x{against['speedup_samples_per_second_end_to_end']:.2f} end to end,"
+            f" x{against['speedup_samples_per_cpu_second']:.2f} per CPU second"
         )
 
     errors = [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0] if not args.quick else [0.0, 0.2, 0.5]
