@@ -54,6 +54,7 @@ class ConfigureSettings:
     min_insertions: int = 10  # the paper's ten insertions before the first training
     retrain_every: int = 4  # new insertions needed before another training
     servo_insertions: int = 10  # stop after this many servoed insertions (0: run to max)
+    max_collected: int | None = None  # stop collecting after this many insertions, then wait
     samples: int | None = None  # per insertion (None: the card's)
     seed: int = 0
     drift_window: int = 5
@@ -202,6 +203,10 @@ def configure(
     try:
         for i in range(first, end):
             finished = trainer.collect()
+            full = settings.max_collected is not None and collected >= settings.max_collected
+            if finished is None and full and servo is None and trainer.process is not None:
+                log(f"{collected} insertions collected, the most asked for: waiting for training")
+                finished = trainer.collect(wait=True)
             if finished is not None:
                 servo = _after_training(finished, card, registry, report, event, i, servo)
                 if servo is not None and report.servo_switched_on_at is None:
@@ -215,7 +220,7 @@ def configure(
             try:
                 record = _one_insertion(card, plant, servo)
                 cell_time += record["time"]["total"]
-                if servo is None and record["success"]:
+                if servo is None and record["success"] and not full:
                     writer = _collect(card, plant, data, writer, record, seed, samples, i)
                     collected += 1
             finally:
@@ -240,17 +245,20 @@ def configure(
                     report.servo_switched_on_at = None
                 if settings.servo_insertions and servoed >= settings.servo_insertions:
                     break
-            if (
-                servo is None
-                and not trainer.running
-                and collected >= settings.min_insertions
-                and collected - trainer.trained_on
-                >= (settings.min_insertions if trainer.trained_on == 0 else settings.retrain_every)
-            ):
-                trainer.start(collected)
-                event(i, "train", f"training started on {collected} insertions")
+            full = settings.max_collected is not None and collected >= settings.max_collected
+            needed = settings.min_insertions if trainer.trained_on == 0 else settings.retrain_every
+            if servo is None and trainer.process is None:  # never start over an unread result
+                if (
+                    collected >= settings.min_insertions
+                    and collected - trainer.trained_on >= needed
+                ):
+                    trainer.start(collected)
+                    event(i, "train", f"training started on {collected} insertions")
+                elif full:
+                    log("no model passed the gate and no more data is collected: stopping")
+                    break
         else:
-            if trainer.running and servo is None:
+            if trainer.process is not None and servo is None:
                 log("waiting for the running training to finish")
                 finished = trainer.collect(wait=True)
                 if finished is not None:

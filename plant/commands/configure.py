@@ -36,6 +36,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--servo-insertions", type=int, default=10, help="stop after this many servoed insertions"
     )
     p.add_argument("--samples", type=int, default=None, help="samples per insertion (card)")
+    p.add_argument(
+        "--max-collected",
+        type=int,
+        default=None,
+        help="collect at most this many insertions, then wait for the training",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--drift-at", type=int, default=None, help="change the cell at this insertion")
     p.add_argument("--drift-kind", choices=("camera", "lighting"), default="camera")
@@ -64,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         retrain_every=args.retrain_every,
         servo_insertions=args.servo_insertions,
         samples=args.samples,
+        max_collected=args.max_collected,
         seed=args.seed,
         drift_window=args.drift_window,
         drift_factor=args.drift_factor,

@@ -82,7 +82,7 @@ def test_servo_switches_on_after_the_gate(tmp_path: Path) -> None:
     # loop must deploy it and servo every insertion after the switch.
     card = _card(tmp_path, "lenient", 1.6, 1.0)
     code, report, stderr = _configure(
-        tmp_path, card, "--max-insertions", "80", "--servo-insertions", "2"
+        tmp_path, card, "--max-insertions", "40", "--servo-insertions", "2", "--max-collected", "3"
     )
     assert code == 0, stderr
     kinds = [e["kind"] for e in report["events"]]
