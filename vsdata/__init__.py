@@ -3,6 +3,7 @@
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION, DatasetInfo
 from vsdata._loader import SampleIndex
 from vsdata._reader import Dataset, Insertion
+from vsdata._store import write_atomic
 from vsdata._verify import verify_dataset
 from vsdata._writer import DatasetWriter
 from vsdata.camera import Camera, look_at
@@ -60,4 +61,5 @@ __all__ = [
     "split_by_ids",
     "split_by_insertion",
     "verify_dataset",
+    "write_atomic",
 ]

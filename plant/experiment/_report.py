@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -16,18 +15,7 @@ from plant.experiment._records import (
     Trial,
     summarise_all,
 )
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from vsdata import write_atomic
 
 
 def _avg(values: list[float]) -> float:
@@ -151,7 +139,8 @@ def write_report(
         "trials": [t.to_dict() for t in trials],
     }
     paths = {"table": out / "table.md", "results": out / "results.json", "fig7": out / "fig7.png"}
-    _atomic_write(paths["table"], table_markdown(trials, timing_model).encode())
-    _atomic_write(paths["results"], (json.dumps(results, indent=2) + "\n").encode())
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(paths["table"], table_markdown(trials, timing_model).encode())
+    write_atomic(paths["results"], (json.dumps(results, indent=2) + "\n").encode())
     plot_fig7(trials, paths["fig7"])
     return paths
