@@ -135,7 +135,16 @@ def test_an_interrupted_build_leaves_a_valid_dataset(tmp_path: Path) -> None:
     out = tmp_path / "big"
     cmd = [*VSDATA, "build", "--source", "sim", "--out", str(out), "--quiet"]
     cmd += ["--card", "LED", "--insertions", "200", "--samples", "4"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    # A shell that started this run in the background may have left SIGINT ignored, and
+    # Python keeps an inherited SIG_IGN: give the build the default a terminal would.
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
