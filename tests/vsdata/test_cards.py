@@ -33,7 +33,7 @@ def test_units_become_si() -> None:
     card = load_card("LED")
     assert card.pins.diameter == pytest.approx(0.5e-3)
     assert card.robot.max_speed == pytest.approx(0.05)
-    assert card.cameras.fovy == pytest.approx(5.0 * 3.141592653589793 / 180)
+    assert card.cameras.fovy == pytest.approx(3.1262 * 3.141592653589793 / 180)
 
 
 def _card(tmp_path: Path, text: str) -> Path:
