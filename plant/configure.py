@@ -39,6 +39,7 @@ from plant.physics import Plant
 from plant.variation import Variation, sample_variation
 from vsdata import DatasetWriter
 from vsdata.cards import Card
+from vsdata.labels import in_plane_distance
 
 FloatArray = NDArray[np.float64]
 
@@ -163,10 +164,6 @@ def _drifted(variation: Variation, kind: str) -> Variation:
         errors[0] = (dx + 3e-3, dy, dz - 1e-3)
         return dataclasses.replace(variation, camera_position_errors=tuple(errors))
     raise ExperimentError(f"unknown drift kind {kind!r} (known: camera, lighting)")
-
-
-def _in_plane(v: FloatArray, l: FloatArray) -> float:  # noqa: E741
-    return float(np.linalg.norm(v - (v @ l) * l))
 
 
 def configure(
@@ -359,8 +356,10 @@ def _one_insertion(card: Card, plant: Plant, servo: tuple[Any, Any] | None) -> d
         "time": outcome.time.as_dict(),
         "retrospective_residual_mm": None
         if servoed is None or found is None
-        else _in_plane(found - servoed, l) * 1e3,
-        "true_residual_mm": None if servoed is None else _in_plane(truth - servoed, l) * 1e3,
+        else in_plane_distance(found - servoed, l) * 1e3,
+        "true_residual_mm": None
+        if servoed is None
+        else in_plane_distance(truth - servoed, l) * 1e3,
     }
 
 

@@ -46,6 +46,11 @@ def project_to_plane(vectors: ArrayLike, l: ArrayLike) -> FloatArray:  # noqa: E
     return out
 
 
+def in_plane_distance(vector: ArrayLike, l: ArrayLike) -> float:  # noqa: E741
+    """Length of ``vector`` projected on the plane orthogonal to ``l`` (e.g. a residual error)."""
+    return float(np.linalg.norm(project_to_plane(vector, l)))
+
+
 def error_from_offsets(offsets: ArrayLike, l: ArrayLike) -> FloatArray:  # noqa: E741
     """In-plane errors ``e`` of TCP positions offset by ``offsets`` from the success position.
 

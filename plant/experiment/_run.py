@@ -27,6 +27,7 @@ from plant.motion import MotionLimits
 from plant.physics import Plant
 from plant.variation import sample_variation
 from vsdata.cards import Card
+from vsdata.labels import in_plane_distance
 
 FloatArray = NDArray[np.float64]
 
@@ -85,10 +86,6 @@ def _disc(rng: np.random.Generator, radius: float) -> FloatArray:
     angle = rng.uniform(0.0, 2.0 * np.pi)
     rho = radius * np.sqrt(rng.uniform())
     return np.array([rho * np.cos(angle), rho * np.sin(angle), 0.0])
-
-
-def _in_plane(vector: FloatArray, l: FloatArray) -> float:  # noqa: E741
-    return float(np.linalg.norm(vector - (vector @ l) * l))
 
 
 def run_component(
@@ -173,13 +170,13 @@ def _trial(
         insertion_time=outcome.time.total,
         breakdown={k: v for k, v in outcome.time.as_dict().items() if k != "total"},
         retrospective_initial_error=(
-            _in_plane(found - start, l) if found is not None else float("nan")
+            in_plane_distance(found - start, l) if found is not None else float("nan")
         ),
-        true_initial_error=_in_plane(truth - start, l),
+        true_initial_error=in_plane_distance(truth - start, l),
         retrospective_residual=(
-            None if servoed is None or found is None else _in_plane(found - servoed, l)
+            None if servoed is None or found is None else in_plane_distance(found - servoed, l)
         ),
-        true_residual=None if servoed is None else _in_plane(truth - servoed, l),
+        true_residual=None if servoed is None else in_plane_distance(truth - servoed, l),
         servo_corrections=(
             []
             if servo_info is None
