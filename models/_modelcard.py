@@ -111,8 +111,10 @@ def render_model_card(meta: dict[str, Any]) -> str:
         "",
         "- Valid only for this component, this camera placement and crop geometry: other crops, "
         "cameras or resolutions give meaningless y.",
-        "- The labels come from where spiral search succeeded, so the error is measured against "
-        "those positions, up to the search tolerance — not against the true hole.",
+        "- The labels come from where spiral search succeeded (centred in the insertable region "
+        "by probing, where the card asks for it), so the error is measured against those "
+        "positions — not against the true hole; raw success positions are off by up to "
+        "clearance/2.",
         "- Trained on the variation the dataset covers (lighting, grasp, board, bent pins); a "
         "change of supplier, background, lighting or calibration needs new data: monitor the "
         "deployed error.",

@@ -19,9 +19,10 @@ and validated on a random *leaky* split of the samples, which mixes every
 insertion into both sides and so flatters the model.  On simulated data whose
 insertions record the simulator's truly centred TCP (extra
 ``true_success_tcp``), also ``val_true_rmse_mm``: the error against that truth
-instead of the search's success position, and ``val_label_noise_rms_mm``, how
-far the success positions themselves lie from it (the floor that the label
-figure cannot go below; evaluation only, never used in training).
+instead of the labels' position, and ``val_label_noise_rms_mm``, how far the
+label positions themselves lie from it (a floor under the label figure: a few
+microns for labels centred by probing, up to clearance/2 for raw success
+positions; evaluation only, never used in training).
 """
 
 from __future__ import annotations

@@ -11,18 +11,21 @@ samples is not simulated, and its time is not charged to any insertion clock)
 and held by the actuators until it has settled.
 
 The labels come from the search's success position only: ``offsets`` are the
-measured TCP minus that position.  That position is only exact up to the
-clearance: the spiral inserts at the first node inside the region where the
-pins go in, on the side it approaches from.  Centred on the nominal hole,
-that side would be the nominal side of the true hole — which the cameras see
-(the holes' offset from the crop centre) — so the regressor would learn to
-stop short, at the edge of the region.  The collection therefore centres each
-search on the nominal hole plus an offset drawn uniformly from a disc of the
-sampling radius (:func:`search_estimate`), which the images do not show: the
-label error keeps its size but loses its direction, and the mean squared
-error regresses the centre (Sec. III-C of the paper).  The simulator's truth (``true_hole``, and
-``true_success_tcp``, the TCP position that centres the pins over the holes)
-is stored in the insertion's extras for evaluation and never used as a label.
+measured TCP minus that position.  The spiral inserts at the first node inside the
+region where the pins go in, on the side it approaches from, so that position is off
+by up to about clearance/2 — the same for all the crops of an insertion.  By default
+the cell therefore measures the region after each success (:mod:`plant.centring`:
+insertion probes bisecting three chords to the card's ``centring_resolution``) and
+labels from its centre; the search is centred on the nominal hole as in the paper.
+With ``centring_resolution = "0 mm"`` the raw success position is the label, and the
+search is centred on the nominal hole plus an offset drawn uniformly from a disc of
+the sampling radius (:func:`search_estimate`), which the images do not show: centred
+on the nominal hole, the label error would point to the nominal side of the true hole
+— which the cameras see — and the regressor would learn to stop short; with the disc
+it keeps its size but loses its direction, and the mean squared error regresses the
+centre (Sec. III-C of the paper).  The simulator's truth (``true_hole``, and
+``true_success_tcp``, the TCP position that centres the pins over the holes) is stored
+in the insertion's extras for evaluation and never used as a label.
 
 Everything is drawn from seeds derived from ``--seed`` and the insertion
 index, so a build is deterministic and each insertion is reproducible alone
@@ -47,11 +50,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.cell import DEFAULT_CONTROL_PERIOD, Outcome, run_controller
+from plant.centring import Centring, centre_success
 from plant.controllers import Controller, SpiralSearch
 from plant.controllers.grid import plane_basis
 from plant.errors import PlantError
 from plant.physics import Plant
 from plant.render import close_shared_renderers
+from plant.settle import settle_at
 from plant.variation import sample_variation
 from vsdata import DatasetWriter, split_by_insertion
 from vsdata.cards import Card, load_card
@@ -71,17 +76,6 @@ SEARCH_GUARD_HEIGHT = 0.05e-3
 guarded speed (the controller's default is 0.2 mm).  With :data:`SEARCH_HOP_HEIGHT` an
 attempt takes ~0.14 s of simulated time instead of ~0.23 s (0.5 mm hop, 0.2 mm guard), with
 the same attempts and success positions on every card (checked over several insertions)."""
-SETTLE_TOLERANCE = 1e-6
-"""A sample's TCP counts as settled within this in-plane distance of its target (m)...
-
-(only in the plane: along ``l`` a pin resting on the board stays a micron above a
-target at the surface, and the labels depend on the in-plane offset alone)."""
-SETTLE_SPEED = 1e-4
-"""... moving slower than this (m/s)."""
-SETTLE_CHUNK = 5
-"""Physics steps between settle checks (a placed TCP is held at least this long)."""
-SETTLE_MAX_STEPS = 400
-"""A sample that has not settled after this many steps is an error (pins caught)."""
 MAX_TRIES_FACTOR = 2
 """A build draws at most this many times the asked insertions before giving up on failures."""
 
@@ -122,17 +116,39 @@ def sample_offsets(
 
 
 def search_estimate(card: Card, plant: Plant) -> FloatArray:
-    """Where the collection's search is centred: the nominal hole plus a disc offset.
+    """Where the collection's search is centred.
 
-    Drawn from the plant's seed (deterministic per insertion), uniform
-    in a disc of ``collection.offset_radius``; see the module docstring for why.
+    With centred labels (``collection.centring_resolution`` > 0) the nominal hole, as in
+    the paper.  With raw ones the nominal hole plus an offset drawn from the plant's
+    seed (deterministic per insertion), uniform in a disc of
+    ``collection.offset_radius``; see the module docstring for why.
     """
+    if card.collection.centring_resolution > 0:
+        return plant.nominal_hole
     rng = np.random.default_rng(np.random.SeedSequence([int(plant.seed), 0x5EA2C4]))
     angle = rng.uniform(0.0, 2.0 * math.pi)
     radius = card.collection.offset_radius * math.sqrt(rng.uniform())
     u, v = plane_basis(plant.l)
     out: FloatArray = plant.nominal_hole + radius * (math.cos(angle) * u + math.sin(angle) * v)
     return out
+
+
+def label_position(
+    plant: Plant, card: Card, success: FloatArray
+) -> tuple[FloatArray, Centring | None]:
+    """The position an insertion's samples are labelled from, with the centring done.
+
+    The search's ``success`` itself where ``collection.centring_resolution`` is 0, else
+    the centre of the insertable region found by probing around it
+    (:func:`plant.centring.centre_success`, which raises :class:`PlantError`).
+    """
+    if card.collection.centring_resolution <= 0:
+        return success, None
+    hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
+    centring = centre_success(
+        plant, card, success, hop_height=hop, guard_height=min(SEARCH_GUARD_HEIGHT, hop)
+    )
+    return centring.position, centring
 
 
 def collection_search(
@@ -145,30 +161,6 @@ def collection_search(
     hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
     guard = min(SEARCH_GUARD_HEIGHT, hop)
     return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop, guard_height=guard)
-
-
-def settle_at(plant: Plant, target: FloatArray, place: bool = False) -> FloatArray:
-    """Drive the TCP to ``target`` (or, with ``place``, put it there at rest) and hold until
-    settled; returns the measured TCP."""
-    plant.set_target(target)
-    if place:
-        plant.place(target)
-    lv = plant.l
-    steps = 0
-    while True:
-        plant.step(SETTLE_CHUNK)
-        steps += SETTLE_CHUNK
-        tcp = plant.tcp_position
-        miss = tcp - target
-        inplane = float(np.linalg.norm(miss - (miss @ lv) * lv))
-        speed = float(np.linalg.norm(plant.data.qvel[:3]))
-        if inplane < SETTLE_TOLERANCE and speed < SETTLE_SPEED:
-            return tcp
-        if steps >= SETTLE_MAX_STEPS:
-            raise PlantError(
-                f"the TCP did not settle at {np.round(target * 1e3, 4).tolist()} mm within"
-                f" {steps} steps (it is {np.linalg.norm(tcp - target) * 1e6:.1f} um away)"
-            )
 
 
 @dataclass(frozen=True)
@@ -266,8 +258,12 @@ class CollectionHooks:
         """The search's controller (``plant`` is the real one: its nominal hole and ``l``)."""
         return collection_search(card, search_estimate(card, plant), plant.l)
 
-    def succeeded(self, plant: Plant, outcome: Outcome, extras: dict[str, FloatArray]) -> None:
-        """The search inserted; ``extras`` hold the simulator's truth (evaluation only)."""
+    def succeeded(
+        self, plant: Plant, outcome: Outcome, label: FloatArray, extras: dict[str, FloatArray]
+    ) -> None:
+        """The search inserted; ``label`` is the position the samples are labelled from (the
+        success position, centred when the card asks), ``extras`` the simulator's truth
+        (evaluation only)."""
 
     def wrap_sampler(self, plant: Plant) -> Plant:
         """The plant the sampling drives, given the one the search drove."""
@@ -323,12 +319,17 @@ def collect_insertion(
         failed = FailedInsertion(index, f"spiral search failed: {why}", outcome)
         hooks.ended(real, failed)
         return failed
-    success = outcome.success_position
     extras = {
         "true_hole": real.true_hole,
         "true_success_tcp": real.true_success_tcp,
     }
-    hooks.succeeded(real, outcome, extras)
+    try:
+        success, centring = label_position(plant, card, outcome.success_position)
+    except PlantError as exc:
+        failed = FailedInsertion(index, f"centring failed: {exc}", outcome)
+        hooks.ended(real, failed)
+        return failed
+    hooks.succeeded(real, outcome, success, extras)
     rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
     try:
         crops, offsets = sample_at_success(
@@ -345,6 +346,8 @@ def collect_insertion(
         "radius": card.collection.search_radius,
         "hole_estimate": search_estimate(card, real).tolist(),
     }
+    if centring is not None:
+        source["centring"] = centring.as_dict()
     record = InsertionRecord(
         insertion_id=insertion_id(card, seed, index),
         crops=crops,
@@ -416,6 +419,7 @@ def collect(
     failed: list[dict[str, Any]] = []
     attempts: list[int] = []
     search_time = 0.0
+    centring_time = 0.0
     began = time.perf_counter()
     interrupted = False
     try:
@@ -444,6 +448,7 @@ def collect(
                     written.append(result.insertion_id)
                     attempts.append(result.attempts)
                     search_time += result.outcome.time.total
+                    centring_time += result.source.get("centring", {}).get("sim_seconds", 0.0)
                     bar.update(0, insertions=len(written), attempts=result.attempts)
                 else:
                     failed.append(result.as_dict())
@@ -477,6 +482,7 @@ def collect(
         "attempts": attempts,
         "mean_attempts": float(np.mean(attempts)) if attempts else None,
         "search_sim_seconds": search_time,
+        "centring_sim_seconds": centring_time,
         "wall_seconds": wall,
         "samples_per_second": n_samples / wall if wall > 0 else None,
         "splits": {k: len(v) for k, v in splits.items()},

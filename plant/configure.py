@@ -29,10 +29,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.cell import run_controller
-from plant.collect import sample_at_success, search_estimate
+from plant.collect import label_position, sample_at_success, search_estimate
 from plant.controllers import SpiralSearch
 from plant.controllers.servo import ServoThenSpiral, VisualServo
-from plant.errors import ExperimentError
+from plant.errors import ExperimentError, PlantError
 from plant.experiment._servo_setup import load_servo_model
 from plant.motion import MotionLimits
 from plant.physics import Plant
@@ -218,8 +218,15 @@ def configure(
                 record = _one_insertion(card, plant, servo)
                 cell_time += record["time"]["total"]
                 if servo is None and record["success"] and not full:
-                    writer = _collect(card, plant, data, writer, record, seed, samples, i)
-                    collected += 1
+                    try:
+                        writer, centring_time = _collect(
+                            card, plant, data, writer, record, seed, samples, i
+                        )
+                    except PlantError as exc:  # nothing written for this insertion
+                        event(i, "collect-failed", f"no samples from this insertion: {exc}")
+                    else:
+                        cell_time += centring_time
+                        collected += 1
             finally:
                 plant.close()
             record.update({"index": i, "seed": seed, "servo": servo is not None})
@@ -372,19 +379,24 @@ def _collect(
     seed: int,
     samples: int,
     index: int,
-) -> DatasetWriter:
-    success = np.asarray(record["success_position"])
+) -> tuple[DatasetWriter, float]:
+    """Label and sample a collecting insertion into ``data``; returns the writer and the
+    simulated time the centring probes took (the cell's time, like the search's)."""
+    success, centring = label_position(plant, card, np.asarray(record["success_position"]))
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC011EC7]))
     crops, offsets = sample_at_success(plant, card, success, rng, samples)
     if writer is None:
         writer = DatasetWriter.create(data, plant.dataset_info(source="configure"))
+    source: dict[str, Any] = {"kind": "configure", "seed": seed, "search": {"time": record["time"]}}
+    if centring is not None:
+        source["centring"] = centring.as_dict()
     writer.add_insertion(
         _insertion_id(card, index),
         crops=crops,
         offsets=offsets,
         success_tcp=success,
         attempts=int(record["attempts"]),
-        source={"kind": "configure", "seed": seed, "search": {"time": record["time"]}},
+        source=source,
         extras={"true_hole": plant.true_hole, "true_success_tcp": plant.true_success_tcp},
     )
-    return writer
+    return writer, 0.0 if centring is None else centring.sim_seconds

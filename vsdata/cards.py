@@ -128,6 +128,7 @@ class Collection:
     offset_depth: float
     search_tolerance: float
     search_radius: float
+    centring_resolution: float  # metres; 0: the label is the raw success position
 
 
 @dataclass(frozen=True)
@@ -341,6 +342,7 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
         "offset_depth": _LENGTH0,
         "search_tolerance": _LENGTH,
         "search_radius": _LENGTH,
+        "centring_resolution": _LENGTH0,
     },
     "training": {
         "arch": _text,
@@ -452,6 +454,11 @@ def _check_consistency(source: str, card: Card) -> None:
         raise CardError(source, "pins.row_pitch", "a staggered layout needs a positive row pitch")
     if card.variation.light_gain[0] > card.variation.light_gain[1]:
         raise CardError(source, "variation.light_gain", "expected [low, high] with low <= high")
+    resolution = card.collection.centring_resolution
+    if resolution > 0 and resolution >= card.clearance / 2:
+        raise CardError(
+            source, "collection.centring_resolution", "must be below half the clearance (or 0: off)"
+        )
     if card.collection.search_radius < card.collection.search_tolerance:
         raise CardError(source, "collection.search_radius", "must be at least the search tolerance")
     if not (0 < card.cameras.elevation < math.pi / 2):

@@ -14,7 +14,8 @@ event              fields besides ``event`` and ``insertion``
 ``attempt_start``  ``attempt`` (1-based), ``target`` [3] (m, world)
 ``attempt_failure``  ``attempt``: the attempt ended without insertion
 ``success``        ``attempt``, ``attempts`` (used by the search), ``tcp`` [3] (m, world: the
-                   success position p*), ``extras`` (evaluation-only values, e.g. ``true_hole``)
+                   label position p*, the success position centred by probing), ``extras``
+                   (evaluation-only values, e.g. ``true_hole``)
 ``failure``        ``attempts``, ``reason``: the search (or the sampling after it) gave up;
                    the insertion yields no samples
 ``sample_start``   ``sample`` (0-based index), ``target`` [3]: the TCP moves to a sample pose

@@ -288,15 +288,16 @@ class _BagHooks(CollectionHooks):
         """The collection's search, or the servo followed by it, its commands logged."""
         return RecordingController(_controller(card, plant, self.servo), self._log())
 
-    def succeeded(self, plant: Plant, outcome: Outcome, extras: dict[str, FloatArray]) -> None:
-        """``success`` with the success position and the simulator's truth."""
-        tcp = outcome.success_position
+    def succeeded(
+        self, plant: Plant, outcome: Outcome, label: FloatArray, extras: dict[str, FloatArray]
+    ) -> None:
+        """``success`` with the label position (p*) and the simulator's truth."""
         self._log().event(
             plant.time,
             SUCCESS,
             attempt=outcome.attempts,
             attempts=outcome.attempts,
-            tcp=None if tcp is None else tcp.tolist(),
+            tcp=label.tolist(),
             extras={k: v.tolist() for k, v in extras.items()},
         )
 

@@ -1,11 +1,10 @@
 """Real learning on rendered simulator data: the compact model generalises to new insertions.
 
 The dataset comes from the simulated cell through ``vsdata build --source sim``
-(spiral search, then the paper's sampling around where it succeeded), so the
-labels carry the search's own error (the success position lies anywhere in the
-region where the pins go in).  The val figure against those labels therefore
-has a floor near that label noise; the simulator's truth, recorded for
-evaluation only, shows the model's own accuracy.  Finally the published model,
+(spiral search, probes centring the success position in the region where the
+pins go in, then the paper's sampling around it), so the labels are within a few
+microns of the simulator's truth (recorded for evaluation only) and the val
+figure against them is the model's own accuracy.  Finally the published model,
 loaded from the registry, corrects fresh renders of an insertion it never saw.
 """
 
@@ -28,11 +27,11 @@ def test_compact_model_learns_the_in_plane_error(sim_root: Path, tmp_path: Path)
     result = train(sim_root, card="LED", max_epochs=40, progress=False)
     m = result.metrics
     # against the self-supervised labels (the deploy figure), on insertions never trained on
-    assert m["val_rmse_mm"] < 0.6 * CLEARANCE_MM, m
+    assert m["val_rmse_mm"] < 0.25 * CLEARANCE_MM, m
     assert m["val_rmse_mm"] < 0.35 * m["val_zero_rmse_mm"], m
-    # against the simulator's truth (evaluation only): the model's own error
-    assert m["val_true_rmse_mm"] < 0.35 * CLEARANCE_MM, m
-    assert m["val_label_noise_rms_mm"] > 0.0
+    # against the simulator's truth (evaluation only): the same, the labels being centred
+    assert m["val_true_rmse_mm"] < 0.25 * CLEARANCE_MM, m
+    assert 0.0 < m["val_label_noise_rms_mm"] < 0.01, m
     # the leaky contrast is reported next to it
     assert math.isfinite(m["leaky_val_rmse_mm"]) and m["leaky_val_rmse_mm"] > 0
 

@@ -59,28 +59,68 @@ def test_a_small_collection_passes_verify(built: dict[str, Path]) -> None:
 
 
 @pytest.mark.slow
-def test_labels_come_from_the_search_and_truth_is_kept_apart(built: dict[str, Path]) -> None:
+def test_labels_come_from_the_centred_search_and_truth_is_kept_apart(
+    built: dict[str, Path],
+) -> None:
     from vsdata.cards import load_card
 
     card = load_card("LED")
+    resolution = card.collection.centring_resolution
     dataset = Dataset.open(built["a"])
     for iid in dataset.insertion_ids:
         ins = dataset.insertion(iid)
         assert ins.attempts >= 1
-        assert ins.source["search"]["success"] is True
+        search = ins.source["search"]
+        assert search["success"] is True
+        # Searched from the nominal hole (the labels are centred, no disc offset needed).
+        assert search["hole_estimate"] == pytest.approx(dataset.info.h.tolist(), abs=1e-12)
         truth = ins.extras["true_success_tcp"]
         assert ins.extras["true_hole"].shape == (3,)
-        # The success position is where a node of the search inserted: close to the truth
-        # (within the clearance), generally not on it.
-        miss = np.linalg.norm((ins.success_tcp - truth)[:2])
-        assert miss < card.clearance / 2
-        # Offsets are the measured TCP minus the success position, in the sampled ranges.
+        # The search inserted at a node inside the region, generally off its centre; the
+        # probes moved the label from there to the centre, to within the resolution.
+        raw = np.asarray(search["success_position"])
+        assert np.linalg.norm((raw - truth)[:2]) < card.clearance / 2
+        assert np.linalg.norm((ins.success_tcp - truth)[:2]) < resolution
+        centring = ins.source["centring"]
+        assert centring["shift"] == pytest.approx((ins.success_tcp - raw).tolist(), abs=1e-12)
+        assert centring["probes"] == 6 * 6 and centring["sim_seconds"] > 0
+        # The region is about a clearance across (less with bent pins); the last chord
+        # runs through its centre.
+        spans = [minus + plus for minus, plus in centring["chords"]]
+        assert max(spans) < 1.05 * card.clearance
+        assert spans[-1] > 0.7 * card.clearance
+        # Offsets are the measured TCP minus the label position, in the sampled ranges.
         inplane = np.linalg.norm(ins.offsets[:, :2], axis=1)
         assert inplane.max() <= card.collection.offset_radius + 2e-6
         assert ins.offsets[:, 2].min() >= -2e-6
         assert ins.offsets[:, 2].max() <= card.collection.offset_depth + 2e-6
         assert ins.crops.dtype == np.uint8 and ins.crops.shape == (6, 2, 64, 64, 3)
         assert ins.crops.std() > 5  # real pictures, not blank frames
+
+
+@pytest.mark.slow
+def test_without_centring_the_label_is_the_raw_success_position(tmp_path: Path) -> None:
+    from vsdata.cards import load_card
+
+    led = load_card("LED")
+    text = led.path.read_text().replace(
+        'centring_resolution = "0.005 mm"', 'centring_resolution = "0 mm"'
+    )
+    card_path = tmp_path / "RAW.toml"
+    card_path.write_text(text)
+    out = tmp_path / "raw"
+    proc = _build(out, "--card", str(card_path), "--insertions", "2", "--samples", "2")
+    assert proc.returncode == 0, proc.stderr
+    dataset = Dataset.open(out)
+    for iid in dataset.insertion_ids:
+        ins = dataset.insertion(iid)
+        assert "centring" not in ins.source
+        search = ins.source["search"]
+        assert ins.success_tcp.tolist() == search["success_position"]
+        # The search was centred off the nominal hole, within the sampling disc.
+        estimate = np.asarray(search["hole_estimate"])
+        nominal = dataset.info.h
+        assert 0 < np.linalg.norm((estimate - nominal)[:2]) <= led.collection.offset_radius
 
 
 @pytest.mark.slow

@@ -73,6 +73,11 @@ CASES = {
     "unknown section": (LED + "\n[extras]\nx = 1\n", "extras", "unknown section"),
     "bad choice": (_sub(r'^layout = "row"$', 'layout = "ring"'), "pins.layout", "must be one of"),
     "bad colour": (_sub(r"^colour = \[0.78.*$", "colour = [2, 0, 0]"), "pins.colour", "in 0..1"),
+    "coarse centring": (
+        _sub(r"^centring_resolution = .*$", 'centring_resolution = "0.2 mm"'),
+        "collection.centring_resolution",
+        "below half the clearance",
+    ),
 }
 
 
