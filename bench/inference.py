@@ -4,7 +4,11 @@ For the compact default and for the paper's ResNet50, eager PyTorch against
 the exported forms (frozen TorchScript, ONNX Runtime), on this CPU with the
 thread count the cell would use (2).  The paper's figure is about 130 ms per
 iteration on a laptop CPU (ResNet50); the figure to reach for the default is
-<= 10 ms.  Prints a table and writes ``bench/inference.json``.
+<= 10 ms.  Then the deployed path (:class:`models.Regressor` over the TorchScript form,
+uint8 crops in, ``y`` out) with one intra-op thread — the regressor's default —
+against two, on a quiet machine and with another process keeping one core busy
+(as the physics and rendering do in the cell).  Prints a table and writes
+``bench/inference.json``.
 
     python bench/inference.py [--iterations 200] [--resolution 64] [--threads 2]
 """
@@ -13,19 +17,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import statistics
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from models import DeployModule, build_model, count_parameters
+from models import DeployModule, Regressor, build_model, count_parameters
 from models.export import load_torchscript, onnx_bytes, torchscript_bytes
+from models.preprocess import Preprocessing
 
 TARGET_MS = 10.0
 PAPER_MS = 130.0
@@ -59,6 +66,47 @@ def _time(fn: Callable[[], Any], iterations: int, budget_s: float) -> dict[str, 
         "min_ms": samples[0],
         "runs": float(len(samples)),
     }
+
+
+def _spin() -> None:
+    """Keep one core busy (the competing process)."""
+    while True:
+        pass
+
+
+def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, Any]]:
+    """The registry's regressor over TorchScript, 1 vs 2 threads, quiet and contended."""
+    module = _trained_like("compact")
+    preprocessing = Preprocessing(
+        resolution=args.resolution, n_cameras=args.cameras, crop_side=10e-3
+    )
+    crops = np.random.default_rng(0).integers(
+        0, 256, (args.cameras, args.resolution, args.resolution, 3), dtype=np.uint8
+    )
+    rows = []
+    for contended in (False, True):
+        spinner = None
+        if contended:
+            spinner = multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
+            spinner.start()
+        try:
+            for threads in (1, 2):
+                torch.set_num_threads(2)
+                regressor = Regressor(
+                    load_torchscript(torchscript_bytes(module)), preprocessing, {}, threads=threads
+                )
+                timing = _time(partial(regressor, crops), args.iterations, budget_s)
+                rows.append({"threads": threads, "contended": contended, **timing})
+                print(
+                    f"Regressor (compact, TorchScript) threads {threads}"
+                    f" {'with a busy core' if contended else 'quiet':<16}"
+                    f" median {timing['median_ms']:7.2f} ms  p90 {timing['p90_ms']:7.2f} ms"
+                )
+        finally:
+            if spinner is not None:
+                spinner.terminate()
+                spinner.join()
+    return rows
 
 
 def main() -> None:
@@ -131,6 +179,7 @@ def main() -> None:
                 f"{arch:<9} {form:<12} median {timing['median_ms']:7.2f} ms  "
                 f"p90 {timing['p90_ms']:7.2f} ms  ({params / 1e6:.2f} M params)"
             )
+    deployed = _deployed_path(args, args.budget)
     best_default = min(r["median_ms"] for r in results if r["arch"] == "compact")
     baseline = next(r for r in results if r["arch"] == "resnet50" and r["form"] == "eager")
     summary = {
@@ -142,6 +191,7 @@ def main() -> None:
         "load_average_1min": os.getloadavg()[0],
         "torch": torch.__version__,
         "results": results,
+        "deployed_regressor": deployed,
         "default_best_median_ms": best_default,
         "target_ms": TARGET_MS,
         "meets_target": best_default <= TARGET_MS,

@@ -20,16 +20,35 @@ from models.errors import InputError
 from models.preprocess import Preprocessing
 from vsdata.labels import error_from_labels
 
+INFERENCE_THREADS = 1
+"""torch intra-op threads of a forward pass by default.  A servo iteration is one batch of a
+few small crops: more threads only contend with the physics, the rendering and the camera
+drivers.  Measured with the compact model on this 2-core machine while another process
+trained: 96 ms per iteration with 2 threads, 1.7 ms with 1 (switching included)."""
+
 
 class Regressor:
-    """A loaded model with its preprocessing and metadata (component, version, metrics, ...)."""
+    """A loaded model with its preprocessing and metadata (component, version, metrics, ...).
+
+    ``threads`` is torch's intra-op thread count during :meth:`predict` (torch's
+    setting is process-wide: it is switched for the pass and restored after); None
+    leaves torch's setting alone, e.g. for large offline batches.
+    """
 
     def __init__(
-        self, module: torch.nn.Module, preprocessing: Preprocessing, metadata: dict[str, Any]
+        self,
+        module: torch.nn.Module,
+        preprocessing: Preprocessing,
+        metadata: dict[str, Any],
+        *,
+        threads: int | None = INFERENCE_THREADS,
     ) -> None:
+        if threads is not None and threads < 1:
+            raise InputError(f"threads must be at least 1 (or None), got {threads}")
         self.module = module.eval()
         self.preprocessing = preprocessing
         self.metadata = metadata
+        self.threads = threads
 
     # --- identity and figures -------------------------------------------------
     @property
@@ -87,8 +106,16 @@ class Regressor:
     def predict(self, crops: ArrayLike) -> NDArray[np.float32]:
         """Labels ``y`` of every camera's crop, all in one forward pass."""
         arr, single = self._check(crops)
-        with torch.inference_mode():
-            y = self.module(torch.from_numpy(arr))
+        previous = torch.get_num_threads()
+        switch = self.threads is not None and self.threads != previous
+        if switch:
+            torch.set_num_threads(self.threads)  # type: ignore[arg-type]
+        try:
+            with torch.inference_mode():
+                y = self.module(torch.from_numpy(arr))
+        finally:
+            if switch:
+                torch.set_num_threads(previous)
         out: NDArray[np.float32] = y.numpy().astype(np.float32, copy=False)
         return out[0] if single else out
 

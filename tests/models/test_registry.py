@@ -161,6 +161,28 @@ def test_load_gives_a_deployable_regressor(registry: Registry, synth_root: Path)
         registry.load("LED/2", form="onnx")
 
 
+def test_a_forward_pass_runs_on_the_regressors_threads(
+    registry: Registry, synth_root: Path
+) -> None:
+    import torch
+
+    crops = np.asarray(Dataset.open(synth_root).insertion("ins000").crops[:2])
+    eager = registry.load("LED/2", form="eager")
+    seen: list[int] = []
+    eager.module.register_forward_pre_hook(lambda *_: seen.append(torch.get_num_threads()))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert eager.threads == 1  # the default: one servo batch of a few small crops
+        eager(crops)
+        assert torch.get_num_threads() == 2  # torch's setting is restored
+        eager.threads = None  # leave torch's setting alone
+        eager(crops)
+        assert seen == [1, 2]
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize(
     ("damage", "message"),
     [
