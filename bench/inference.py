@@ -1,13 +1,13 @@
 """Benchmark: inference latency of one servo iteration (the crops of both cameras in one batch).
 
 For the compact default and for the paper's ResNet50, eager PyTorch against
-the exported forms (frozen TorchScript, ONNX Runtime), on this CPU with the
-thread count the cell would use (2).  The paper's figure is about 130 ms per
-iteration on a laptop CPU (ResNet50); the figure to reach for the default is
-<= 10 ms.  Then the deployed path (:class:`models.Regressor` over the TorchScript form,
-uint8 crops in, ``y`` out) with one intra-op thread — the regressor's default —
-against two, on a quiet machine and with another process keeping one core busy
-(as the physics and rendering do in the cell).  Prints a table and writes
+the exported forms (frozen TorchScript, ONNX Runtime), on this CPU with
+``--threads`` (2).  The paper's figure is about 130 ms per iteration on a laptop
+CPU (ResNet50); the figure to reach for the default is <= 10 ms.  Then the
+deployed path — :class:`models.Regressor` over the TorchScript form, uint8 crops
+in, ``y`` out, in a fresh process as the cell loads it — with one intra-op thread
+(the regressor's default) against two, on a quiet machine and beside a running
+``vszoo train`` (the trainer that ``vsplant configure`` runs beside the servo).  Prints a table and writes
 ``bench/inference.json``.
 
     python bench/inference.py [--iterations 200] [--resolution 64] [--threads 2]
@@ -17,24 +17,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
-from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from models import DeployModule, Regressor, build_model, count_parameters
+from models import DeployModule, build_model, count_parameters
 from models.export import load_torchscript, onnx_bytes, torchscript_bytes
-from models.preprocess import Preprocessing
 
 TARGET_MS = 10.0
+TRAINER_WARMUP_S = 15.0
 PAPER_MS = 130.0
 
 
@@ -68,44 +69,82 @@ def _time(fn: Callable[[], Any], iterations: int, budget_s: float) -> dict[str, 
     }
 
 
-def _spin() -> None:
-    """Keep one core busy (the competing process)."""
-    while True:
-        pass
+def _start_trainer(folder: Path) -> subprocess.Popen[bytes]:
+    """The competing process: ``vszoo train`` on a small sim dataset, as the trainer that
+    ``vsplant configure`` runs beside the servo; returns once it is past its start-up."""
+    data = folder / "LED"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    build = [sys.executable, "-m", "vsdata.cli", "build", "--source", "sim", "--card", "LED"]
+    build += ["--insertions", "8", "--samples", "100", "--out", str(data), "--quiet"]
+    subprocess.run(build, check=True, env=env, capture_output=True)
+    train = [sys.executable, "-m", "models.cli", "train", "--data", str(data), "--quiet"]
+    train += ["--registry", str(folder / "zoo"), "--epochs", "100000", "--no-leaky-contrast"]
+    trainer = subprocess.Popen(train, env=env, stdout=subprocess.DEVNULL)
+    time.sleep(TRAINER_WARMUP_S)
+    if trainer.poll() is not None:
+        raise RuntimeError(f"the competing trainer exited with {trainer.returncode}")
+    return trainer
+
+
+_CHILD = """
+import json, sys, time
+import numpy as np
+from models import Regressor
+from models.export import load_torchscript
+from models.preprocess import Preprocessing
+path, threads, cams, r, iterations, budget = sys.argv[1:7]
+cams, r, iterations, budget = int(cams), int(r), int(iterations), float(budget)
+regressor = Regressor(
+    load_torchscript(open(path, "rb").read()), Preprocessing(r, cams, 10e-3), {},
+    threads=int(threads),
+)
+crops = np.random.default_rng(0).integers(0, 256, (cams, r, r, 3), dtype=np.uint8)
+for _ in range(5):
+    regressor(crops)
+samples, start = [], time.perf_counter()
+for _ in range(iterations):
+    t0 = time.perf_counter()
+    regressor(crops)
+    samples.append((time.perf_counter() - t0) * 1e3)
+    if time.perf_counter() - start > budget:
+        break
+print(json.dumps(samples))
+"""
 
 
 def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, Any]]:
-    """The registry's regressor over TorchScript, 1 vs 2 threads, quiet and contended."""
-    module = _trained_like("compact")
-    preprocessing = Preprocessing(
-        resolution=args.resolution, n_cameras=args.cameras, crop_side=10e-3
-    )
-    crops = np.random.default_rng(0).integers(
-        0, 256, (args.cameras, args.resolution, args.resolution, 3), dtype=np.uint8
-    )
+    """The regressor over TorchScript in a fresh process (as the cell loads it), 1 vs 2
+    threads, quiet and beside a trainer."""
     rows = []
     for contended in (False, True):
-        spinner = None
-        if contended:
-            spinner = multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
-            spinner.start()
+        scratch = tempfile.TemporaryDirectory(prefix="pegvs-bench-")
+        model = Path(scratch.name) / "model.torchscript.pt"
+        model.write_bytes(torchscript_bytes(_trained_like("compact")))
+        trainer = _start_trainer(Path(scratch.name)) if contended else None
         try:
             for threads in (1, 2):
-                torch.set_num_threads(2)
-                regressor = Regressor(
-                    load_torchscript(torchscript_bytes(module)), preprocessing, {}, threads=threads
-                )
-                timing = _time(partial(regressor, crops), args.iterations, budget_s)
+                child = [sys.executable, "-c", _CHILD, str(model), str(threads)]
+                child += [str(args.cameras), str(args.resolution), str(args.iterations)]
+                child += [str(budget_s)]
+                out = subprocess.run(child, check=True, capture_output=True, text=True)
+                samples = sorted(json.loads(out.stdout))
+                timing = {
+                    "median_ms": statistics.median(samples),
+                    "p90_ms": samples[int(0.9 * (len(samples) - 1))],
+                    "min_ms": samples[0],
+                    "runs": float(len(samples)),
+                }
                 rows.append({"threads": threads, "contended": contended, **timing})
                 print(
                     f"Regressor (compact, TorchScript) threads {threads}"
-                    f" {'with a busy core' if contended else 'quiet':<16}"
+                    f" {'beside a trainer' if contended else 'quiet':<16}"
                     f" median {timing['median_ms']:7.2f} ms  p90 {timing['p90_ms']:7.2f} ms"
                 )
         finally:
-            if spinner is not None:
-                spinner.terminate()
-                spinner.join()
+            if trainer is not None:
+                trainer.kill()
+                trainer.wait()
+            scratch.cleanup()
     return rows
 
 

@@ -22,9 +22,10 @@ from vsdata.labels import error_from_labels
 
 INFERENCE_THREADS = 1
 """torch intra-op threads of a forward pass by default.  A servo iteration is one batch of a
-few small crops: more threads only contend with the physics, the rendering and the camera
-drivers.  Measured with the compact model on this 2-core machine while another process
-trained: 96 ms per iteration with 2 threads, 1.7 ms with 1 (switching included)."""
+few small crops: more threads gain nothing and stall whenever another process holds the
+cores — as the trainer beside the servo in ``vsplant configure`` does.  ``bench/inference.py``
+on this 2-core machine, compact model, fresh process beside a running ``vszoo train``:
+median 1.5 ms (p90 5.6 ms) with 1 thread, 5.6 ms (p90 96 ms) with 2."""
 
 
 class Regressor:
