@@ -15,9 +15,9 @@ octagonal holes; bent pins break it only to second order) the midpoints of chord
 ``u`` lie on one line through the centre, so chords along ``u``, then ``v`` through the
 first midpoint, then ``u`` again put the label within about the resolution of the centre.
 Each probe is one guarded descent like a spiral attempt (from the collection's hop
-height), ~0.24 s of simulated time; with the defaults ~40 probes per insertion, paid only
-while collecting.  Uses only what a real cell measures: the TCP and the insertion
-detector.
+height), ~0.27 s of simulated time; with the defaults 36 probes (~10 s) per insertion,
+paid only while collecting.  Uses only what a real cell measures: the TCP and the
+insertion detector.
 """
 
 from __future__ import annotations
