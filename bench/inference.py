@@ -7,8 +7,8 @@ CPU (ResNet50); the figure to reach for the default is <= 10 ms.  Then the
 deployed path — :class:`models.Regressor` over the TorchScript form, uint8 crops
 in, ``y`` out, in a fresh process as the cell loads it — with one intra-op thread
 (the regressor's default) against two, on a quiet machine and beside a running
-``vszoo train`` (the trainer that ``vsplant configure`` runs beside the servo).  Prints a table and writes
-``bench/inference.json``.
+``vszoo train`` (the trainer that ``vsplant configure`` runs beside the servo).
+Prints a table and writes ``bench/inference.json``.
 
     python bench/inference.py [--iterations 200] [--resolution 64] [--threads 2]
 """
