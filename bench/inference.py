@@ -60,7 +60,12 @@ def _time(fn: Callable[[], Any], iterations: int, budget_s: float) -> dict[str, 
         samples.append((time.perf_counter() - t0) * 1e3)
         if time.perf_counter() - start > budget_s:
             break
-    samples.sort()
+    return _stats(samples)
+
+
+def _stats(samples: list[float]) -> dict[str, float]:
+    """Median, p90 and min of timings in ms, and how many there were."""
+    samples = sorted(samples)
     return {
         "median_ms": statistics.median(samples),
         "p90_ms": samples[int(0.9 * (len(samples) - 1))],
@@ -127,13 +132,7 @@ def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, 
                 child += [str(args.cameras), str(args.resolution), str(args.iterations)]
                 child += [str(budget_s)]
                 out = subprocess.run(child, check=True, capture_output=True, text=True)
-                samples = sorted(json.loads(out.stdout))
-                timing = {
-                    "median_ms": statistics.median(samples),
-                    "p90_ms": samples[int(0.9 * (len(samples) - 1))],
-                    "min_ms": samples[0],
-                    "runs": float(len(samples)),
-                }
+                timing = _stats(json.loads(out.stdout))
                 rows.append({"threads": threads, "contended": contended, **timing})
                 print(
                     f"Regressor (compact, TorchScript) threads {threads}"
