@@ -25,14 +25,16 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from models import DeployModule, build_model, count_parameters
+from models import DeployModule, Regressor, build_model, count_parameters
 from models.export import load_torchscript, onnx_bytes, torchscript_bytes
+from models.preprocess import Preprocessing
 
 TARGET_MS = 10.0
 TRAINER_WARMUP_S = 15.0
@@ -60,12 +62,7 @@ def _time(fn: Callable[[], Any], iterations: int, budget_s: float) -> dict[str, 
         samples.append((time.perf_counter() - t0) * 1e3)
         if time.perf_counter() - start > budget_s:
             break
-    return _stats(samples)
-
-
-def _stats(samples: list[float]) -> dict[str, float]:
-    """Median, p90 and min of timings in ms, and how many there were."""
-    samples = sorted(samples)
+    samples.sort()
     return {
         "median_ms": statistics.median(samples),
         "p90_ms": samples[int(0.9 * (len(samples) - 1))],
@@ -91,30 +88,21 @@ def _start_trainer(folder: Path) -> subprocess.Popen[bytes]:
     return trainer
 
 
-_CHILD = """
-import json, sys, time
-import numpy as np
-from models import Regressor
-from models.export import load_torchscript
-from models.preprocess import Preprocessing
-path, threads, cams, r, iterations, budget = sys.argv[1:7]
-cams, r, iterations, budget = int(cams), int(r), int(iterations), float(budget)
-regressor = Regressor(
-    load_torchscript(open(path, "rb").read()), Preprocessing(r, cams, 10e-3), {},
-    threads=int(threads),
-)
-crops = np.random.default_rng(0).integers(0, 256, (cams, r, r, 3), dtype=np.uint8)
-for _ in range(5):
-    regressor(crops)
-samples, start = [], time.perf_counter()
-for _ in range(iterations):
-    t0 = time.perf_counter()
-    regressor(crops)
-    samples.append((time.perf_counter() - t0) * 1e3)
-    if time.perf_counter() - start > budget:
-        break
-print(json.dumps(samples))
-"""
+_CHILD = "import sys; sys.path.insert(0, sys.argv[1]); import inference; inference._child()"
+
+
+def _child() -> None:
+    """In the fresh process: time the regressor over the TorchScript file ``argv[2]`` with
+    ``argv[3]`` threads and print :func:`_time`'s figures as JSON."""
+    path, threads, cams, r, iterations, budget = sys.argv[2:8]
+    regressor = Regressor(
+        load_torchscript(Path(path).read_bytes()),
+        Preprocessing(int(r), int(cams), 10e-3),
+        {},
+        threads=int(threads),
+    )
+    crops = np.random.default_rng(0).integers(0, 256, (int(cams), int(r), int(r), 3), np.uint8)
+    print(json.dumps(_time(partial(regressor, crops), int(iterations), float(budget))))
 
 
 def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, Any]]:
@@ -128,11 +116,11 @@ def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, 
         trainer = _start_trainer(Path(scratch.name)) if contended else None
         try:
             for threads in (1, 2):
-                child = [sys.executable, "-c", _CHILD, str(model), str(threads)]
-                child += [str(args.cameras), str(args.resolution), str(args.iterations)]
-                child += [str(budget_s)]
+                child = [sys.executable, "-c", _CHILD, str(Path(__file__).parent), str(model)]
+                child += [str(threads), str(args.cameras), str(args.resolution)]
+                child += [str(args.iterations), str(budget_s)]
                 out = subprocess.run(child, check=True, capture_output=True, text=True)
-                timing = _stats(json.loads(out.stdout))
+                timing = json.loads(out.stdout)
                 rows.append({"threads": threads, "contended": contended, **timing})
                 print(
                     f"Regressor (compact, TorchScript) threads {threads}"

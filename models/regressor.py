@@ -25,7 +25,8 @@ INFERENCE_THREADS = 1
 few small crops: more threads gain nothing and stall whenever another process holds the
 cores — as the trainer beside the servo in ``vsplant configure`` does.  ``bench/inference.py``
 on this 2-core machine, compact model, fresh process beside a running ``vszoo train``:
-median 1.5 ms (p90 5.1 ms) with 1 thread, 96 ms (p90 96 ms) with 2; quiet, both ~1 ms."""
+with 1 thread a median of 1.2-1.6 ms (p90 <= 5.8 ms) in every run; with 2 the stall comes
+and goes: medians of 5.6, 96, 1.6 and 94 ms in four runs.  Quiet, both take ~1 ms."""
 
 
 class Regressor:

@@ -55,9 +55,18 @@ def _slope(every: int, readings: list[int], skip: int) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def _cycles(host: Path, fmu_dir: Path, cycles: int, every: int, *extra: str) -> dict[str, Any]:
+def _cycles(
+    host: Path, fmu_dir: Path, cycles: int, every: int, *extra: str, env: tuple[str, ...] = ()
+) -> dict[str, Any]:
     out = run_host(
-        host, fmu_dir, "--cycles", str(cycles), "--rss-every", str(every), *extra, env=EXACT_HEAP
+        host,
+        fmu_dir,
+        "--cycles",
+        str(cycles),
+        "--rss-every",
+        str(every),
+        *extra,
+        env=(*EXACT_HEAP, *env),
     )
     assert out["cycles"] == cycles and out["rss_every"] == every
     for key in ("rss_kib", "heap_bytes", "fds"):
@@ -103,8 +112,7 @@ def test_no_memory_growth_over_rendering_cycles(
     """Each cycle reads every camera crop: GL context (EGL, or OSMesa's kept idle between
     instances), MuJoCo scene and GL objects made and freed 250 times."""
     d = unpack(fmu3, tmp_path / "fmu")
-    env = (*EXACT_HEAP, f"PEGVS_FMU_GL={gl}")
-    out = run_host(host, d, "--cycles", "250", "--rss-every", "25", "--crops", "1", env=env)
+    out = _cycles(host, d, 250, 25, "--crops", "1", env=(f"PEGVS_FMU_GL={gl}",))
     heap = _slope(25, out["heap_bytes"], 2)  # 50 cycles of warm-up, 200 measured
     rss = _slope(25, out["rss_kib"], 2)
     assert heap < HEAP_SLOPE_MAX, (heap, out)
