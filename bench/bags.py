@@ -9,7 +9,7 @@ PNG for mcap), measured in one run on the same insertions:
 2. images/s turned into dataset samples by the ``bag`` source
    (:func:`plant.bags.build_dataset`: both reading passes, decoding, cropping,
    the dataset writes);
-3. the baseline: the sim source (:func:`plant.collect.collect`) writing the
+3. the baseline: the sim source (:func:`plant.workflows.collect.collect`) writing the
    same samples, in the same run.  Figure to reach: building from a bag at
    >= 0.5x the sim source's samples/s.
 
@@ -36,7 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from plant.bags import BagWriter, build_dataset, iter_sample_images, read_bag
 from plant.bags.record import record
-from plant.collect import collect
+from plant.workflows.collect import collect
 from vsdata import Dataset
 from vsdata.cards import load_card
 

@@ -44,10 +44,10 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from plant.cell import spiral_insert
-from plant.collect import with_resolution
-from plant.controllers import hex_spacing, hex_spiral_nodes
-from plant.physics import Plant
+from plant.cell.controllers import hex_spacing, hex_spiral_nodes
+from plant.cell.loop import spiral_insert
+from plant.sim.physics import Plant
+from plant.workflows.collect import with_resolution
 from vsdata.cards import load_card
 
 HERE = Path(__file__).resolve().parent
@@ -128,10 +128,10 @@ def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str
 
 def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
     """Baseline: the collection's spiral searches alone (physics and controller), the very
-    searches of the build (:class:`plant.collect.CollectionHooks`' controller)."""
-    from plant.cell import run_controller
-    from plant.collect import SEARCH_CONTROL_PERIOD, CollectionHooks, insertion_seed
-    from plant.variation import sample_variation
+    searches of the build (:class:`plant.workflows.collect.CollectionHooks`' controller)."""
+    from plant.cell.loop import run_controller
+    from plant.sim.variation import sample_variation
+    from plant.workflows.collect import SEARCH_CONTROL_PERIOD, CollectionHooks, insertion_seed
 
     card = load_card(card_name)
     wall = sim = 0.0

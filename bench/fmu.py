@@ -41,7 +41,7 @@ from plant import Plant
 from plant.fmu import export_fmu
 from plant.fmu._build import C_DIR, find_toolchain
 from plant.fmu.cosim import FmuPlant
-from plant.variation import sample_variation
+from plant.sim.variation import sample_variation
 from vsdata.cards import load_card
 
 RAMP = np.array([2e-4, -1e-4, -1.2e-3])

@@ -10,9 +10,9 @@ Figures (all on this machine, in this run):
   physics step: the plant's own cost, no controller).
 - ``spiral``: simulated seconds per wall second (and per CPU second of this
   process: the machine is shared) of complete spiral searches
-  (``plant.cell.spiral_insert``: the pure controller + the plant) for several
+  (``plant.cell.loop.spiral_insert``: the pure controller + the plant) for several
   plant variations, at control periods of 1, 2, 4 (the cell's default,
-  ``plant.cell.DEFAULT_CONTROL_PERIOD``) and 5 ms.
+  ``plant.cell.loop.DEFAULT_CONTROL_PERIOD``) and 5 ms.
 - ``render``: camera images per second (2 cameras, the card's image size) and
   crop sets per second.
 
@@ -45,7 +45,7 @@ import mujoco
 import numpy as np
 
 from plant import Plant, build_mjcf, no_variation
-from plant.cell import DEFAULT_CONTROL_PERIOD, spiral_insert
+from plant.cell.loop import DEFAULT_CONTROL_PERIOD, spiral_insert
 from vsdata.cards import BUILTIN_CARDS, Card, load_card
 
 TARGET_RTF = 20.0

@@ -5,9 +5,9 @@ import os
 # Offscreen rendering without a display: EGL unless the user chose (set before mujoco loads).
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from plant.mjcf import build_mjcf, sensor_layout
-from plant.physics import INSERTED_FRACTION, Plant, Readings
-from plant.variation import Variation, apply_variation, no_variation, sample_variation
+from plant.sim.mjcf import build_mjcf, sensor_layout
+from plant.sim.physics import INSERTED_FRACTION, Plant, Readings
+from plant.sim.variation import Variation, apply_variation, no_variation, sample_variation
 
 __all__ = [
     "INSERTED_FRACTION",

@@ -1,11 +1,11 @@
 """``vsplant record``: run the simulated cell's collection and log it as a ROS bag.
 
 The recording runs *the* collection procedure,
-:func:`plant.collect.collect_insertion` — the same insertion seeds and
+:func:`plant.workflows.collect.collect_insertion` — the same insertion seeds and
 variations, the same spiral search (or the servo followed by the spiral
-search), the same sampling — through its :class:`plant.collect.CollectionHooks`,
+search), the same sampling — through its :class:`plant.workflows.collect.CollectionHooks`,
 with two transparent wrappers that only watch: :class:`RecordingPlant` forwards
-every call to the real :class:`~plant.physics.Plant` and logs the TCP pose,
+every call to the real :class:`~plant.sim.physics.Plant` and logs the TCP pose,
 target and wrench (at ``rate`` Hz, and at every capture) and the full images of
 every capture; :class:`RecordingController` forwards to the pure controller
 and turns its commands into insertion events.  A dataset built
@@ -39,8 +39,12 @@ from plant.bags._events import (
     SUCCESS,
 )
 from plant.bags.writer import BagWriter
-from plant.cell import Outcome
-from plant.collect import (
+from plant.cell.controllers import Command, Controller, Observation
+from plant.cell.loop import Outcome
+from plant.errors import BagError
+from plant.sim.physics import Plant
+from plant.sim.render import CropSet, close_shared_renderers
+from plant.workflows.collect import (
     MAX_TRIES_FACTOR,
     CollectionHooks,
     FailedInsertion,
@@ -50,10 +54,6 @@ from plant.collect import (
     insertion_id,
     search_estimate,
 )
-from plant.controllers import Command, Controller, Observation
-from plant.errors import BagError
-from plant.physics import Plant
-from plant.render import CropSet, close_shared_renderers
 from vsdata.cards import Card
 from vsdata.progress import Progress
 
@@ -138,7 +138,7 @@ class InsertionLog:
 
 
 class RecordingPlant:
-    """A :class:`~plant.physics.Plant` that logs what a cell's sensors and cameras would.
+    """A :class:`~plant.sim.physics.Plant` that logs what a cell's sensors and cameras would.
 
     Every attribute is the real plant's; ``set_target``, ``step`` and ``crops``
     are forwarded unchanged and logged.  ``crops`` renders the full images
@@ -237,8 +237,8 @@ def _controller(card: Card, plant: Plant, servo: ServoSetup | None) -> Controlle
     """The collection's spiral search, or the servo followed by it."""
     if servo is None:
         return collection_search(card, search_estimate(card, plant), plant.l)
-    from plant.controllers.servo import ServoThenSpiral, VisualServo
-    from plant.motion import MotionLimits
+    from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
+    from plant.cell.motion import MotionLimits
 
     vs = VisualServo(
         servo.regressor,
@@ -325,7 +325,7 @@ def record_insertion(
     servo: ServoSetup | None = None,
     rate: float = DEFAULT_RATE,
 ) -> tuple[bool, int, int]:
-    """Record insertion ``index``: :func:`plant.collect.collect_insertion` with hooks that
+    """Record insertion ``index``: :func:`plant.workflows.collect.collect_insertion` with hooks that
     log it.  Returns ``(succeeded, attempts, last stamp)``."""
     hooks = _BagHooks(bag, insertion_id(card, seed, index), base, rate, servo)
     result = collect_insertion(card, seed, index, samples, hooks=hooks)
@@ -344,7 +344,7 @@ def _finish(log: InsertionLog) -> int:
 class _SampleEvents:
     """The recording plant during sampling: each capture is one sample, with start/end events.
 
-    :func:`plant.collect.sample_at_success` settles at a retract point, then for
+    :func:`plant.workflows.collect.sample_at_success` settles at a retract point, then for
     each sample sets its target, settles and captures; a capture closes the
     sample whose target was set last.
     """
@@ -393,7 +393,7 @@ def record(
     """Record ``insertions`` successful insertions (as the sim source collects them) into a bag.
 
     Failed searches are logged (``failure`` events) and another insertion is
-    drawn, at most :data:`plant.collect.MAX_TRIES_FACTOR` times the asked
+    drawn, at most :data:`plant.workflows.collect.MAX_TRIES_FACTOR` times the asked
     number, as the collection does.  Returns a JSON-ready summary.
     """
     if insertions < 1 or samples < 1:

@@ -3,7 +3,7 @@
 For every logged servo iteration (``servo_iteration`` events, with the images
 of the capture they used) the replay cuts the crops from the logged images
 with the bag's nominal calibration, hands them to a fresh
-:class:`~plant.controllers.servo.VisualServo` at the capture it asks for, and
+:class:`~plant.cell.controllers.servo.VisualServo` at the capture it asks for, and
 reports what it commands against two references: the correction the cell
 logged, and the offset known afterwards from where the spiral search
 succeeded (``p* - tcp`` in the plane, tcp the logged pose at the capture).
@@ -33,10 +33,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from plant.bags import _events as ev
 from plant.bags.reader import BagLog, LoggedInsertion, image_near, iter_images, read_bag, seconds
-from plant.controllers import Observation
-from plant.controllers.servo import VisualServo
+from plant.cell.controllers import Observation
+from plant.cell.controllers.servo import VisualServo
+from plant.cell.motion import MotionLimits
 from plant.errors import BagError
-from plant.motion import MotionLimits
 from vsdata import crop_geometry, extract_crop
 from vsdata.cards import Card
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.variation import Variation
+from plant.sim.variation import Variation
 from vsdata.cards import Card
 
 VR_TIME = 0

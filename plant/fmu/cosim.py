@@ -1,13 +1,13 @@
 """A co-simulation master (fmpy) for the pegvs FMU, driving the pure controllers.
 
 :class:`FmuPlant` puts the FMU behind the part of the :class:`plant.Plant`
-interface that :func:`plant.cell.run_controller` uses (``time``,
+interface that :func:`plant.cell.loop.run_controller` uses (``time``,
 ``tcp_position``, ``force_along_l``, ``inserted``, ``set_target``, ``step``,
 ``crops``), so the very same master loop and the very same controllers run
 against the Python plant and against the FMU: ``step(n)`` is one FMI
 communication step of ``n`` MuJoCo timesteps.  :func:`run_cosim` runs the
 spiral search or the visual servo followed by the spiral (FMI 3.0, cameras
-needed) and returns the :class:`plant.cell.Outcome`.
+needed) and returns the :class:`plant.cell.loop.Outcome`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plant.cell import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_insert
+from plant.cell.loop import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_insert
 from plant.errors import FmuError
 from plant.fmu._variables import (
     VR_CROP0,
@@ -41,8 +41,8 @@ from plant.fmu._variables import (
     VR_VARIATION0,
     variation_vector,
 )
-from plant.physics import L_DIRECTION, NOMINAL_HOLE
-from plant.variation import Variation
+from plant.sim.physics import L_DIRECTION, NOMINAL_HOLE
+from plant.sim.variation import Variation
 from vsdata.cards import Card, load_card
 
 FloatArray = NDArray[np.float64]
@@ -396,9 +396,9 @@ def read_card(fmu: str | os.PathLike[str]) -> Card:
 def _servo_controller(card: Card, ref: str, registry: str | os.PathLike[str] | None) -> Any:
     """Visual servo (Algorithm 1) with the registry's model, then the spiral where it ends."""
     from models import Registry
-    from plant.controllers import SpiralSearch
-    from plant.controllers.servo import ServoThenSpiral, VisualServo
-    from plant.motion import MotionLimits
+    from plant.cell.controllers import SpiralSearch
+    from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
+    from plant.cell.motion import MotionLimits
 
     regressor = Registry(registry).load(ref)
     geometry = regressor.metadata.get("geometry")

@@ -4,10 +4,10 @@ The FMU holds:
 
 * ``binaries/<platform>/pegvs_plant.so`` (C, no Python) and the wheel's
   ``libmujoco.so.*`` beside it (found through rpath ``$ORIGIN``);
-* ``resources/model.xml`` — :func:`plant.mjcf.build_mjcf` of the card, the
+* ``resources/model.xml`` — :func:`plant.sim.mjcf.build_mjcf` of the card, the
   very text the Python plant compiles; ``resources/pegvs.cfg`` — names,
   ranges, the variation parameters and the seed table (seed ``s`` ->
-  :func:`plant.variation.sample_variation` of the card and ``s``), the camera
+  :func:`plant.sim.variation.sample_variation` of the card and ``s``), the camera
   crop homographies; ``resources/card.toml`` — the card itself;
   ``resources/variations.json`` — the seed table, readable;
 * ``sources/`` — the C sources (and FMI 3.0's ``buildDescription.xml``).
@@ -57,9 +57,9 @@ from plant.fmu._variables import (
     variation_names,
     variation_vector,
 )
-from plant.mjcf import LIGHTS, build_mjcf, sensor_layout
-from plant.physics import INSERTED_FRACTION, NOMINAL_HOLE, Plant
-from plant.variation import sample_variation
+from plant.sim.mjcf import LIGHTS, build_mjcf, sensor_layout
+from plant.sim.physics import INSERTED_FRACTION, NOMINAL_HOLE, Plant
+from plant.sim.variation import sample_variation
 from vsdata.cards import Card
 from vsdata.crop import crop_geometry
 
@@ -192,7 +192,9 @@ def export_fmu(
     plant = Plant(card, variation=variation, seed=max(seed, 0))
     try:
         if plant.mjcf != xml:
-            raise FmuBuildError("plant.mjcf.build_mjcf is not deterministic")  # pragma: no cover
+            raise FmuBuildError(
+                "plant.sim.mjcf.build_mjcf is not deterministic"
+            )  # pragma: no cover
         card_bytes = card.path.read_bytes()
         guid = _guid(
             xml.encode(),

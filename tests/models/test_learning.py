@@ -40,8 +40,8 @@ def test_compact_model_learns_the_in_plane_error(sim_root: Path, tmp_path: Path)
     registry = Registry(tmp_path / "zoo")
     row = registry.publish(result)
     regressor = registry.load(row["ref"])
-    from plant.physics import Plant
-    from plant.variation import sample_variation
+    from plant.sim.physics import Plant
+    from plant.sim.variation import sample_variation
 
     card = load_card("LED")
     plant = Plant(card, sample_variation(card, 987_654))

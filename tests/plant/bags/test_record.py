@@ -14,8 +14,8 @@ import pytest
 from plant.bags import build_dataset, read_bag
 from plant.bags.record import ServoSetup, record
 from plant.bags.replay import replay, write_report
-from plant.collect import collect
-from plant.physics import Plant
+from plant.sim.physics import Plant
+from plant.workflows.collect import collect
 from vsdata import Dataset, load_card
 
 pytestmark = pytest.mark.slow  # real MuJoCo physics and rendering

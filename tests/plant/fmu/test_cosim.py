@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from plant import Plant
-from plant.cell import run_controller
-from plant.controllers import SpiralSearch
-from plant.controllers.servo import ServoThenSpiral, VisualServo
+from plant.cell.controllers import SpiralSearch
+from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
+from plant.cell.loop import run_controller
+from plant.cell.motion import MotionLimits
 from plant.fmu.cosim import FmuPlant
-from plant.motion import MotionLimits
-from plant.variation import sample_variation
+from plant.sim.variation import sample_variation
 from vsdata import DatasetInfo
 from vsdata.cards import Card
 

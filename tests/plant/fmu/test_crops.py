@@ -13,7 +13,7 @@ import pytest
 from plant import Plant
 from plant.errors import FmuError
 from plant.fmu.cosim import FmuPlant
-from plant.variation import sample_variation
+from plant.sim.variation import sample_variation
 from vsdata.cards import Card
 
 pytestmark = pytest.mark.slow

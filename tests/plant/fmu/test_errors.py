@@ -13,7 +13,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from plant.errors import FmuError
 from plant.fmu.cosim import FmuPlant
-from plant.variation import sample_variation
+from plant.sim.variation import sample_variation
 from tests.plant.fmu.conftest import unpack
 from vsdata.cards import Card
 

@@ -17,7 +17,7 @@ from fmpy.validation import validate_fmu
 
 from plant.errors import FmuBuildError
 from plant.fmu import export_fmu
-from plant.mjcf import build_mjcf
+from plant.sim.mjcf import build_mjcf
 from vsdata.cards import Card
 
 

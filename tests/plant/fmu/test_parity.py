@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from plant import Plant
-from plant.cell import spiral_insert
+from plant.cell.loop import spiral_insert
 from plant.fmu.cosim import FmuPlant, run_cosim
-from plant.variation import sample_variation
+from plant.sim.variation import sample_variation
 from vsdata.cards import Card
 
 TOL = 1e-9  # metres; the runs are in fact bit-identical

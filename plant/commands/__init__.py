@@ -1,1 +1,0 @@
-"""Subcommands of ``vsplant``, one module each."""

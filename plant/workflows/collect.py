@@ -1,0 +1,572 @@
+"""Self-supervised collection in simulation: the ``sim`` source of ``vsdata build``.
+
+Per insertion: a fresh plant variation drawn from the insertion's seed, a
+spiral search from the plant's initial error, then at the position where the search
+succeeded the sampling of the paper — the direction uniform in the plane, the
+magnitude ``U(0, offset_radius)``, an offset along ``-l`` of
+``U(0, offset_depth)`` (from the card) — and a crop from every camera at each
+sample.  The TCP is retracted out of the holes by the position actuators, then
+put at each sample (:meth:`plant.sim.physics.Plant.place`: the robot's path between
+samples is not simulated, and its time is not charged to any insertion clock)
+and held by the actuators until it has settled.
+
+The labels come from the search's success position only: ``offsets`` are the
+measured TCP minus that position.  The spiral inserts at the first node inside the
+region where the pins go in, on the side it approaches from, so that position is off
+by up to about clearance/2 — the same for all the crops of an insertion.  By default
+the cell therefore measures the region after each success (:mod:`plant.workflows.centring`:
+insertion probes bisecting three chords to the card's ``centring_resolution``) and
+labels from its centre; the search is centred on the nominal hole as in the paper.
+With ``centring_resolution = "0 mm"`` the raw success position is the label, and the
+search is centred on the nominal hole plus an offset drawn uniformly from a disc of
+the sampling radius (:func:`search_estimate`), which the images do not show: centred
+on the nominal hole, the label error would point to the nominal side of the true hole
+— which the cameras see — and the regressor would learn to stop short; with the disc
+it keeps its size but loses its direction, and the mean squared error regresses the
+centre (Sec. III-C of the paper).  The simulator's truth (``true_hole``, and
+``true_success_tcp``, the TCP position that centres the pins over the holes) is stored
+in the insertion's extras for evaluation and never used as a label.
+
+Everything is drawn from seeds derived from ``--seed`` and the insertion
+index, so a build is deterministic and each insertion is reproducible alone
+(:func:`collect_insertion`).  Each insertion is written atomically; an
+interrupted build (Ctrl-C) leaves a valid dataset of the insertions finished
+so far.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant.cell.controllers import Controller, SpiralSearch
+from plant.cell.controllers.grid import plane_basis
+from plant.cell.loop import DEFAULT_CONTROL_PERIOD, Outcome, run_controller
+from plant.errors import PlantError
+from plant.sim.physics import Plant
+from plant.sim.render import close_shared_renderers
+from plant.sim.variation import sample_variation
+from plant.workflows.centring import Centring, centre_success
+from plant.workflows.settle import settle_at
+from vsdata import DatasetWriter, split_by_insertion
+from vsdata.cards import Card, load_card
+from vsdata.errors import SourceError, SplitError, VsdataError
+from vsdata.progress import Progress
+
+FloatArray = NDArray[np.float64]
+
+SEARCH_CONTROL_PERIOD = DEFAULT_CONTROL_PERIOD
+"""Control period of the spiral search during collection (s): the cell's robot-interface rate."""
+SEARCH_HOP_HEIGHT = 0.2e-3
+"""Between attempts the collection's search retracts this far above the board (m), not the
+card's full approach height: the pins clear the surface (the board top is the contact plane
+exactly; the variation moves nothing along ``l``)."""
+SEARCH_GUARD_HEIGHT = 0.05e-3
+"""The collection's search descends fast to this height above the board (m), then at the
+guarded speed (the controller's default is 0.2 mm).  With :data:`SEARCH_HOP_HEIGHT` an
+attempt takes ~0.14 s of simulated time instead of ~0.23 s (0.5 mm hop, 0.2 mm guard), with
+the same attempts and success positions on every card (checked over several insertions)."""
+MAX_TRIES_FACTOR = 2
+"""A build draws at most this many times the asked insertions before giving up on failures."""
+
+
+def insertion_seed(seed: int, index: int) -> int:
+    """The seed of insertion ``index`` of a build seeded ``seed`` (variation and sampling)."""
+    state = np.random.SeedSequence([int(seed), int(index)], spawn_key=(0x5EED,)).generate_state(1)
+    return int(state[0])
+
+
+def insertion_id(card: Card, seed: int, index: int) -> str:
+    """Stable id of insertion ``index`` of a build of ``card`` seeded ``seed``."""
+    return f"{card.name}-s{seed}-{index:05d}"
+
+
+def sample_offsets(
+    rng: np.random.Generator,
+    n: int,
+    l: FloatArray,  # noqa: E741 - the paper's name
+    radius: float,
+    depth: float,
+) -> FloatArray:
+    """``n`` TCP offsets from the success position (the paper's sampling), ``[n, 3]``.
+
+    Direction uniform in the plane orthogonal to ``l``, magnitude ``U(0, radius)``
+    in the plane, and ``U(0, depth)`` along ``-l`` (away from the board).
+    """
+    basis = plane_basis(l)
+    lv = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+    phi = rng.uniform(0.0, 2.0 * math.pi, n)
+    magnitude = rng.uniform(0.0, radius, n)
+    lift = rng.uniform(0.0, depth, n)
+    inplane = magnitude[:, None] * (
+        np.cos(phi)[:, None] * basis[0] + np.sin(phi)[:, None] * basis[1]
+    )
+    out: FloatArray = inplane - lift[:, None] * lv
+    return out
+
+
+def search_estimate(card: Card, plant: Plant) -> FloatArray:
+    """Where the collection's search is centred.
+
+    With centred labels (``collection.centring_resolution`` > 0) the nominal hole, as in
+    the paper.  With raw ones the nominal hole plus an offset drawn from the plant's
+    seed (deterministic per insertion), uniform in a disc of
+    ``collection.offset_radius``; see the module docstring for why.
+    """
+    if card.collection.centring_resolution > 0:
+        return plant.nominal_hole
+    rng = np.random.default_rng(np.random.SeedSequence([int(plant.seed), 0x5EA2C4]))
+    angle = rng.uniform(0.0, 2.0 * math.pi)
+    radius = card.collection.offset_radius * math.sqrt(rng.uniform())
+    u, v = plane_basis(plant.l)
+    out: FloatArray = plant.nominal_hole + radius * (math.cos(angle) * u + math.sin(angle) * v)
+    return out
+
+
+def label_position(
+    plant: Plant, card: Card, success: FloatArray
+) -> tuple[FloatArray, Centring | None]:
+    """The position an insertion's samples are labelled from, with the centring done.
+
+    The search's ``success`` itself where ``collection.centring_resolution`` is 0, else
+    the centre of the insertable region found by probing around it
+    (:func:`plant.workflows.centring.centre_success`, which raises :class:`PlantError`).
+    """
+    if card.collection.centring_resolution <= 0:
+        return success, None
+    hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
+    centring = centre_success(
+        plant, card, success, hop_height=hop, guard_height=min(SEARCH_GUARD_HEIGHT, hop)
+    )
+    return centring.position, centring
+
+
+def collection_search(
+    card: Card,
+    hole_estimate: FloatArray,
+    l: FloatArray,  # noqa: E741 - the paper's name
+) -> SpiralSearch:
+    """The spiral search the collection runs: the card's, with :data:`SEARCH_HOP_HEIGHT` and
+    :data:`SEARCH_GUARD_HEIGHT`."""
+    hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
+    guard = min(SEARCH_GUARD_HEIGHT, hop)
+    return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop, guard_height=guard)
+
+
+@dataclass(frozen=True)
+class InsertionRecord:
+    """One collected insertion, ready for :meth:`vsdata.DatasetWriter.add_insertion`."""
+
+    insertion_id: str
+    crops: NDArray[np.uint8]  # [N, cams, r, r, 3]
+    offsets: FloatArray  # [N, 3] measured TCP minus success position
+    success_tcp: FloatArray  # [3]
+    attempts: int
+    source: dict[str, Any]
+    extras: dict[str, FloatArray]
+    outcome: Outcome
+
+    def write(self, writer: DatasetWriter) -> None:
+        """Append this insertion to a dataset (atomic)."""
+        writer.add_insertion(
+            self.insertion_id,
+            crops=self.crops,
+            offsets=self.offsets,
+            success_tcp=self.success_tcp,
+            attempts=self.attempts,
+            source=self.source,
+            extras=self.extras,
+        )
+
+
+def sample_at_success(
+    plant: Plant,
+    card: Card,
+    success: FloatArray,
+    rng: np.random.Generator,
+    samples: int,
+    on_sample: Callable[[], None] | None = None,
+) -> tuple[NDArray[np.uint8], FloatArray]:
+    """Retract out of the holes, then crops ``[N, cams, r, r, 3]`` and offsets ``[N, 3]``.
+
+    The offsets are drawn with :func:`sample_offsets` from the card's collection
+    ranges; the TCP is placed at each and held until settled (:func:`settle_at`), and
+    the recorded offset of each sample is the measured TCP minus ``success``.
+    ``on_sample`` is called after each sample (progress).
+    """
+    l_vec = plant.l
+    settle_at(plant, success - card.robot.approach_height * l_vec)
+    wanted = sample_offsets(
+        rng, samples, l_vec, card.collection.offset_radius, card.collection.offset_depth
+    )
+    r = card.cameras.resolution
+    crops = np.empty((samples, card.cameras.count, r, r, 3), dtype=np.uint8)
+    offsets = np.empty((samples, 3))
+    for k in range(samples):
+        tcp = settle_at(plant, success + wanted[k], place=True)
+        offsets[k] = tcp - success
+        crops[k] = plant.crops()
+        if on_sample is not None:
+            on_sample()
+    return crops, offsets
+
+
+@dataclass(frozen=True)
+class FailedInsertion:
+    """An insertion that yielded no samples: the search failed or the plant misbehaved."""
+
+    index: int
+    reason: str
+    outcome: Outcome | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        out: dict[str, Any] = {"index": self.index, "reason": self.reason}
+        if self.outcome is not None:
+            out["search"] = self.outcome.as_dict()
+        return out
+
+
+class CollectionHooks:
+    """Ways into one insertion's collection for whoever watches it (e.g. a bag recorder).
+
+    :func:`collect_insertion` calls them in this order: :meth:`wrap_plant`,
+    :meth:`started`, :meth:`controller`, the search, then on success
+    :meth:`succeeded` and :meth:`wrap_sampler` before the sampling, and
+    :meth:`ended` last in every case.  This base class changes nothing: the
+    plant is driven as it is and the search is :func:`collection_search`.
+    """
+
+    def wrap_plant(self, plant: Plant) -> Plant:
+        """The plant the search drives: ``plant`` itself or a wrapper forwarding to it."""
+        return plant
+
+    def started(self, plant: Plant, source: dict[str, Any]) -> None:
+        """Before the search, with the insertion's provenance (seeds, variation)."""
+
+    def controller(self, card: Card, plant: Plant) -> Controller:
+        """The search's controller (``plant`` is the real one: its nominal hole and ``l``)."""
+        return collection_search(card, search_estimate(card, plant), plant.l)
+
+    def succeeded(
+        self, plant: Plant, outcome: Outcome, label: FloatArray, extras: dict[str, FloatArray]
+    ) -> None:
+        """The search inserted; ``label`` is the position the samples are labelled from (the
+        success position, centred when the card asks), ``extras`` the simulator's truth
+        (evaluation only)."""
+
+    def wrap_sampler(self, plant: Plant) -> Plant:
+        """The plant the sampling drives, given the one the search drove."""
+        return plant
+
+    def ended(self, plant: Plant, result: InsertionRecord | FailedInsertion) -> None:
+        """The insertion is over: its record, or why there is none."""
+
+
+def collect_insertion(
+    card: Card,
+    seed: int,
+    index: int,
+    samples: int,
+    on_sample: Callable[[], None] | None = None,
+    *,
+    hooks: CollectionHooks | None = None,
+) -> InsertionRecord | FailedInsertion:
+    """Collect insertion ``index`` of a build seeded ``seed`` (deterministic).
+
+    Returns the record, or why there is none: a failed spiral search, or a
+    :class:`PlantError` of the simulation (e.g. a sample that did not settle).
+    ``hooks`` let a caller wrap the plant and the controller and follow the
+    insertion (:class:`CollectionHooks`; ``vsplant record`` logs a bag this way).
+    The thread's GL context stays for the next insertion (:meth:`Plant.close`
+    frees it).
+    """
+    hooks = CollectionHooks() if hooks is None else hooks
+    s = insertion_seed(seed, index)
+    variation = sample_variation(card, s)
+    real = Plant(card, variation, seed=s)
+    plant = hooks.wrap_plant(real)
+    source: dict[str, Any] = {
+        "kind": "sim",
+        "card": card.name,
+        "card_fingerprint": card.fingerprint(),
+        "build_seed": int(seed),
+        "index": int(index),
+        "seed": s,
+        "variation": variation.to_dict(),
+    }
+    hooks.started(real, dict(source))
+    search = hooks.controller(card, real)
+    outcome = run_controller(plant, search, control_period=SEARCH_CONTROL_PERIOD, record=False)
+    if not outcome.success or outcome.success_position is None:
+        why = (
+            "jammed"
+            if outcome.info.get("jammed")
+            else "timed out"
+            if outcome.timed_out
+            else ("not found within the search radius")
+        )
+        failed = FailedInsertion(index, f"spiral search failed: {why}", outcome)
+        hooks.ended(real, failed)
+        return failed
+    extras = {
+        "true_hole": real.true_hole,
+        "true_success_tcp": real.true_success_tcp,
+    }
+    try:
+        success, centring = label_position(plant, card, outcome.success_position)
+    except PlantError as exc:
+        failed = FailedInsertion(index, f"centring failed: {exc}", outcome)
+        hooks.ended(real, failed)
+        return failed
+    hooks.succeeded(real, outcome, success, extras)
+    rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
+    try:
+        crops, offsets = sample_at_success(
+            hooks.wrap_sampler(plant), card, success, rng, samples, on_sample
+        )
+    except PlantError as exc:
+        failed = FailedInsertion(index, f"sampling failed: {exc}", outcome)
+        hooks.ended(real, failed)
+        return failed
+    source["search"] = {
+        **{k: v for k, v in outcome.info.items() if k != "phase"},
+        "time": outcome.time.as_dict(),
+        "tolerance": card.collection.search_tolerance,
+        "radius": card.collection.search_radius,
+        "hole_estimate": search_estimate(card, real).tolist(),
+    }
+    if centring is not None:
+        source["centring"] = centring.as_dict()
+    record = InsertionRecord(
+        insertion_id=insertion_id(card, seed, index),
+        crops=crops,
+        offsets=offsets,
+        success_tcp=success,
+        attempts=outcome.attempts,
+        source=source,
+        extras=extras,
+        outcome=outcome,
+    )
+    hooks.ended(real, record)
+    return record
+
+
+def with_resolution(card: Card, resolution: int | None) -> Card:
+    """``card`` with its crop resolution ``r`` replaced (None keeps the card's)."""
+    if resolution is None or resolution == card.cameras.resolution:
+        return card
+    if resolution < 8:
+        raise SourceError(f"--resolution must be at least 8 pixels, got {resolution}")
+    return dataclasses.replace(
+        card, cameras=dataclasses.replace(card.cameras, resolution=int(resolution))
+    )
+
+
+def collect(
+    card: Card,
+    out: Path,
+    *,
+    insertions: int,
+    samples: int,
+    seed: int = 0,
+    val: float | None = None,
+    progress: bool = True,
+    append: bool = False,
+) -> dict[str, Any]:
+    """Build a dataset of ``insertions`` spiral-search insertions of ``card`` at ``out``.
+
+    A failed search is logged in the summary and another insertion is drawn in
+    its place (at most :data:`MAX_TRIES_FACTOR` times the asked number).  The
+    splits are set by insertion at the end (``val``: the validation fraction,
+    default the card's; 0 for none).  ``append=True`` continues an existing sim
+    dataset of the same card and resolution (e.g. after an interruption, or to
+    grow it while a trainer reads it): insertions already there count, and
+    since every insertion is drawn from its own seed the result equals one
+    uninterrupted build.  Returns a JSON-ready summary.
+    """
+    if insertions < 1 or samples < 1:
+        raise SourceError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
+    val_fraction = card.training.val_fraction if val is None else float(val)
+    if not (0.0 <= val_fraction < 1.0):
+        raise SourceError(f"--val must lie in [0, 1), got {val_fraction}")
+    info_plant = Plant(card, seed=0)
+    info = info_plant.dataset_info(
+        source="sim",
+        extra={
+            "resolution": card.cameras.resolution,
+            "build_seed": int(seed),
+            "offset_radius": card.collection.offset_radius,
+            "offset_depth": card.collection.offset_depth,
+            "search_tolerance": card.collection.search_tolerance,
+            "search_radius": card.collection.search_radius,
+        },
+    )
+    info_plant.close()
+    writer = _open_for_append(out, card) if append else DatasetWriter.create(out, info)
+    existing = set(writer.insertion_ids)
+    written: list[str] = []
+    failed: list[dict[str, Any]] = []
+    attempts: list[int] = []
+    search_time = 0.0
+    centring_time = 0.0
+    began = time.perf_counter()
+    interrupted = False
+    try:
+        with Progress(
+            insertions * samples, f"sim {card.name}", enabled=progress, unit="samples"
+        ) as bar:
+            index = 0
+            while len(written) < insertions:
+                if index >= MAX_TRIES_FACTOR * insertions:
+                    reasons = sorted({f["reason"] for f in failed})
+                    raise SourceError(
+                        f"{len(failed)} of {index} insertions of {card.name} failed"
+                        f" ({'; '.join(reasons)[:300]}); only {len(written)} written"
+                    )
+                if insertion_id(card, seed, index) in existing:
+                    written.append(insertion_id(card, seed, index))
+                    bar.update(samples)
+                    index += 1
+                    continue
+                done_before = bar.count
+                result = collect_insertion(
+                    card, seed, index, samples, on_sample=lambda: bar.update(1)
+                )
+                if isinstance(result, InsertionRecord):
+                    result.write(writer)
+                    written.append(result.insertion_id)
+                    attempts.append(result.attempts)
+                    search_time += result.outcome.time.total
+                    centring_time += result.source.get("centring", {}).get("sim_seconds", 0.0)
+                    bar.update(0, insertions=len(written), attempts=result.attempts)
+                else:
+                    failed.append(result.as_dict())
+                    bar.update(done_before - bar.count, failed=len(failed))
+                index += 1
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        close_shared_renderers()
+        splits = _set_splits(writer, written, val_fraction, seed)
+        writer.close()
+        if interrupted and progress:
+            print(
+                f"sim: interrupted; {out} holds the {len(written)} insertions finished",
+                file=sys.stderr,
+            )
+    wall = time.perf_counter() - began
+    n_samples = len(written) * samples
+    return {
+        "source": "sim",
+        "card": card.name,
+        "out": str(out),
+        "seed": int(seed),
+        "insertions": len(written),
+        "already_present": len(existing & set(written)),
+        "samples": n_samples,
+        "resolution": card.cameras.resolution,
+        "cameras": card.cameras.count,
+        "failed_searches": failed,
+        "attempts": attempts,
+        "mean_attempts": float(np.mean(attempts)) if attempts else None,
+        "search_sim_seconds": search_time,
+        "centring_sim_seconds": centring_time,
+        "wall_seconds": wall,
+        "samples_per_second": n_samples / wall if wall > 0 else None,
+        "splits": {k: len(v) for k, v in splits.items()},
+    }
+
+
+def _open_for_append(out: Path, card: Card) -> DatasetWriter:
+    """Open an existing dataset at ``out`` to append, checking it is this card's sim data."""
+    writer = DatasetWriter.open(out)
+    info = writer.info
+    if info.source != "sim" or info.component != card.name:
+        writer.close()
+        raise SourceError(
+            f"{out}: holds {info.source} data of {info.component}, not sim data of {card.name}"
+        )
+    if info.resolution != card.cameras.resolution:
+        writer.close()
+        raise SourceError(
+            f"{out}: crops of {info.resolution} px, this build makes {card.cameras.resolution} px"
+        )
+    return writer
+
+
+def _set_splits(
+    writer: DatasetWriter, ids: list[str], val: float, seed: int
+) -> dict[str, list[str]]:
+    """Split the written insertions by insertion, when there are enough of them."""
+    if val <= 0 or len(ids) < 2:
+        return {}
+    try:
+        splits = split_by_insertion(ids, val=val, seed=seed)
+    except SplitError:
+        return {}
+    writer.set_splits(splits)
+    return splits
+
+
+class SimSource:
+    """``vsdata build --source sim``: spiral-search insertions in the MuJoCo plant."""
+
+    name = "sim"
+    help = (
+        "simulated cell: a spiral-search insertion per plant variation, then crops at offsets"
+        " sampled around the success position (--card, --insertions, --samples, --seed)"
+    )
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        """``--card`` (required), ``--insertions``, ``--samples``, ``--seed``, ``--resolution``,
+        ``--val``."""
+        parser.add_argument("--card", required=True, metavar="CARD", help="card name or .toml")
+        parser.add_argument(
+            "--insertions", type=int, default=None, help="insertions (default: the card's)"
+        )
+        parser.add_argument(
+            "--samples", type=int, default=None, help="samples per insertion (default: the card's)"
+        )
+        parser.add_argument("--seed", type=int, default=0, help="build seed (default 0)")
+        parser.add_argument(
+            "--resolution", type=int, default=None, help="crop pixels r (default: the card's)"
+        )
+        parser.add_argument(
+            "--val",
+            type=float,
+            default=None,
+            help="validation fraction of the insertion split (default: the card's; 0: none)",
+        )
+
+    def build(self, args: argparse.Namespace, out: Path, progress: bool) -> dict[str, Any]:
+        """Collect into ``out``; bad arguments raise :class:`vsdata.errors.SourceError`."""
+        try:
+            card = load_card(args.card)
+        except VsdataError as exc:
+            raise SourceError(str(exc)) from None
+        card = with_resolution(card, args.resolution)
+        insertions = card.collection.insertions if args.insertions is None else args.insertions
+        samples = card.collection.samples if args.samples is None else args.samples
+        if args.seed < 0:
+            raise SourceError(f"--seed must be >= 0, got {args.seed}")
+        return collect(
+            card,
+            out,
+            insertions=insertions,
+            samples=samples,
+            seed=args.seed,
+            val=args.val,
+            progress=progress,
+        )

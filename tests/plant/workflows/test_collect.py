@@ -1,0 +1,278 @@
+"""Self-supervised collection in simulation (``vsdata build --source sim``), through the CLI.
+
+The builds run the real plant: MuJoCo physics for the spiral search and
+rendering for the crops.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant.workflows.collect import insertion_seed, sample_offsets
+from vsdata import Dataset
+from vsdata.errors import SourceError
+from vsdata.labels import error_from_labels
+
+ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+VSDATA = [sys.executable, "-m", "vsdata.cli"]
+
+
+def _build(out: Path, *extra: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    cmd = [*VSDATA, "build", "--source", "sim", "--out", str(out), "--quiet", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Three small LED builds: seed 1 twice and seed 2 once."""
+    root = tmp_path_factory.mktemp("sim")
+    paths = {"a": root / "a", "b": root / "b", "c": root / "c"}
+    for key, seed in (("a", "1"), ("b", "1"), ("c", "2")):
+        args = ["--card", "LED", "--insertions", "3", "--samples", "6", "--seed", seed]
+        proc = _build(paths[key], *args, "--json")
+        assert proc.returncode == 0, proc.stderr
+        assert "Traceback" not in proc.stderr
+    return paths
+
+
+@pytest.mark.slow
+def test_a_small_collection_passes_verify(built: dict[str, Path]) -> None:
+    proc = subprocess.run(
+        [*VSDATA, "verify", str(built["a"]), "--quiet"], capture_output=True, text=True, env=ENV
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    dataset = Dataset.open(built["a"])
+    assert len(dataset.insertion_ids) == 3
+    assert dataset.num_samples() == 18
+    assert dataset.info.source == "sim"
+    assert dataset.info.resolution == 64 and dataset.info.n_cameras == 2
+    # Split by insertion with the card's validation fraction (0.2 of 3 -> 1).
+    assert len(dataset.splits["val"]) == 1 and len(dataset.splits["train"]) == 2
+
+
+@pytest.mark.slow
+def test_labels_come_from_the_centred_search_and_truth_is_kept_apart(
+    built: dict[str, Path],
+) -> None:
+    from vsdata.cards import load_card
+
+    card = load_card("LED")
+    resolution = card.collection.centring_resolution
+    dataset = Dataset.open(built["a"])
+    for iid in dataset.insertion_ids:
+        ins = dataset.insertion(iid)
+        assert ins.attempts >= 1
+        search = ins.source["search"]
+        assert search["success"] is True
+        # Searched from the nominal hole (the labels are centred, no disc offset needed).
+        assert search["hole_estimate"] == pytest.approx(dataset.info.h.tolist(), abs=1e-12)
+        truth = ins.extras["true_success_tcp"]
+        assert ins.extras["true_hole"].shape == (3,)
+        # The search inserted at a node inside the region, generally off its centre; the
+        # probes moved the label from there to the centre, to within the resolution.
+        raw = np.asarray(search["success_position"])
+        assert np.linalg.norm((raw - truth)[:2]) < card.clearance / 2
+        assert np.linalg.norm((ins.success_tcp - truth)[:2]) < resolution
+        centring = ins.source["centring"]
+        assert centring["shift"] == pytest.approx((ins.success_tcp - raw).tolist(), abs=1e-12)
+        assert centring["probes"] == 6 * 6 and centring["sim_seconds"] > 0
+        # The region is about a clearance across (less with bent pins); the last chord
+        # runs through its centre.
+        spans = [minus + plus for minus, plus in centring["chords"]]
+        assert max(spans) < 1.05 * card.clearance
+        assert spans[-1] > 0.7 * card.clearance
+        # Offsets are the measured TCP minus the label position, in the sampled ranges.
+        inplane = np.linalg.norm(ins.offsets[:, :2], axis=1)
+        assert inplane.max() <= card.collection.offset_radius + 2e-6
+        assert ins.offsets[:, 2].min() >= -2e-6
+        assert ins.offsets[:, 2].max() <= card.collection.offset_depth + 2e-6
+        assert ins.crops.dtype == np.uint8 and ins.crops.shape == (6, 2, 64, 64, 3)
+        assert ins.crops.std() > 5  # real pictures, not blank frames
+
+
+@pytest.mark.slow
+def test_without_centring_the_label_is_the_raw_success_position(tmp_path: Path) -> None:
+    from vsdata.cards import load_card
+
+    led = load_card("LED")
+    text = led.path.read_text().replace(
+        'centring_resolution = "0.005 mm"', 'centring_resolution = "0 mm"'
+    )
+    card_path = tmp_path / "RAW.toml"
+    card_path.write_text(text)
+    out = tmp_path / "raw"
+    proc = _build(out, "--card", str(card_path), "--insertions", "2", "--samples", "2")
+    assert proc.returncode == 0, proc.stderr
+    dataset = Dataset.open(out)
+    for iid in dataset.insertion_ids:
+        ins = dataset.insertion(iid)
+        assert "centring" not in ins.source
+        search = ins.source["search"]
+        assert ins.success_tcp.tolist() == search["success_position"]
+        # The search was centred off the nominal hole, within the sampling disc.
+        estimate = np.asarray(search["hole_estimate"])
+        nominal = dataset.info.h
+        assert 0 < np.linalg.norm((estimate - nominal)[:2]) <= led.collection.offset_radius
+
+
+@pytest.mark.slow
+def test_moving_by_the_error_from_the_labels_reaches_the_success_position(
+    built: dict[str, Path],
+) -> None:
+    from plant.sim.physics import Plant
+    from plant.sim.variation import Variation
+    from plant.workflows.collect import settle_at
+    from vsdata.cards import load_card
+
+    card = load_card("LED")
+    dataset = Dataset.open(built["a"])
+    info = dataset.info
+    ins = dataset.insertion(dataset.insertion_ids[0])
+    e = error_from_labels(ins.labels, info.U, info.f, info.z, info.resolution)
+    # The reconstructed correction undoes the in-plane offset ...
+    np.testing.assert_allclose(e[:, :2], -ins.offsets[:, :2], atol=1e-9)
+    np.testing.assert_allclose(e @ info.l, 0.0, atol=1e-12)
+    # ... and on the plant it moves the TCP towards the success position.
+    plant = Plant(card, Variation.from_dict(ins.source["variation"]), seed=ins.source["seed"])
+    plant.reset(ins.success_tcp + np.array([0.0, 0.0, 1.5e-3]))
+    for k in range(len(ins.offsets)):
+        here = settle_at(plant, ins.success_tcp + ins.offsets[k])
+        before = np.linalg.norm((here - ins.success_tcp)[:2])
+        there = settle_at(plant, here + e[k])
+        after = np.linalg.norm((there - ins.success_tcp)[:2])
+        assert after < 0.02 * before + 2e-6, (k, before, after)
+    plant.close()
+
+
+@pytest.mark.slow
+def test_collection_is_deterministic_for_a_seed(built: dict[str, Path]) -> None:
+    a, b, c = (Dataset.open(built[k]) for k in "abc")
+    assert a.insertion_ids == b.insertion_ids
+    for iid in a.insertion_ids:
+        ia, ib = a.insertion(iid), b.insertion(iid)
+        np.testing.assert_array_equal(ia.crops, ib.crops)
+        np.testing.assert_array_equal(ia.offsets, ib.offsets)
+        np.testing.assert_array_equal(ia.labels, ib.labels)
+        np.testing.assert_array_equal(ia.success_tcp, ib.success_tcp)
+        assert ia.attempts == ib.attempts
+    # Another seed draws other variations and other samples.
+    assert c.insertion_ids != a.insertion_ids
+    first_a = a.insertion(a.insertion_ids[0])
+    first_c = c.insertion(c.insertion_ids[0])
+    assert not np.array_equal(first_a.offsets, first_c.offsets)
+
+
+@pytest.mark.slow
+def test_an_interrupted_build_leaves_a_valid_dataset(tmp_path: Path) -> None:
+    out = tmp_path / "big"
+    cmd = [*VSDATA, "build", "--source", "sim", "--out", str(out), "--quiet"]
+    cmd += ["--card", "LED", "--insertions", "200", "--samples", "4"]
+    # A shell that started this run in the background may have left SIGINT ignored, and
+    # Python keeps an inherited SIG_IGN: give the build the default a terminal would.
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            folder = out / "insertions"
+            if folder.is_dir() and len(list(folder.iterdir())) >= 2:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("no insertion was written within 120 s")
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    verify = subprocess.run(
+        [*VSDATA, "verify", str(out), "--quiet"], capture_output=True, text=True, env=ENV
+    )
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    dataset = Dataset.open(out)
+    assert 1 <= len(dataset.insertion_ids) < 200
+
+
+@pytest.mark.slow
+def test_append_continues_a_build_as_if_uninterrupted(
+    tmp_path: Path, built: dict[str, Path]
+) -> None:
+    from plant.workflows.collect import collect
+    from vsdata.cards import load_card
+
+    card = load_card("LED")
+    out = tmp_path / "grown"
+    first = collect(card, out, insertions=2, samples=6, seed=1, progress=False)
+    assert first["insertions"] == 2 and first["already_present"] == 0
+    grown = collect(card, out, insertions=3, samples=6, seed=1, progress=False, append=True)
+    assert grown["insertions"] == 3 and grown["already_present"] == 2
+    reference = Dataset.open(built["a"])  # the same card and seed, built in one go
+    dataset = Dataset.open(out)
+    assert dataset.insertion_ids == reference.insertion_ids
+    for iid in dataset.insertion_ids:
+        np.testing.assert_array_equal(dataset.insertion(iid).crops, reference.insertion(iid).crops)
+    assert dataset.verify() == []
+    with pytest.raises(SourceError, match="sim data of C1"):
+        collect(load_card("C1"), out, insertions=1, samples=1, append=True, progress=False)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--card", "NOPE"], "unknown card"),
+        (["--card", "LED", "--samples", "0"], "at least 1"),
+        (["--card", "LED", "--resolution", "4"], "resolution"),
+        (["--card", "LED", "--val", "1.5"], "--val"),
+    ],
+)
+def test_bad_arguments_fail_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+    out = tmp_path / "d"
+    proc = _build(out, *args, timeout=120)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert not out.exists()
+
+
+def test_sampling_follows_the_paper() -> None:
+    rng = np.random.default_rng(0)
+    l_vec = np.array([0.0, 0.0, -1.0])
+    offsets = sample_offsets(rng, 200_000, l_vec, 1e-3, 1e-3)
+    inplane = offsets[:, :2]
+    radius = np.linalg.norm(inplane, axis=1)
+    # Magnitude uniform in [0, 1 mm] (not uniform in the disc): mean 0.5 mm, flat histogram.
+    assert radius.max() <= 1e-3
+    assert radius.mean() == pytest.approx(0.5e-3, rel=0.01)
+    hist, _ = np.histogram(radius, bins=10, range=(0, 1e-3))
+    assert hist.min() > 0.95 * hist.mean()
+    # Direction uniform in the plane.
+    angle = np.arctan2(inplane[:, 1], inplane[:, 0])
+    hist, _ = np.histogram(angle, bins=12, range=(-np.pi, np.pi))
+    assert hist.min() > 0.95 * hist.mean()
+    # Along -l (up, away from the board), uniform in [0, 1 mm].
+    lift = -(offsets @ l_vec)
+    assert lift.min() >= 0 and lift.max() <= 1e-3
+    assert lift.mean() == pytest.approx(0.5e-3, rel=0.01)
+
+
+def test_insertion_seeds_are_distinct_and_stable() -> None:
+    seeds = {insertion_seed(s, i) for s in range(4) for i in range(50)}
+    assert len(seeds) == 200
+    assert insertion_seed(3, 7) == insertion_seed(3, 7)
