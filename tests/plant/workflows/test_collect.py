@@ -275,4 +275,10 @@ def test_sampling_follows_the_paper() -> None:
 def test_insertion_seeds_are_distinct_and_stable() -> None:
     seeds = {insertion_seed(s, i) for s in range(4) for i in range(50)}
     assert len(seeds) == 200
-    assert insertion_seed(3, 7) == insertion_seed(3, 7)
+    # Stable: pinned values of SeedSequence([seed, index], spawn_key=(0x5EED,)), the
+    # first 32-bit word of its state; a change to the derivation, which would silently
+    # change what `--seed 3` builds, fails here.
+    assert insertion_seed(3, 7) == 2230608824
+    assert insertion_seed(0, 0) == 723782352
+    # The build seed and the insertion index are not interchangeable.
+    assert insertion_seed(7, 3) != insertion_seed(3, 7)
