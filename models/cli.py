@@ -10,19 +10,12 @@ only; progress goes to stderr.  The registry is ``--registry DIR``, else
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from typing import Any, NoReturn
+from typing import Any
 
 from models.errors import ModelsError
+from vsdata.cli_base import Parser, add_subcommands, print_json, run_command
 from vsdata.errors import VsdataError
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line (``prog: error: ...``) and exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _registry_arg(p: argparse.ArgumentParser) -> None:
@@ -56,8 +49,8 @@ def _positive_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vszoo``."""
-    parser = _Parser(prog="vszoo", description="The model zoo of pegvs: in-plane error regressors.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = Parser(prog="vszoo", description="The model zoo of pegvs: in-plane error regressors.")
+    sub = add_subcommands(parser)
 
     t = sub.add_parser("train", help="train a component's regressor and publish it")
     t.add_argument("--data", required=True, metavar="DIR", help="dataset directory (vsdata format)")
@@ -133,11 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ar = sub.add_parser("archs", help="list the architectures")
     ar.add_argument("--json", action="store_true", help="JSON on stdout")
+    for name, command in COMMANDS.items():
+        sub.choices[name].set_defaults(func=command)
     return parser
-
-
-def _print_json(obj: Any) -> None:
-    print(json.dumps(obj, indent=1, sort_keys=True, default=str))
 
 
 def _mm(value: Any) -> str:
@@ -188,7 +179,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             code = 1
     m = result.metrics
     if args.json:
-        _print_json({"published": row, "deployed": deployed, "metrics": m})
+        print_json({"published": row, "deployed": deployed, "metrics": m})
     else:
         gate = "passes" if m["passes_gate"] else "fails"
         print(
@@ -207,7 +198,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
     rows = Registry(args.registry).list_versions()
     if args.json:
-        _print_json(rows)
+        print_json(rows)
         return 0
     if not rows:
         print("(no versions)")
@@ -226,7 +217,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
     meta = Registry(args.registry).metadata(args.ref)
     if args.json:
-        _print_json(meta)
+        print_json(meta)
         return 0
     m = meta["metrics"]
     pre = meta["preprocessing"]
@@ -255,7 +246,7 @@ def _cmd_promote(args: argparse.Namespace) -> int:
     registry = Registry(args.registry)
     record = registry.promote(args.ref, args.alias, force=args.force, reason=args.reason)
     if args.json:
-        _print_json(record)
+        print_json(record)
     else:
         forced = " (FORCED past the gate; recorded)" if record["forced"] else ""
         print(f"{record['component']}@{args.alias} -> {record['ref']}{forced}")
@@ -267,7 +258,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
     problems = Registry(args.registry).verify()
     if args.json:
-        _print_json({"ok": not problems, "problems": problems})
+        print_json({"ok": not problems, "problems": problems})
     else:
         for line in problems:
             print(line)
@@ -300,7 +291,7 @@ def _cmd_archs(args: argparse.Namespace) -> int:
             }
         )
     if args.json:
-        _print_json(rows)
+        print_json(rows)
     else:
         for r in rows:
             print(f"{r['name']:<10} {r['parameters']:>10,d}  {r['description']}")
@@ -321,18 +312,7 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``vszoo``; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help(sys.stderr)
-        return 2
-    try:
-        return COMMANDS[args.command](args)
-    except (ModelsError, VsdataError) as exc:
-        print(f"vszoo: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("vszoo: interrupted", file=sys.stderr)
-        return 130
+    return run_command(parser, argv, (ModelsError, VsdataError))
 
 
 if __name__ == "__main__":

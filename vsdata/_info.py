@@ -20,8 +20,7 @@ from vsdata.camera import Camera
 from vsdata.crop import CropGeometry, crop_geometry
 from vsdata.errors import CalibrationError, DatasetError, SchemaError
 from vsdata.labels import error_from_offsets, labels_from_error
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 FORMAT_NAME = "pegvs-dataset"
 FORMAT_VERSION = "1.0.0"

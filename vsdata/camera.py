@@ -11,11 +11,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from vsdata.errors import CalibrationError
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 
 @dataclass(frozen=True)

@@ -8,22 +8,15 @@ line ``vsdata: error: ...``, never a traceback, nothing half-written).
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION
+from vsdata.cli_base import Parser, add_subcommands, print_json, run_command
 from vsdata.errors import VsdataError
 from vsdata.sources import Source, describe_sources, load_source
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line (``prog: error: ...``) and exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _find_source(argv: list[str]) -> str | None:
@@ -48,12 +41,12 @@ def build_parser(
     source: Source | None = None, list_sources: bool = False
 ) -> argparse.ArgumentParser:
     """The parser of ``vsdata``; ``source`` adds that source's options to ``build``."""
-    parser = _Parser(
+    parser = Parser(
         prog="vsdata",
         description="Datasets of self-supervised visual-servoing samples (pegvs).",
     )
     parser.add_argument("--version", action="version", version=f"{FORMAT_NAME} {FORMAT_VERSION}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = add_subcommands(parser)
 
     build = sub.add_parser(
         "build",
@@ -120,10 +113,6 @@ def build_parser(
     return parser
 
 
-def _print_json(data: Any) -> None:
-    sys.stdout.write(json.dumps(data, indent=2) + "\n")
-
-
 def _open(path: Path) -> Any:
     from vsdata._reader import Dataset
 
@@ -149,7 +138,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
                 shutil.rmtree(out, ignore_errors=True)
         raise
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     else:
         ins, smp = summary.get("insertions", "?"), summary.get("samples", "?")
         print(f"built {out} from source {source.name}: {ins} insertions, {smp} samples")
@@ -161,7 +150,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
     summary = summarize(_open(args.dir))
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     else:
         print(render(summary))
     return 0
@@ -180,7 +169,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
                 samples=dataset.num_samples(),
                 fingerprint=dataset.fingerprint(),
             )
-        _print_json(report)
+        print_json(report)
     else:
         for line in problems:
             print(line)
@@ -222,7 +211,7 @@ def _cmd_split(args: argparse.Namespace) -> int:
         k: {"insertions": len(v), "samples": sum(per[i] for i in v)} for k, v in splits.items()
     }
     if args.json:
-        _print_json({"path": str(args.dir), "splits": splits, "sizes": sizes})
+        print_json({"path": str(args.dir), "splits": splits, "sizes": sizes})
     else:
         text = ", ".join(
             f"{k} {v['insertions']} ({v['samples']} samples)" for k, v in sizes.items()
@@ -247,7 +236,7 @@ def _cmd_montage(args: argparse.Namespace) -> int:
         tile=args.tile,
     )
     if args.json:
-        _print_json(result)
+        print_json(result)
     else:
         rows, cols = len(result["samples"]), len(result["cameras"])
         print(f"wrote {args.out} ({rows} samples x {cols} cameras)")
@@ -266,25 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vsdata build: error: {exc}", file=sys.stderr)
         return 2
     parser = build_parser(source, list_sources=is_build and source is None)
-    args = parser.parse_args(args_list)
-    if args.command is None:
-        print(
-            "vsdata: error: a command is required (build, inspect, verify, split, montage;"
-            " see vsdata --help)",
-            file=sys.stderr,
-        )
-        return 2
-    try:
-        code: int = args.func(args)
-    except VsdataError as exc:
-        print(f"vsdata {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("vsdata: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        return 0
-    return code
+    return run_command(parser, args_list, (VsdataError,))
 
 
 if __name__ == "__main__":

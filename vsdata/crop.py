@@ -17,8 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vsdata.camera import Camera
 from vsdata.labels import error_directions, unit
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 
 @dataclass(frozen=True)

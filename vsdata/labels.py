@@ -11,9 +11,9 @@ all use these functions, so the sign and scale conventions live in one place.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 
 def unit(vector: ArrayLike) -> FloatArray:

@@ -20,8 +20,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from plant.errors import BagError
 from vsdata.camera import Camera
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"

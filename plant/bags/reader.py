@@ -32,8 +32,8 @@ from plant.bags import _messages as m
 from plant.bags._topics import TopicMap, optical_frame
 from plant.errors import BagError
 from vsdata.camera import Camera
+from vsdata.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 T = TypeVar("T")
 K = TypeVar("K")
 

@@ -56,8 +56,8 @@ from plant.workflows.collect import (
 )
 from vsdata.cards import Card
 from vsdata.progress import Progress
+from vsdata.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 NS = 1_000_000_000
 
 DEFAULT_RATE = 100.0

@@ -39,8 +39,8 @@ from plant.cell.motion import MotionLimits
 from plant.errors import BagError
 from vsdata import crop_geometry, extract_crop
 from vsdata.cards import Card
+from vsdata.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 Regressor = Callable[[NDArray[np.uint8]], ArrayLike]
 
 TICK = 1e-3

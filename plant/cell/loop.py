@@ -27,8 +27,8 @@ from plant.cell.clock import SimClock, TimeBreakdown
 from plant.cell.controllers import Command, Controller, Observation, SpiralSearch
 from plant.errors import ControllerError
 from vsdata.cards import Card
+from vsdata.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 _Reading = tuple[float, FloatArray, float, float | None, bool]
 """One tick's ``(t, tcp, force along l, depth or None, inserted)``."""
 

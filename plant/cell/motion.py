@@ -16,12 +16,11 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from plant.errors import ControllerError
 from vsdata.cards import Card
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from vsdata.cli_base import Parser, add_subcommands, run_command
+
 # One entry per subcommand module; each adds its own parser(s).
 COMMAND_MODULES: tuple[str, ...] = (
     "plant.cli.configure",
@@ -23,10 +25,8 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vsplant`` with every registered subcommand."""
-    parser = argparse.ArgumentParser(
-        prog="vsplant", description="The simulated PCB insertion cell of pegvs."
-    )
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = Parser(prog="vsplant", description="The simulated PCB insertion cell of pegvs.")
+    subparsers = add_subcommands(parser)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(subparsers)
     return parser
@@ -38,20 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     from plant.errors import PlantError
     from vsdata.errors import VsdataError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help(sys.stderr)
-        return 2
-    try:
-        code: int = args.func(args)
-    except (PlantError, VsdataError, ModelsError) as exc:
-        print(f"vsplant: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("vsplant: interrupted", file=sys.stderr)
-        return 130
-    return code
+    return run_command(build_parser(), argv, (PlantError, VsdataError, ModelsError))
 
 
 if __name__ == "__main__":

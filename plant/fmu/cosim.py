@@ -44,8 +44,7 @@ from plant.fmu._variables import (
 from plant.sim.physics import L_DIRECTION, NOMINAL_HOLE
 from plant.sim.variation import Variation
 from vsdata.cards import Card, load_card
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 
 class FmuPlant:

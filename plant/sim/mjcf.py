@@ -78,13 +78,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from plant.sim._meshes import Mesh, dome_mesh, mask_mesh
 from vsdata.camera import look_at
 from vsdata.cards import Card
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 TIMESTEP = 0.001
 """Physics step, seconds."""

@@ -39,8 +39,7 @@ from vsdata import DatasetInfo
 from vsdata.camera import Camera
 from vsdata.cards import Card
 from vsdata.crop import CropGeometry
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 INSERTED_FRACTION = 0.5
 """Inserted: the pin tips are deeper below the board top than this fraction of its thickness."""

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from plant.cell.controllers import SpiralSearch
 from plant.cell.controllers.grid import plane_basis
@@ -36,8 +35,7 @@ from plant.errors import PlantError
 from plant.sim.physics import Plant
 from plant.workflows.settle import settle_at
 from vsdata.cards import Card
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 CHORD_AXES = (0, 1, 0)
 """The in-plane axes (of :func:`plant.cell.controllers.grid.plane_basis`) of the chords."""

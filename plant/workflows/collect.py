@@ -62,8 +62,7 @@ from vsdata import DatasetWriter, split_by_insertion
 from vsdata.cards import Card, load_card
 from vsdata.errors import SourceError, SplitError, VsdataError
 from vsdata.progress import Progress
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 SEARCH_CONTROL_PERIOD = DEFAULT_CONTROL_PERIOD
 """Control period of the spiral search during collection (s): the cell's robot-interface rate."""

@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from plant.cell.controllers import SpiralSearch
 from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
@@ -40,8 +39,7 @@ from plant.workflows.experiment._servo_setup import load_servo_model
 from vsdata import DatasetWriter
 from vsdata.cards import Card
 from vsdata.labels import in_plane_distance
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 CONFIGURE_SEED_BASE = 2_000_000
 """Plant variations of the loop are drawn from seeds at and above this."""

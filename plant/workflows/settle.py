@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
 from plant.errors import PlantError
 from plant.sim.physics import Plant
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 SETTLE_TOLERANCE = 1e-6
 """A sample's TCP counts as settled within this in-plane distance of its target (m)...

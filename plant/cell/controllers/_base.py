@@ -31,8 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from plant.cell.clock import CATEGORIES
 from plant.errors import ControllerError
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 RESULT_KEYS: tuple[str, ...] = ("success", "attempts", "success_position")
 

@@ -18,11 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from plant.errors import ControllerError
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 _MAX_NODES = 2_000_000
 

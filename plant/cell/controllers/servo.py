@@ -25,8 +25,8 @@ from plant.cell.controllers.spiral import SpiralSearch
 from plant.cell.motion import Hold, MotionLimits, Move, Segment
 from plant.errors import ControllerError
 from vsdata.labels import error_from_labels, unit
+from vsdata.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 Regressor = Callable[[NDArray[np.uint8]], ArrayLike]
 """Maps the crops of all cameras ``uint8 [cams, r, r, 3]`` to their labels ``y [cams]``."""
 

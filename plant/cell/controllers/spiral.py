@@ -29,15 +29,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from plant.cell.controllers._base import Command, Observation
 from plant.cell.controllers.grid import hex_spiral_nodes, plane_basis
 from plant.cell.motion import Brake, Hold, MotionLimits, Move, Segment
 from plant.errors import ControllerError
 from vsdata.cards import Card
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 _DESCENT = ("descend", "guarded", "brake", "dwell")
 

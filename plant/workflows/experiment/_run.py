@@ -16,7 +16,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from plant.cell.controllers import SpiralSearch
 from plant.cell.controllers.servo import Regressor, ServoThenSpiral, VisualServo
@@ -28,8 +27,7 @@ from plant.sim.variation import sample_variation
 from plant.workflows.experiment._records import Trial
 from vsdata.cards import Card
 from vsdata.labels import in_plane_distance
-
-FloatArray = NDArray[np.float64]
+from vsdata.types import FloatArray
 
 TRIAL_SEED_BASE = 1_000_000
 """Experiment variations come from seeds at and above this, apart from collection's."""

@@ -70,7 +70,7 @@ def test_cosim_cli_bad_input(fmu2: Path, tmp_path: Path) -> None:
     assert res.returncode == 2 and "export with --fmi 3" in res.stderr
     assert "Traceback" not in res.stderr and not (tmp_path / "x.json").exists()
     res = _vsplant("cosim", "--fmu", str(tmp_path / "none.fmu"), "--controller", "spiral")
-    assert res.returncode == 2 and res.stderr.startswith("vsplant: error:")
+    assert res.returncode == 2 and res.stderr.startswith("vsplant cosim: error:")
     not_fmu = tmp_path / "bad.fmu"
     not_fmu.write_bytes(b"not a zip")
     res = _vsplant("cosim", "--fmu", str(not_fmu), "--controller", "spiral")

@@ -122,7 +122,7 @@ def test_export_cli(tmp_path: Path) -> None:
     assert validate_fmu(str(out)) == []
     bad = _vsplant("export-fmu", "--card", "NOPE", "--out", str(tmp_path / "n.fmu"))
     assert bad.returncode == 2
-    assert bad.stderr.startswith("vsplant: error:") and "Traceback" not in bad.stderr
+    assert bad.stderr.startswith("vsplant export-fmu: error:") and "Traceback" not in bad.stderr
     bad = _vsplant("export-fmu", "--card", "LED", "--out", str(tmp_path / "nodir" / "n.fmu"))
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert _vsplant("export-fmu", "--card", "LED", "--fmi", "4", "--out", "x.fmu").returncode == 2

@@ -270,7 +270,7 @@ def test_show_writes_a_picture(tmp_path: Path) -> None:
         [*cmd[:-1], str(tmp_path / "scene.jpg")], capture_output=True, text=True, env=env
     )
     assert bad.returncode == 2
-    assert "Traceback" not in bad.stderr and bad.stderr.startswith("vsplant: error:")
+    assert "Traceback" not in bad.stderr and bad.stderr.startswith("vsplant show: error:")
     assert not (tmp_path / "scene.jpg").exists()
     unknown = subprocess.run(
         [*cmd[:5], "NOPE", "--out", str(out)], capture_output=True, text=True, env=env
