@@ -395,7 +395,10 @@ def resolve_card_path(name_or_path: str | os.PathLike[str]) -> Path:
     search = []
     if os.environ.get(CARDS_ENV):
         search.append(Path(os.environ[CARDS_ENV]))
-    search.append(Path(__file__).resolve().parent.parent / "cards")
+    # The built-in cards: the checkout's cards/ (the user's layout), which the wheel maps
+    # into the package as vsdata/_cards (pyproject.toml, [tool.setuptools.package-dir]).
+    packaged = Path(__file__).resolve().parent / "_cards"
+    search.append(packaged if packaged.is_dir() else packaged.parent.parent / "cards")
     for folder in search:
         candidate = folder / f"{text}.toml"
         if candidate.is_file():
