@@ -37,6 +37,9 @@ CFLAGS = (
     # The variation writes must round exactly like numpy: no implicit fused multiply-adds.
     "-ffp-contract=off",
     "-Wall",
+    "-Wextra",
+    "-Werror",
+    "-pthread",
 )
 
 

@@ -1,7 +1,7 @@
 /* A plain C FMI host for the pegvs FMU: dlopen, no Python, runs under an empty environment.
  *
  *   host FMU_DIR [--steps N] [--dt S] [--seed S] [--target X Y Z] [--ramp X Y Z]
- *                [--trace] [--cycles K [--rss-every M]] [--crops K]
+ *                [--trace] [--cycles K [--rss-every M]] [--crops K] [--threads BAD_DIR]
  *
  * FMU_DIR is an unpacked FMU (FMI 2.0 or 3.0, found from binaries/).  The host sets the
  * seed, then the target (or, with --ramp, moves the target linearly from the start
@@ -21,13 +21,22 @@
  * file descriptors.  The stepping run reports the same two readings (rss_*_kib,
  * heap_*_bytes) before and after its N steps.  --crops K
  * (FMI 3.0, without --cycles) reads every camera crop K times, re-stepping in between,
- * and reports milliseconds per image.  Exit code 0 on success, 1 on an FMI error. */
+ * and reports milliseconds per image.  --threads BAD_DIR runs two instances of the one
+ * loaded library at once, each on its own thread: "good" does the stepping run above
+ * while "bad", instantiated from BAD_DIR's resources (a copy of the FMU whose MJCF makes
+ * MuJoCo fail, e.g. an arena too small for the contacts), steps towards the board again and
+ * again until each episode ends in a MuJoCo error, as long as "good" runs.  The JSON line
+ * then also has "bad_episodes", "bad_errors" (doSteps that returned fmiError), the MuJoCo
+ * errors the FMU logged for each instance ("mj_errors_good", "mj_errors_bad") and
+ * "handler_restored": whether MuJoCo's log handler is the host's (MuJoCo's default) again
+ * once both are done.  Exit code 0 on success, 1 on an FMI error. */
 #define _GNU_SOURCE
 #include <dirent.h>
 #include <dlfcn.h>
 #ifdef __GLIBC__
 #include <malloc.h>
 #endif
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -96,15 +105,30 @@ static void die(const char* fmt, ...) {
   exit(1);
 }
 
+/* MuJoCo errors the FMU logged, per instance name ("good", "bad", any other). */
+static pthread_mutex_t g_log_lock = PTHREAD_MUTEX_INITIALIZER;
+static long g_mj_errors[3];
+
+static void count_mj_error(const char* name, int status, const char* msg) {
+  if (status < 3 || !strstr(msg, "MuJoCo error")) return;
+  int k = !name ? 2 : !strcmp(name, "good") ? 0 : !strcmp(name, "bad") ? 1 : 2;
+  pthread_mutex_lock(&g_log_lock);
+  g_mj_errors[k]++;
+  pthread_mutex_unlock(&g_log_lock);
+}
+
 static void host_log2(void* env, const char* name, int status, const char* category, const char* msg,
                  ...) {
   (void)env;
+  count_mj_error(name, status, msg);
   if (status >= 1) fprintf(stderr, "[%s] %s %s: %s\n", category, name, status >= 3 ? "ERROR" : "", msg);
 }
 
+/* FMI 3.0 passes no instance name: the host gives each instance its name as environment. */
 static void host_log3(void* env, int status, const char* category, const char* msg) {
-  (void)env;
-  if (status >= 1) fprintf(stderr, "[%s] %s\n", category, msg);
+  const char* name = (const char*)env;
+  count_mj_error(name, status, msg);
+  if (status >= 1) fprintf(stderr, "[%s] %s: %s\n", category, name ? name : "?", msg);
 }
 
 static void* sym(const char* name) {
@@ -183,19 +207,23 @@ static long rss_kib(void) {
   } while (0)
 
 static char g_guid[256], g_resources[8192], g_uri[8200];
+static char g_bad_resources[8192], g_bad_uri[8200]; /* --threads */
 
-static fmiInstance instantiate(const char* name) {
+/* An instance whose resources are at `resources` (FMI 3.0 path) / `uri` (FMI 2.0 URI). */
+static fmiInstance instantiate_at(const char* name, const char* resources, const char* uri) {
   fmiInstance c;
   if (g_fmi == 2) {
     static fmi2Callbacks cb = {host_log2, calloc, free, NULL, NULL};
-    c = fmi2Instantiate(name, 1 /* fmi2CoSimulation */, g_guid, g_uri, &cb, 0, 0);
+    c = fmi2Instantiate(name, 1 /* fmi2CoSimulation */, g_guid, uri, &cb, 0, 0);
   } else {
-    c = fmi3InstantiateCoSimulation(name, g_guid, g_resources, 0, 0, 0, 0, NULL, 0, NULL, host_log3,
-                                    NULL);
+    c = fmi3InstantiateCoSimulation(name, g_guid, resources, 0, 0, 0, 0, NULL, 0, (void*)name,
+                                    host_log3, NULL);
   }
   if (!c) die("instantiation failed");
   return c;
 }
+
+static fmiInstance instantiate(const char* name) { return instantiate_at(name, g_resources, g_uri); }
 
 static void initialize(fmiInstance c, int seed, const double* target) {
   fmiVR vt[3] = {VR_TARGET, VR_TARGET + 1, VR_TARGET + 2};
@@ -249,15 +277,14 @@ static long long steps_taken(fmiInstance c) {
   return (long long)v;
 }
 
-static void do_step(fmiInstance c, double t, double h) {
-  if (g_fmi == 2) {
-    CHECK(fmi2DoStep(c, t, h, 1));
-  } else {
-    _Bool ev, term, early;
-    double last;
-    CHECK(fmi3DoStep(c, t, h, 1, &ev, &term, &early, &last));
-  }
+static int do_step_status(fmiInstance c, double t, double h) {
+  if (g_fmi == 2) return fmi2DoStep(c, t, h, 1);
+  _Bool ev, term, early;
+  double last;
+  return fmi3DoStep(c, t, h, 1, &ev, &term, &early, &last);
 }
+
+static void do_step(fmiInstance c, double t, double h) { CHECK(do_step_status(c, t, h)); }
 
 static void free_instance(fmiInstance c) {
   if (g_fmi == 2) {
@@ -269,16 +296,57 @@ static void free_instance(fmiInstance c) {
   }
 }
 
+/* --threads: "bad" steps towards the board in episodes, each ending in a MuJoCo error,
+ * for as long as "good" runs (and at least once). */
+static int g_good_done = 0;
+static long g_bad_episodes = 0, g_bad_errors = 0;
+
+static void* bad_thread(void* arg) {
+  (void)arg;
+  static const double onto_board[3] = {5e-4, 3e-4, -1e-3};
+  do {
+    fmiInstance c = instantiate_at("bad", g_bad_resources, g_bad_uri);
+    initialize(c, 0, onto_board);
+    double t = 0.0;
+    for (int i = 0; i < 400; i++) { /* up to 2 s: MuJoCo fails once the part touches the board */
+      int s = do_step_status(c, t, 0.005);
+      if (s == 3) {
+        g_bad_errors++;
+        break;
+      }
+      if (s > 1) die("bad: doStep returned status %d", s);
+      t += 0.005;
+    }
+    free_instance(c);
+    g_bad_episodes++;
+  } while (!__atomic_load_n(&g_good_done, __ATOMIC_ACQUIRE));
+  return NULL;
+}
+
+/* Is MuJoCo's log handler its default one (the host installed none)?  The FMU's library
+ * holds libmujoco, so dlsym on it finds MuJoCo's functions. */
+static int default_log_handler_installed(void) {
+  typedef void* (*set_handler_fn)(void*);
+  set_handler_fn set;
+  *(void**)&set = dlsym(g_lib, "mju_setLogHandler");
+  if (!set) die("libmujoco lacks mju_setLogHandler");
+  void* current = set(NULL); /* installs the default, returns what was there */
+  void* fallback = set(current);
+  return current == fallback;
+}
+
 int main(int argc, char** argv) {
   if (argc < 2 || strcmp(argv[1], "--help") == 0) {
     fprintf(stderr, "usage: host FMU_DIR [--steps N] [--dt S] [--seed S] [--target X Y Z] "
-                    "[--ramp X Y Z] [--trace] [--cycles K [--rss-every M]] [--crops K]\n");
+                    "[--ramp X Y Z] [--trace] [--cycles K [--rss-every M]] [--crops K] "
+                    "[--threads BAD_DIR]\n");
     return argc < 2 ? 2 : 0;
   }
   const char* dir = argv[1];
   long steps = 1000, cycles = 0, crops = 0, rss_every = 0;
   double dt = 0.001, target[3] = {0, 0, 0}, ramp[3] = {0, 0, 0};
   int seed = 0, have_target = 0, have_ramp = 0, trace = 0;
+  const char* bad_dir = NULL;
   for (int i = 2; i < argc; i++) {
     if (!strcmp(argv[i], "--steps") && i + 1 < argc) steps = atol(argv[++i]);
     else if (!strcmp(argv[i], "--dt") && i + 1 < argc) dt = atof(argv[++i]);
@@ -287,6 +355,7 @@ int main(int argc, char** argv) {
     else if (!strcmp(argv[i], "--crops") && i + 1 < argc) crops = atol(argv[++i]);
     else if (!strcmp(argv[i], "--rss-every") && i + 1 < argc) rss_every = atol(argv[++i]);
     else if (!strcmp(argv[i], "--trace")) trace = 1;
+    else if (!strcmp(argv[i], "--threads") && i + 1 < argc) bad_dir = argv[++i];
     else if ((!strcmp(argv[i], "--target") || !strcmp(argv[i], "--ramp")) && i + 3 < argc) {
       double* dst = !strcmp(argv[i], "--target") ? target : ramp;
       if (dst == target) have_target = 1;
@@ -313,6 +382,12 @@ int main(int argc, char** argv) {
   if (!realpath(dir, real)) die("cannot resolve %s", dir);
   snprintf(g_resources, sizeof(g_resources), "%s/resources/", real);
   snprintf(g_uri, sizeof(g_uri), "file://%s/resources", real);
+  if (bad_dir) {
+    char bad_real[4096];
+    if (!realpath(bad_dir, bad_real)) die("cannot resolve %s", bad_dir);
+    snprintf(g_bad_resources, sizeof(g_bad_resources), "%s/resources/", bad_real);
+    snprintf(g_bad_uri, sizeof(g_bad_uri), "file://%s/resources", bad_real);
+  }
   snprintf(path, sizeof(path), "%s/binaries/%s/%s.so", real, g_fmi == 2 ? "linux64" : "x86_64-linux",
            identifier);
   g_lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
@@ -412,7 +487,12 @@ int main(int argc, char** argv) {
     return 0;
   }
 
-  fmiInstance c = instantiate("host");
+  pthread_t bad;
+  if (bad_dir) {
+    if (cycles > 0 || crops > 0) die("--threads goes with a stepping run only");
+    if (pthread_create(&bad, NULL, bad_thread, NULL) != 0) die("cannot start a thread");
+  }
+  fmiInstance c = instantiate(bad_dir ? "good" : "host");
   fmiVR vt[3] = {VR_TARGET, VR_TARGET + 1, VR_TARGET + 2};
   fmiVR vs[3] = {VR_START, VR_START + 1, VR_START + 2};
   initialize(c, seed, have_target ? target : NULL);
@@ -438,6 +518,12 @@ int main(int argc, char** argv) {
     }
   }
   double wall = now() - t0;
+  int handler_restored = -1;
+  if (bad_dir) {
+    __atomic_store_n(&g_good_done, 1, __ATOMIC_RELEASE);
+    pthread_join(bad, NULL);
+    handler_restored = default_log_handler_installed();
+  }
   long rss1 = rss_kib();
   long long heap1 = heap_bytes();
   get_real(c, vo, 5, out);
@@ -471,10 +557,17 @@ int main(int argc, char** argv) {
   printf("{\"fmi\": %d, \"steps\": %ld, \"mujoco_steps\": %lld, \"dt\": %.9g, \"seconds\": %.6f, "
          "\"steps_per_s\": %.1f, \"tcp\": [%.17g, %.17g, %.17g], \"force\": %.17g, "
          "\"depth\": %.17g, \"inserted\": %s, \"rss_start_kib\": %ld, \"rss_end_kib\": %ld, "
-         "\"heap_start_bytes\": %lld, \"heap_end_bytes\": %lld, \"crop_ms\": %.4f}\n",
+         "\"heap_start_bytes\": %lld, \"heap_end_bytes\": %lld, \"crop_ms\": %.4f",
          g_fmi, steps, steps_taken(c), dt, wall, (double)steps / (wall > 0 ? wall : 1e-12), out[0],
          out[1], out[2], out[3], out[4], inserted(c) ? "true" : "false", rss0, rss1, heap0, heap1,
          crop_ms);
+  if (bad_dir) {
+    printf(", \"bad_episodes\": %ld, \"bad_errors\": %ld, \"mj_errors_good\": %ld, "
+           "\"mj_errors_bad\": %ld, \"mj_errors_other\": %ld, \"handler_restored\": %s",
+           g_bad_episodes, g_bad_errors, g_mj_errors[0], g_mj_errors[1], g_mj_errors[2],
+           handler_restored ? "true" : "false");
+  }
+  printf("}\n");
   free_instance(c);
   return 0;
 }

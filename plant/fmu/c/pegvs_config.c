@@ -13,7 +13,9 @@ static int tokenize(char* line, char** tok) {
   int n = 0;
   char* hash = strchr(line, '#');
   if (hash) *hash = 0;
-  for (char* p = strtok(line, " \t\r\n"); p && n < MAX_TOKENS; p = strtok(NULL, " \t\r\n")) {
+  char* save = NULL; /* strtok_r: instances may load their configurations on several threads */
+  for (char* p = strtok_r(line, " \t\r\n", &save); p && n < MAX_TOKENS;
+       p = strtok_r(NULL, " \t\r\n", &save)) {
     tok[n++] = p;
   }
   return n;

@@ -1,6 +1,7 @@
 /* pegvs plant core: model loading, variation writes, stepping, variables and state.
  * See pegvs_fmu.h for the contract and the step-size rule. */
 #include <math.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -26,14 +27,32 @@ void pv_log(const pv_instance* inst, int status, const char* category, const cha
  * goes on after the error; the default handler ends the process and writes
  * MUJOCO_LOG.TXT.  While a guarded call runs, our handler is installed: an
  * error jumps back to pv_guarded (which returns PV_ERROR), a warning is
- * logged.  The previous handler (the host's: it may have loaded libmujoco
- * itself, e.g. Python's mujoco bindings) is restored on the way out. */
+ * logged.
+ *
+ * MuJoCo has one log handler for the whole process, while guarded calls of
+ * several instances may run at once on several threads.  So the handler is
+ * installed by the first guarded call to start (on any thread) and the host's
+ * (it may have loaded libmujoco itself, e.g. Python's mujoco bindings) put back
+ * by the last one to end, both counted under one lock; which instance a message
+ * belongs to is the calling thread's g_active.  A message from a thread that is
+ * not inside a guarded call (the host using MuJoCo itself meanwhile) goes on to
+ * the host's handler.  Saving and restoring the handler in every call instead
+ * loses the host's handler as soon as two calls overlap: the one that ends last
+ * restores ours, which then stays installed for good. */
 
 static __thread pv_instance* g_active = NULL;
 
+static pthread_mutex_t g_handler_lock = PTHREAD_MUTEX_INITIALIZER;
+static int g_handler_users = 0;       /* guarded calls in flight, all threads */
+static mjfLogHandler g_host_handler;  /* what was installed before the first of them */
+
 static void pv_log_handler(const mjLogMessage* msg) {
   pv_instance* inst = g_active;
-  if (!inst) return;
+  if (!inst) {
+    mjfLogHandler host = __atomic_load_n(&g_host_handler, __ATOMIC_ACQUIRE);
+    if (host && host != pv_log_handler) host(msg);
+    return;
+  }
   if (msg->level >= mjLOG_ERROR) {
     snprintf(inst->mj_error, sizeof(inst->mj_error), "%s", msg->subject);
     if (inst->armed) {
@@ -45,11 +64,31 @@ static void pv_log_handler(const mjLogMessage* msg) {
   }
 }
 
+static void pv_handler_acquire(void) {
+  pthread_mutex_lock(&g_handler_lock);
+  if (g_handler_users++ == 0) {
+    mjfLogHandler host = mju_setLogHandler(pv_log_handler);
+    __atomic_store_n(&g_host_handler, host, __ATOMIC_RELEASE);
+  }
+  pthread_mutex_unlock(&g_handler_lock);
+}
+
+static void pv_handler_release(void) {
+  pthread_mutex_lock(&g_handler_lock);
+  if (--g_handler_users == 0) {
+    mjfLogHandler current = mju_setLogHandler(g_host_handler);
+    /* someone else (another copy of this library, from another FMU) took over meanwhile:
+       theirs stays */
+    if (current != pv_log_handler) mju_setLogHandler(current);
+  }
+  pthread_mutex_unlock(&g_handler_lock);
+}
+
 int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg) {
   pv_instance* volatile previous_active = g_active;
-  volatile mjfLogHandler previous = mju_setLogHandler(pv_log_handler);
   volatile int was_armed = inst->armed;
   volatile int status;
+  pv_handler_acquire();
   g_active = inst;
   inst->mj_error[0] = 0;
   if (setjmp(inst->jmp) == 0) {
@@ -62,7 +101,7 @@ int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg) {
   }
   inst->armed = was_armed;
   g_active = previous_active;
-  mju_setLogHandler(previous);
+  pv_handler_release();
   return status;
 }
 

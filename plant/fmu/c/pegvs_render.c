@@ -8,9 +8,14 @@
  * The GL libraries are opened with dlopen when a crop is first asked for, so an FMU
  * whose cameras are never read needs no GL at all.  The host may have its own GL
  * context current (e.g. Python's mujoco.Renderer in the same process): ours is made
- * current on every call and the previous one restored afterwards. */
+ * current on every call and the previous one restored afterwards.
+ *
+ * Instances may render on several threads at once: the GL libraries are opened once, under
+ * g_gl_lock, and MuJoCo's GL context creation (which reads MUJOCO_GL and loads the GL
+ * functions process-wide) runs under the same lock; each instance has its own context. */
 #include <dlfcn.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -75,7 +80,11 @@ typedef struct {
 } pv_egl;
 
 static pv_egl g_egl;
-static int g_egl_state = 0; /* 0 untried, 1 ready, -1 unavailable */
+static int g_egl_state = 0; /* 0 untried, 1 ready, -1 unavailable; written under g_gl_lock */
+static char g_egl_why[256]; /* why EGL is unavailable */
+
+/* Opening the GL libraries and MuJoCo's context creation, serialised across threads. */
+static pthread_mutex_t g_gl_lock = PTHREAD_MUTEX_INITIALIZER;
 
 /* OSMesa, declared here so that no OSMesa header is needed to build. */
 typedef void* OSMesaContext;
@@ -90,7 +99,8 @@ typedef struct {
 } pv_osmesa;
 
 static pv_osmesa g_osm;
-static int g_osm_state = 0;
+static int g_osm_state = 0; /* as g_egl_state */
+static char g_osm_why[256];
 
 /* Idle OSMesa contexts kept for the next instance.  Mesa's OSMesaDestroyContext (22.x)
  * does not free the framebuffer that OSMesaMakeCurrent made for the context: valgrind
@@ -149,9 +159,7 @@ static void pv_osm_give_back(OSMesaContext c) {
   if (!kept) g_osm.DestroyContext(c);
 }
 
-static int pv_egl_load(char* why, size_t nwhy) {
-  if (g_egl_state) return g_egl_state > 0;
-  g_egl_state = -1;
+static int pv_egl_open(char* why, size_t nwhy) {
   pv_egl* e = &g_egl;
   e->lib = dlopen("libEGL.so.1", RTLD_NOW | RTLD_LOCAL);
   if (!e->lib) {
@@ -204,13 +212,21 @@ static int pv_egl_load(char* why, size_t nwhy) {
     snprintf(why, nwhy, "no EGL device display could be initialized");
     return 0;
   }
-  g_egl_state = 1;
   return 1;
 }
 
-static int pv_osmesa_load(char* why, size_t nwhy) {
-  if (g_osm_state) return g_osm_state > 0;
-  g_osm_state = -1;
+/* Open EGL once per process (the first caller on any thread does it); 1 if ready, else 0
+ * with the reason in why. */
+static int pv_egl_load(char* why, size_t nwhy) {
+  pthread_mutex_lock(&g_gl_lock);
+  if (!g_egl_state) g_egl_state = pv_egl_open(g_egl_why, sizeof(g_egl_why)) ? 1 : -1;
+  int ok = g_egl_state > 0;
+  if (!ok) snprintf(why, nwhy, "%s", g_egl_why);
+  pthread_mutex_unlock(&g_gl_lock);
+  return ok;
+}
+
+static int pv_osmesa_open(char* why, size_t nwhy) {
   pv_osmesa* o = &g_osm;
   const char* names[] = {"libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so"};
   for (size_t i = 0; i < sizeof(names) / sizeof(names[0]) && !o->lib; i++) {
@@ -229,8 +245,39 @@ static int pv_osmesa_load(char* why, size_t nwhy) {
     snprintf(why, nwhy, "libOSMesa lacks the context functions");
     return 0;
   }
-  g_osm_state = 1;
   return 1;
+}
+
+static int pv_osmesa_load(char* why, size_t nwhy) {
+  pthread_mutex_lock(&g_gl_lock);
+  if (!g_osm_state) g_osm_state = pv_osmesa_open(g_osm_why, sizeof(g_osm_why)) ? 1 : -1;
+  int ok = g_osm_state > 0;
+  if (!ok) snprintf(why, nwhy, "%s", g_osm_why);
+  pthread_mutex_unlock(&g_gl_lock);
+  return ok;
+}
+
+/* MUJOCO_GL set to our backend around mjr_makeContext, under g_gl_lock.  A MuJoCo error
+ * inside jumps past pv_gl_env_end: pv_render_crop then calls it (g_env_held says so). */
+static __thread int g_env_held = 0;
+static int g_env_had;
+static char g_env_saved[64];
+
+static void pv_gl_env_begin(const char* backend) {
+  pthread_mutex_lock(&g_gl_lock);
+  g_env_held = 1;
+  const char* gl_env = getenv("MUJOCO_GL");
+  g_env_had = gl_env != NULL;
+  if (g_env_had) snprintf(g_env_saved, sizeof(g_env_saved), "%s", gl_env);
+  setenv("MUJOCO_GL", backend, 1);
+}
+
+static void pv_gl_env_end(void) {
+  if (!g_env_held) return;
+  if (g_env_had) setenv("MUJOCO_GL", g_env_saved, 1);
+  else unsetenv("MUJOCO_GL");
+  g_env_held = 0;
+  pthread_mutex_unlock(&g_gl_lock);
 }
 
 /* ---------------------------------------------------------------- per instance */
@@ -359,15 +406,10 @@ static int pv_render_create(pv_instance* inst) {
   r->scn.flags[mjRND_REFLECTION] = 0;
   r->scn.flags[mjRND_SKYBOX] = 0;
   /* MuJoCo's GL loader picks its proc-address lookup from MUJOCO_GL: let it match ours */
-  const char* gl_env = getenv("MUJOCO_GL");
-  char saved[64] = "";
-  int had_env = gl_env != NULL;
-  if (had_env) snprintf(saved, sizeof(saved), "%s", gl_env);
-  setenv("MUJOCO_GL", r->backend == 1 ? "egl" : "osmesa", 1);
+  pv_gl_env_begin(r->backend == 1 ? "egl" : "osmesa");
   r->have_mjr = 1;
   mjr_makeContext(inst->m, &r->con, mjFONTSCALE_150);
-  if (had_env) setenv("MUJOCO_GL", saved, 1);
-  else unsetenv("MUJOCO_GL");
+  pv_gl_env_end();
   mjr_setBuffer(mjFB_OFFSCREEN, &r->con);
   pv_restore_current(r);
   if (r->con.currentBuffer != mjFB_OFFSCREEN) {
@@ -469,12 +511,14 @@ static void pv_warp_generic(const uint8_t* raw, int w, int h, const double* inv,
 }
 
 static void pv_warp(const uint8_t* raw, int w, int h, const double* inv, int big, uint8_t* out) {
-  static int has_fma = -1;
-  if (has_fma < 0) {
+  static int has_fma = -1; /* every thread computes the same value: a relaxed atomic suffices */
+  int fma = __atomic_load_n(&has_fma, __ATOMIC_RELAXED);
+  if (fma < 0) {
     __builtin_cpu_init();
-    has_fma = __builtin_cpu_supports("fma") ? 1 : 0;
+    fma = __builtin_cpu_supports("fma") ? 1 : 0;
+    __atomic_store_n(&has_fma, fma, __ATOMIC_RELAXED);
   }
-  if (has_fma) pv_warp_fma(raw, w, h, inv, big, out);
+  if (fma) pv_warp_fma(raw, w, h, inv, big, out);
   else pv_warp_generic(raw, w, h, inv, big, out);
 }
 
@@ -534,6 +578,7 @@ int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n)
   if (!r || r->crop_gen[cam] != inst->generation) {
     pv_render_args a = {cam};
     int status = pv_guarded(inst, pv_render_impl, &a);
+    pv_gl_env_end(); /* still held only if a MuJoCo error left mjr_makeContext */
     /* a MuJoCo error inside pv_render_create jumps past its clean-up: free the half-made
        renderer here, so that it neither leaks nor is used by the next call */
     if (inst->render && !inst->render->ready) pv_render_free(inst);
