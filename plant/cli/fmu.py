@@ -20,7 +20,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="export the plant of a card as a native co-simulation FMU (FMI 2.0 or 3.0)",
         description="Export the plant of a card as a C co-simulation FMU over libmujoco "
         "(no Python at run time). FMI 3.0 adds every camera's crop as a UInt8 array and a "
-        "Binary output, rendered inside the FMU (EGL, else OSMesa).",
+        "Binary output, rendered inside the FMU (EGL, else OSMesa); --no-cameras leaves them "
+        "out, for masters that cannot read them.",
     )
     p.add_argument("--card", required=True, help="card name (cards/NAME.toml) or path")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
@@ -30,6 +31,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     p.add_argument(
         "--seeds", type=int, default=100, help="seeds 0..N-1 in the FMU's seed table (default 100)"
+    )
+    p.add_argument(
+        "--no-cameras",
+        action="store_true",
+        help="no camera outputs: the FMU declares no image variables and renders nothing (for "
+        "masters without FMI 3.0 Binary or array outputs, e.g. OMSimulator)",
     )
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run_export)
@@ -68,7 +75,9 @@ def run_export(args: argparse.Namespace) -> int:
     from plant.fmu import export_fmu
 
     card = load_card(args.card)
-    path = export_fmu(card, args.fmi, args.out, seed=args.seed, n_seeds=args.seeds)
+    path = export_fmu(
+        card, args.fmi, args.out, seed=args.seed, n_seeds=args.seeds, cameras=not args.no_cameras
+    )
     summary = {
         "fmu": str(path),
         "card": card.name,
@@ -76,6 +85,7 @@ def run_export(args: argparse.Namespace) -> int:
         "bytes": path.stat().st_size,
         "seed": args.seed,
         "seeds": args.seeds,
+        "cameras": not args.no_cameras and args.fmi == 3,
     }
     if args.json:
         json.dump(summary, sys.stdout)

@@ -111,9 +111,19 @@ def variation_from_vector(card: Card, values: list[float], seed: int | None = No
 
 
 def fmu_variables(
-    card: Card, variation: Variation, seed: int, start_position: np.ndarray, fmi_version: int
+    card: Card,
+    variation: Variation,
+    seed: int,
+    start_position: np.ndarray,
+    fmi_version: int,
+    *,
+    cameras: bool = True,
 ) -> list[Var]:
-    """Every variable of the FMU for ``card``, with the start values of ``variation``."""
+    """Every variable of the FMU for ``card``, with the start values of ``variation``.
+
+    ``cameras=False`` leaves out the camera crops (FMI 3.0's UInt8 arrays and Binary
+    outputs), for masters that cannot read them.
+    """
     out: list[Var] = []
     if fmi_version == 3:
         out.append(Var("time", VR_TIME, "Real", "independent", "continuous", "Simulation time"))
@@ -257,7 +267,7 @@ def fmu_variables(
                 unit=None if unit == "1" else unit,
             )
         )
-    if fmi_version == 3:
+    if fmi_version == 3 and cameras:
         r = card.cameras.resolution
         for j in range(card.cameras.count):
             out.append(

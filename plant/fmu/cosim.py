@@ -80,6 +80,8 @@ class FmuPlant:
         try:
             self.card: Card = load_card(self._dir / "resources" / "card.toml")
             self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+            # FMI 3.0 FMUs exported with cameras=False (--no-cameras) have no crop outputs
+            self.has_cameras = any(name.endswith(".crop_bytes") for name in self.vr)
             self.timestep = float(self.md.defaultExperiment.stepSize)
             self.model = SimpleNamespace(opt=SimpleNamespace(timestep=self.timestep))
             self._instantiate(instance_name, logging)
@@ -229,6 +231,8 @@ class FmuPlant:
             raise FmuError(
                 f"{self.path.name} is an FMI 2.0 FMU without cameras; export with --fmi 3"
             )
+        if not self.has_cameras:
+            raise FmuError(f"{self.path.name} was exported without camera outputs (--no-cameras)")
         if via not in ("binary", "array"):
             raise FmuError(f"via must be 'binary' or 'array', got {via!r}")
         r = self.card.cameras.resolution
@@ -359,6 +363,10 @@ def run_cosim(
         if controller == "servo" and plant.fmi_version != 3:
             raise FmuError(
                 f"the servo needs camera crops: {plant.path.name} is FMI 2.0; export with --fmi 3"
+            )
+        if controller == "servo" and not plant.has_cameras:
+            raise FmuError(
+                f"the servo needs camera crops: {plant.path.name} was exported with --no-cameras"
             )
         driven = cast(Any, plant)
         if controller == "spiral":

@@ -92,8 +92,14 @@ def crop_inverse_maps(plant: Plant) -> list[np.ndarray]:
     return out
 
 
-def config_text(card: Card, guid: str, seed: int, seeds: list[int], plant: Plant) -> str:
-    """``resources/pegvs.cfg`` for ``card`` (parsed by ``pegvs_config.c``)."""
+def config_text(
+    card: Card, guid: str, seed: int, seeds: list[int], plant: Plant, *, cameras: bool = True
+) -> str:
+    """``resources/pegvs.cfg`` for ``card`` (parsed by ``pegvs_config.c``).
+
+    ``cameras=False`` writes ``render 0``: the FMU then never renders (its crops are not
+    outputs); the camera lines stay, since the variation parameters include the cameras'.
+    """
     model = plant.model
     layout = sensor_layout()
     for name in ("tcp_pos", "force", "depth"):
@@ -122,6 +128,7 @@ def config_text(card: Card, guid: str, seed: int, seeds: list[int], plant: Plant
         "variation_lights " + " ".join(LIGHTS),
         f"crop {card.cameras.resolution} {card.cameras.oversample}",
         f"render_shadows {int(bool(card.cameras.shadows))}",
+        f"render {int(cameras)}",
     ]
     w, h = card.cameras.image_size
     for j, inv in enumerate(crop_inverse_maps(plant)):
@@ -166,13 +173,17 @@ def export_fmu(
     seed: int = 0,
     n_seeds: int = DEFAULT_SEEDS,
     toolchain: Toolchain | None = None,
+    cameras: bool = True,
 ) -> Path:
     """Write the FMU of ``card`` for FMI ``fmi_version`` (2 or 3) to ``out``; return its path.
 
     ``seed`` is the default of the FMU's ``seed`` parameter (its variation
     values are the start values of the ``variation.*`` parameters); the seed
     table holds seeds ``0 .. n_seeds-1`` (and ``seed``).  Nothing is written
-    at ``out`` unless the whole FMU could be built.
+    at ``out`` unless the whole FMU could be built.  ``cameras=False`` (FMI 3.0) leaves
+    the camera crops out of the outputs, for masters that cannot read UInt8 arrays or
+    Binary values (OMSimulator): the FMU then renders nothing and needs no OpenGL.  An
+    FMI 2.0 FMU has no camera outputs either way.
     """
     if fmi_version not in WRAPPERS:
         raise FmuBuildError(f"FMI version must be 2 or 3, got {fmi_version!r}")
@@ -203,9 +214,12 @@ def export_fmu(
             binary.read_bytes(),
             str(seed).encode(),
             str(n_seeds).encode(),
+            b"" if cameras else b"no-cameras",
         )
-        cfg = config_text(card, guid, seed, seeds, plant)
-        variables = fmu_variables(card, variation, seed, plant.start_position, fmi_version)
+        cfg = config_text(card, guid, seed, seeds, plant, cameras=cameras)
+        variables = fmu_variables(
+            card, variation, seed, plant.start_position, fmi_version, cameras=cameras
+        )
         timestep = plant.timestep
     finally:
         plant.close()
@@ -215,6 +229,7 @@ def export_fmu(
     description = (
         f"pegvs insertion plant for {card.name} ({card.description}): MuJoCo "
         f"{mujoco.__version__} physics, TCP position targets in, TCP/force/depth out"
+        + ("" if cameras or fmi_version == 2 else " (exported without camera outputs)")
     )
     if fmi_version == 2:
         md = model_description_fmi2(

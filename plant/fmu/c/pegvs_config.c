@@ -68,6 +68,7 @@ int pv_config_load(pv_instance* inst, const char* path) {
   pv_config* cfg = &inst->cfg;
   memset(cfg, 0, sizeof(*cfg));
   cfg->crop_oversample = 1;
+  cfg->render = 1;
   FILE* f = fopen(path, "r");
   if (!f) {
     pv_log(inst, PV_ERROR, "logError", "cannot open %s: %s", path, strerror(errno));
@@ -126,6 +127,10 @@ int pv_config_load(pv_instance* inst, const char* path) {
     } else if (strcmp(key, "render_shadows") == 0) {
       NEED(2);
       cfg->render_shadows = strcmp(tok[1], "0") != 0;
+    } else if (strcmp(key, "render") == 0) {
+      /* render 0: an FMU exported without its camera outputs (no GL is ever opened) */
+      NEED(2);
+      cfg->render = strcmp(tok[1], "0") != 0;
     } else if (strcmp(key, "param") == 0) {
       /* param NAME START MIN MAX */
       NEED(5);

@@ -395,6 +395,7 @@ pv_instance* pv_new(const char* instance_name, const char* resource_dir, int wan
     free(inst);
     return NULL;
   }
+  if (!inst->cfg.render) inst->want_render = 0;
   pv_set_defaults(inst);
   snprintf(path, sizeof(path), "%s%s", inst->resource_dir, inst->cfg.model_file);
   pv_load_args a = {path};
@@ -644,7 +645,9 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
     return PV_ERROR;
   }
   if (!inst->want_render) {
-    pv_log(inst, PV_ERROR, "logError", "this instance was created without cameras");
+    pv_log(inst, PV_ERROR, "logError", "%s",
+           inst->cfg.render ? "this instance was created without cameras"
+                            : "this FMU was exported without camera outputs");
     return PV_ERROR;
   }
   return pv_render_crop(inst, j, bytes, nbytes);

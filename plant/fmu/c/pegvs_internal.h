@@ -52,6 +52,7 @@ typedef struct {
   pv_camera_cfg cam[PV_MAX_CAMERAS];
   int crop_r, crop_oversample;
   int render_shadows;
+  int render;                 /* 0: exported without camera outputs, never renders */
 } pv_config;
 
 typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINATED,
