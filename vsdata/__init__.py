@@ -1,5 +1,6 @@
 """vsdata: the data layer of pegvs — cards, label geometry, crops and the dataset format."""
 
+from vsdata._camera_fit import CameraFit, fit_cameras, fit_card_cameras
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION, DatasetInfo
 from vsdata._loader import SampleIndex
 from vsdata._reader import Dataset, Insertion
@@ -34,6 +35,7 @@ __all__ = [
     "FORMAT_VERSION",
     "CalibrationError",
     "Camera",
+    "CameraFit",
     "Card",
     "CardError",
     "CropGeometry",
@@ -53,6 +55,8 @@ __all__ = [
     "error_from_labels",
     "error_from_offsets",
     "extract_crop",
+    "fit_cameras",
+    "fit_card_cameras",
     "labels_from_error",
     "load_card",
     "look_at",

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vsdata import _units
+from vsdata import _camera_fit, _units
 from vsdata.errors import CardError
 
 CARDS_ENV = "PEGVS_CARDS"
@@ -407,8 +407,14 @@ def resolve_card_path(name_or_path: str | os.PathLike[str]) -> Path:
     raise CardError(text, "", f"unknown card (known: {', '.join(known) or 'none'})")
 
 
-def load_card(name_or_path: str | os.PathLike[str]) -> Card:
-    """Load and validate a card by name or path."""
+def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = True) -> Card:
+    """Load and validate a card by name or path.
+
+    ``check_cameras=False`` skips the checks that the cameras can work
+    (:func:`vsdata._camera_fit.check_camera_fit`: the image holds the crop,
+    the error directions are not parallel, the pins span a pixel), for the
+    helper that fits a card's cameras; everything else loads a card checked.
+    """
     path = resolve_card_path(name_or_path)
     source = str(path)
     try:
@@ -438,6 +444,8 @@ def load_card(name_or_path: str | os.PathLike[str]) -> Card:
         deploy=Deploy(**s["deploy"]),
     )
     _check_consistency(source, card)
+    if check_cameras:
+        _camera_fit.check_camera_fit(source, card)
     return card
 
 
