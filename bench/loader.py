@@ -1,18 +1,26 @@
-"""Benchmark: random-access training batches from a dataset on disk vs an in-memory array.
+"""Benchmark: training batches from a dataset on disk, cold and warm, against baselines.
 
 Writes a dataset of ``--samples`` samples (2 cameras, r = 128 by default) with
-:class:`vsdata.DatasetWriter`, then times the same random batches of 64
-samples (crops + labels) read
+:class:`vsdata.DatasetWriter`, then reads one epoch of shuffled batches of 64
+samples (crops + labels; every sample once, in a random order, as a trainer's
+epoch does):
 
-* from a fully loaded in-memory array (``array[idx]``, the baseline),
 * through :class:`vsdata.SampleIndex` (copies from ``np.load(mmap_mode="r")`` maps),
 * with ``os.preadv`` of each sample's bytes into the batch (the alternative design),
 
-first with the files evicted from the page cache (``posix_fadvise(DONTNEED)``
-with nothing mapped, a cold read that has to hit the disk), then warm.  Prints the figures and
-writes ``bench/loader.json``.
+**cold** (the dataset's pages evicted from the page cache first, checked with
+``fincore``: the trainer's first epoch, which has to hit the disk) against the
+cold baseline of the same run, a sequential read of the same crop files (the
+disk's streaming rate in samples/s); and **warm** (later epochs) against the
+warm baseline, a fully loaded in-memory array (``array[idx]``).
 
-    python bench/loader.py [--samples 20000] [--batches 400] [--keep DIR]
+Targets: warm >= 20,000 samples/s and >= 0.5x the in-memory array; cold
+>= 5,000 samples/s (3x what training here consumes: ~1,600 images/s, i.e. ~800
+samples of 2 cameras per second, ``bench/train.json``) and >= 0.5x the
+sequential read of the same files.  Prints the figures and writes
+``bench/loader.json`` (with the machine's load average).
+
+    python bench/loader.py [--samples 20000] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import argparse
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -78,7 +87,9 @@ def build(root: Path, samples: int, per_insertion: int, resolution: int) -> floa
 
 
 def evict(root: Path) -> None:
-    """Drop the dataset's pages from the page cache (no root needed)."""
+    """Drop the dataset's pages from the page cache: ``posix_fadvise(DONTNEED)`` on its own
+    files (no root needed, and unlike ``/proc/sys/vm/drop_caches`` it leaves the other
+    processes of this shared machine their caches)."""
     for path in root.rglob("*.npy"):
         fd = os.open(path, os.O_RDONLY)
         try:
@@ -86,6 +97,42 @@ def evict(root: Path) -> None:
             os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
         finally:
             os.close(fd)
+
+
+def resident_bytes(root: Path) -> int | None:
+    """Bytes of the dataset's crop files in the page cache (``fincore``; None without it)."""
+    files = [str(p) for p in root.glob("insertions/*/crops.npy")]
+    if not files or shutil.which("fincore") is None:
+        return None
+    out = subprocess.run(
+        ["fincore", "--bytes", "--noheadings", "--raw", "--output", "RES", *files],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return sum(int(line) for line in out.stdout.split())
+
+
+def cold(root: Path) -> int | None:
+    """Evict the dataset and return what is still resident (0: a cold read follows)."""
+    evict(root)
+    left = resident_bytes(root)
+    if left:
+        raise SystemExit(f"bench/loader.py: {left} bytes of the dataset stayed in the page cache")
+    return left
+
+
+def sequential_samples_per_s(root: Path, sample_bytes: int) -> float:
+    """The cold baseline: every crop file read front to back (8 MiB reads), in samples/s."""
+    buf = bytearray(8 << 20)
+    view = memoryview(buf)
+    total = 0
+    start = time.perf_counter()
+    for path in sorted(root.glob("insertions/*/crops.npy")):
+        with open(path, "rb", buffering=0) as f:
+            while n := f.readinto(view):
+                total += n
+    return total / sample_bytes / (time.perf_counter() - start)
 
 
 class PreadReader:
@@ -118,6 +165,12 @@ class PreadReader:
 Reader = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
+WARM_TARGET = 20_000
+WARM_RATIO = 0.5
+COLD_TARGET = 5_000
+COLD_RATIO = 0.5
+
+
 def rate(read: Reader, batches: list[np.ndarray]) -> float:
     """Samples per second of ``read(idx)`` over the batches."""
     start = time.perf_counter()
@@ -137,8 +190,7 @@ def main() -> int:
     parser.add_argument("--per-insertion", type=int, default=100)
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--batches", type=int, default=400, help="timed batches per variant")
-    parser.add_argument("--repeats", type=int, default=5, help="warm repeats (best is kept)")
+    parser.add_argument("--repeats", type=int, default=5, help="warm epochs (best is kept)")
     parser.add_argument("--keep", type=Path, help="build (or reuse) the dataset here and keep it")
     parser.add_argument("--out", type=Path, default=HERE / "loader.json")
     args = parser.parse_args()
@@ -149,6 +201,7 @@ def main() -> int:
     else:
         tmp = Path(tempfile.mkdtemp(prefix="pegvs-bench-", dir=os.environ.get("TMPDIR")))
         root = tmp / "ds"
+    load_before = list(os.getloadavg())
     try:
         write_s = None
         if not (root / "manifest.json").exists():
@@ -156,15 +209,22 @@ def main() -> int:
         ds = Dataset.open(root)
         index = ds.samples()
         n = len(index)
-        rng = np.random.default_rng(1)
-        batches = [rng.integers(0, n, args.batch) for _ in range(args.batches)]
+        # One epoch: every sample once, shuffled, as SampleIndex.batches gives a trainer.
+        order = np.random.default_rng(1).permutation(n)
+        batches = [order[k : k + args.batch] for k in range(0, n, args.batch)]
         reader = PreadReader(root, index)
 
-        evict(root)
+        # Cold, interleaved with its baseline: sequential, index, pread, sequential.
+        resident = cold(root)
+        sequential = [sequential_samples_per_s(root, index.sample_bytes)]
+        cold(root)
         cold_index = rate(index.batch, batches)
         index.close()
-        evict(root)
+        cold(root)
         cold_pread = rate(reader.batch, batches)
+        cold(root)
+        sequential.append(sequential_samples_per_s(root, index.sample_bytes))
+        cold_baseline = float(np.mean(sequential))
 
         memory = np.empty((n, *index.sample_shape), np.uint8)
         for k, ident in enumerate(index.insertion_ids):
@@ -187,27 +247,48 @@ def main() -> int:
         assert np.array_equal(reader.batch(check)[0], memory[check])
 
         reader.close()
+        warm_ok = warm_index >= WARM_TARGET and warm_index / baseline >= WARM_RATIO
+        cold_ok = cold_index >= COLD_TARGET and cold_index / cold_baseline >= COLD_RATIO
         result = {
             "samples": n,
             "insertions": len(index.insertion_ids),
             "cameras": index.n_cameras,
             "resolution": index.resolution,
+            "sample_bytes": index.sample_bytes,
             "batch": args.batch,
-            "batches": args.batches,
+            "batches_per_epoch": len(batches),
             "dataset_bytes": ds.disk_size(),
             "write_seconds": write_s,
-            "in_memory_samples_per_s": baseline,
-            "sample_index_warm_samples_per_s": warm_index,
-            "sample_index_cold_samples_per_s": cold_index,
-            "preadv_warm_samples_per_s": warm_pread,
-            "preadv_cold_samples_per_s": cold_pread,
-            "ratio_warm_vs_memory": warm_index / baseline,
-            "target_samples_per_s": 20_000,
-            "target_ratio": 0.5,
-            "meets_target": bool(warm_index >= 20_000 and warm_index / baseline >= 0.5),
+            "cold_method": "posix_fadvise(POSIX_FADV_DONTNEED) on the dataset's files,"
+            " checked with fincore; the disk is a VM's virtual disk whose host may cache it",
+            "resident_bytes_before_cold": resident,
+            "cold": {
+                "baseline_sequential_samples_per_s": cold_baseline,
+                "sequential_runs_samples_per_s": sequential,
+                "sample_index_samples_per_s": cold_index,
+                "preadv_samples_per_s": cold_pread,
+                "sample_index_vs_sequential": cold_index / cold_baseline,
+                "preadv_vs_sequential": cold_pread / cold_baseline,
+                "target_samples_per_s": COLD_TARGET,
+                "target_ratio": COLD_RATIO,
+                "meets_target": bool(cold_ok),
+                "meets_warm_target_20k": bool(cold_index >= WARM_TARGET),
+            },
+            "warm": {
+                "baseline_in_memory_samples_per_s": baseline,
+                "sample_index_samples_per_s": warm_index,
+                "preadv_samples_per_s": warm_pread,
+                "sample_index_vs_memory": warm_index / baseline,
+                "preadv_vs_memory": warm_pread / baseline,
+                "target_samples_per_s": WARM_TARGET,
+                "target_ratio": WARM_RATIO,
+                "meets_target": bool(warm_ok),
+                "runs_samples_per_s": runs,
+            },
+            "meets_targets": bool(warm_ok and cold_ok),
             "cpu_count": os.cpu_count(),
-            "load_average_1min": os.getloadavg()[0],
-            "warm_runs_samples_per_s": runs,
+            "load_average_before": load_before,
+            "load_average_after": list(os.getloadavg()),
         }
     finally:
         if tmp is not None:
@@ -217,17 +298,24 @@ def main() -> int:
     wrote = f", written in {write_s:.1f} s" if write_s else ""
     print(f"dataset: {n} samples, {result['insertions']} insertions, {gb:.2f} GB{wrote}")
     rows = [
-        ("in-memory array (baseline)", baseline, True),
-        ("SampleIndex warm", warm_index, True),
-        ("SampleIndex cold", cold_index, False),
-        ("os.preadv warm", warm_pread, True),
-        ("os.preadv cold", cold_pread, False),
+        ("cold: sequential read (baseline)", cold_baseline, cold_baseline, ""),
+        ("cold: SampleIndex", cold_index, cold_baseline, "sequential"),
+        ("cold: os.preadv", cold_pread, cold_baseline, "sequential"),
+        ("warm: in-memory array (baseline)", baseline, baseline, ""),
+        ("warm: SampleIndex", warm_index, baseline, "memory"),
+        ("warm: os.preadv", warm_pread, baseline, "memory"),
     ]
-    for label, value, ratio in rows:
-        extra = f"  ({value / baseline:.2f}x memory)" if ratio and value is not baseline else ""
-        print(f"{label:<28}{value:12,.0f} samples/s{extra}")
-    verdict = "met" if result["meets_target"] else "NOT met"
-    print(f"target: >= 20,000 samples/s and >= 0.5x memory (warm): {verdict}")
+    for label, value, base, name in rows:
+        extra = f"  ({value / base:.2f}x {name})" if name else ""
+        print(f"{label:<34}{value:12,.0f} samples/s{extra}")
+    print(
+        f"target warm: >= {WARM_TARGET:,} samples/s and >= {WARM_RATIO}x memory:"
+        f" {'met' if warm_ok else 'NOT met'}; cold: >= {COLD_TARGET:,} samples/s and"
+        f" >= {COLD_RATIO}x sequential: {'met' if cold_ok else 'NOT met'}"
+        f" (cold against the warm {WARM_TARGET:,}:"
+        f" {'met' if cold_index >= WARM_TARGET else 'NOT met'});"
+        f" load average {load_before[0]:.1f} -> {result['load_average_after'][0]:.1f}"
+    )
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
