@@ -58,7 +58,7 @@ def test_declares_no_image_variables_and_validates(fmu3: Path, fmu3_nc: Path) ->
 
 
 def test_a_master_reading_every_output_needs_no_gl(fmu3: Path, fmu3_nc: Path) -> None:
-    """fmpy's simulate_fmu records every output, as OMSimulator does; no GL backend allowed."""
+    """fmpy's simulate_fmu records every output by default; here no GL backend may open."""
     env = dict(os.environ, PEGVS_FMU_GL="none")  # neither EGL nor OSMesa may be opened
     runs = {
         f: subprocess.run(
