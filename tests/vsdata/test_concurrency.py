@@ -7,21 +7,55 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
+import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tests.vsdata._fixtures import REPO, write_dataset
 from vsdata import Dataset, DatasetWriter
 
 # The child appends insertions whose crops are all equal to (index % 250) + 1,
-# so a reader can tell a whole insertion from a torn one.
+# so a reader can tell a whole insertion from a torn one.  Given a pause point, the
+# writer of insertion PAUSE_AT announces "paused POINT" when it reaches that point of
+# its write and then waits to be killed; the real writer runs throughout (the hooks
+# call through to it):
+#   array   - crops.npy, the first of the group's files, is in the group's temp dir
+#   group   - the group is complete in .tmp, its own manifest written, not yet renamed
+#   renamed - the group is renamed into insertions/, the top-level manifest not updated
 WRITER = textwrap.dedent(
     """
-    import sys, numpy as np
-    from vsdata import DatasetWriter
+    import sys, time, numpy as np
+    from vsdata import DatasetWriter, _store, _writer
     root, n, samples, r = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+    point, pause_at = sys.argv[5], f"w{int(sys.argv[6]):04d}"
+
+    def pause(where):
+        print(f"paused {where}", flush=True)
+        time.sleep(600)
+
+    save_array, fsync_dir, commit = _writer._save_array, _store.fsync_dir, DatasetWriter._commit
+
+    def save_after(path, array):
+        save_array(path, array)
+        if point == "array" and path.parent.name.startswith(pause_at + "."):
+            pause("array")
+
+    def fsync_before(path):
+        complete = path.name.startswith(pause_at + ".") and (path / "manifest.json").exists()
+        if point == "group" and complete:
+            pause("group")
+        fsync_dir(path)
+
+    def commit_before(self, manifest):
+        if point == "renamed" and pause_at in manifest["insertions"]:
+            pause("renamed")
+        commit(self, manifest)
+
+    _writer._save_array, _store.fsync_dir, DatasetWriter._commit = (
+        save_after, fsync_before, commit_before
+    )
     with DatasetWriter.open(root) as writer:
         info = writer.info
         rng = np.random.default_rng(0)
@@ -37,9 +71,12 @@ WRITER = textwrap.dedent(
 )
 
 
-def _spawn(root: Path, n: int, samples: int, r: int) -> subprocess.Popen[str]:
+def _spawn(
+    root: Path, n: int, samples: int, r: int, point: str = "none", pause_at: int = -1
+) -> subprocess.Popen[str]:
+    args = [str(root), str(n), str(samples), str(r), point, str(pause_at)]
     return subprocess.Popen(
-        [sys.executable, "-c", WRITER, str(root), str(n), str(samples), str(r)],
+        [sys.executable, "-c", WRITER, *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -57,45 +94,65 @@ def _check_whole(ds: Dataset) -> None:
         assert np.isfinite(ins.labels).all()
 
 
-def test_sigkill_mid_insertion_leaves_a_valid_dataset(tmp_path: Path) -> None:
-    # r = 128, 2 cameras, 150 samples: ~15 MB per insertion, so the kill lands inside a write.
-    root = write_dataset(tmp_path / "ds", insertions=1, samples=5, r=128)
-    proc = _spawn(root, n=100, samples=150, r=128)
-    assert proc.stdout is not None
-    started = 0
-    for line in proc.stdout:
-        if line.startswith("start"):
-            started = int(line.split()[1])
-            if started == 3:
-                time.sleep(0.01)  # the 4th insertion is being written
+@pytest.mark.parametrize("point", ["array", "group", "renamed"])
+def test_sigkill_mid_insertion_leaves_a_valid_dataset(tmp_path: Path, point: str) -> None:
+    root = write_dataset(tmp_path / "ds", insertions=1, samples=5, r=32)
+    proc = _spawn(root, n=10, samples=20, r=32, point=point, pause_at=3)
+    watchdog = threading.Timer(120, proc.kill)  # a child that never pauses fails, not hangs
+    watchdog.start()
+    try:
+        assert proc.stdout is not None
+        lines = []
+        for line in proc.stdout:
+            lines.append(line.strip())
+            if line.startswith("paused"):
                 break
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
+        # the writer is inside insertion 3's write, at the known point, when the kill lands
+        assert lines[-2:] == ["start 3", f"paused {point}"], lines
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        watchdog.cancel()
     assert proc.returncode == -signal.SIGKILL
 
-    in_flight = [p.name for p in (root / ".tmp").iterdir()]
-    assert len(in_flight) <= 1 and all(p.startswith("w") for p in in_flight)
+    # what the kill left: part of the insertion in flight, never listed
+    in_flight = list((root / ".tmp").iterdir())
+    placed = root / "insertions" / "w0003"
+    if point == "renamed":
+        assert in_flight == [] and (placed / "manifest.json").is_file()
+    else:
+        assert len(in_flight) == 1 and in_flight[0].name.startswith("w0003.")
+        assert not placed.exists()
+        files = sorted(p.name for p in in_flight[0].iterdir())
+        if point == "array":
+            assert files == ["crops.npy"]  # a partial group
+        else:
+            arrays = ["crops.npy", "labels.npy", "offsets.npy", "success_tcp.npy"]
+            assert files == sorted([*arrays, "manifest.json", "meta.json"])  # whole, not in place
+
+    # a reader sees the insertions before it, whole, and a clean dataset
     ds = Dataset.open(root)
+    assert ds.insertion_ids == ["ins000", "w0000", "w0001", "w0002"]
     assert ds.verify() == []
-    ids = ds.insertion_ids
-    assert ids[0] == "ins000"
-    written = [i for i in ids if i.startswith("w")]
-    assert written == [f"w{k:04d}" for k in range(len(written))]
-    assert 3 <= len(written) <= 5  # at most the insertion in flight is lost
     _check_whole(ds)
-    # the next writer cleans up what was in flight and appends again
+
+    # the next writer clears what was in flight, adopts a complete group, and appends
     with DatasetWriter.open(root) as writer:
         assert not any((root / ".tmp").iterdir())
+        assert writer.recovered == (["w0003"] if point == "renamed" else [])
         writer.add_insertion(
-            "after",
-            crops=np.zeros((2, 2, 128, 128, 3), np.uint8),
+            "w0009",
+            crops=np.full((2, 2, 32, 32, 3), 9 % 250 + 1, np.uint8),
             offsets=np.zeros((2, 3)),
             success_tcp=np.zeros(3),
             attempts=1,
             source={},
         )
     ds.refresh()
-    assert "after" in ds.insertion_ids and ds.verify() == []
+    adopted = ["w0003"] if point == "renamed" else []
+    assert ds.insertion_ids == ["ins000", "w0000", "w0001", "w0002", *adopted, "w0009"]
+    assert ds.verify() == []
+    _check_whole(ds)
 
 
 def test_concurrent_reader_sees_only_whole_insertions(tmp_path: Path) -> None:
