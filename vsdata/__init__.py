@@ -1,6 +1,6 @@
 """vsdata: the data layer of pegvs — cards, label geometry, crops and the dataset format."""
 
-from vsdata._camera_fit import CameraFit, fit_cameras, fit_card_cameras
+from vsdata._camera_fit import CameraFit, check_camera_fit, fit_cameras, fit_card_cameras
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION, DatasetInfo
 from vsdata._loader import SampleIndex
 from vsdata._reader import Dataset, Insertion
@@ -50,6 +50,7 @@ __all__ = [
     "SourceError",
     "SplitError",
     "VsdataError",
+    "check_camera_fit",
     "crop_geometry",
     "error_directions",
     "error_from_labels",

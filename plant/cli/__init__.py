@@ -18,6 +18,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "plant.cli.configure",
     "plant.cli.experiment",
     "plant.cli.show",
+    "plant.cli.cameras",
     "plant.cli.fmu",
     "plant.cli.bags",
 )
