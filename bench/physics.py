@@ -17,10 +17,16 @@ Figures (all on this machine, in this run):
   crop sets per second.
 
 Target: real-time factor >= 20 during the spiral search at the cell's default
-control period.  With ``--against REV`` the same benchmark of git revision
-``REV`` (its files unpacked to a temporary tree) runs right after, on the same
-machine load, and its figures are stored beside these.  Writes
-``bench/physics.json`` next to this file.
+control period; each spiral RTF is also given as a share of the bare MJCF's
+RTF measured in the same run (the machine is shared: the share moves less with
+the load than the RTF).  With ``--against REV`` the same benchmark of git
+revision ``REV`` (its files unpacked to a temporary tree) runs right after, and
+its figures are stored beside these.  The two runs are put on one machine speed
+by a gauge that is the same MJCF in both: this tree's MJCF of every card,
+stepped bare before, between and after the two runs.  The revisions' own MJCFs
+are compared by sha256 (``mjcf_sha256``, ``same_mjcf``): where they differ, the
+bare figures of each revision are its own physics, not the machine's speed.
+Writes ``bench/physics.json`` next to this file, with the load average.
 
     python bench/physics.py [--cards LED,DSUB] [--seeds 3] [--against REV]
 """
@@ -28,6 +34,7 @@ machine load, and its figures are stored beside these.  Writes
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -53,9 +60,12 @@ PERIODS = tuple(sorted({0.001, 0.002, DEFAULT_CONTROL_PERIOD, 0.005}))
 HERE = Path(__file__).resolve().parent
 
 
-def bare_steps_per_second(card: Card, pressed: bool, steps: int = 20000) -> float:
-    """Steps/s of the raw MJCF: TCP held 1 mm above the board, or pins pressed on it."""
-    model = mujoco.MjModel.from_xml_string(build_mjcf(card))
+def bare_steps_per_second(
+    card: Card, pressed: bool, steps: int = 20000, xml: str | None = None
+) -> float:
+    """Steps/s of the raw MJCF (``xml``, else the card's from this tree): TCP held 1 mm
+    above the board, or pins pressed on it."""
+    model = mujoco.MjModel.from_xml_string(xml if xml is not None else build_mjcf(card))
     data = mujoco.MjData(model)
     x = card.clearance / 2 + 0.3e-3  # beside the holes: the pins land on the board
     z = -1e-3 if pressed else 1e-3
@@ -138,6 +148,26 @@ def render_rates(card: Card, frames: int = 60) -> dict[str, float]:
     return {"images_per_s": images, "crop_sets_per_s": crops, "cameras": card.cameras.count}
 
 
+def mjcf_sha256(card: Card) -> str:
+    """sha256 of the card's MJCF as this tree generates it."""
+    return hashlib.sha256(build_mjcf(card).encode()).hexdigest()
+
+
+_REV_MJCF = (
+    "import hashlib, json, sys\n"
+    "from plant import build_mjcf\n"
+    "from vsdata.cards import load_card\n"
+    "print(json.dumps({n: hashlib.sha256(build_mjcf(load_card(n)).encode()).hexdigest()"
+    " for n in sys.argv[1].split(',')}))\n"
+)
+
+
+def gauge(cards: list[Card], xmls: dict[str, str], steps: int = 60000) -> float:
+    """The machine-speed gauge: mean bare steps/s (free) of the same MJCF strings."""
+    rates = [bare_steps_per_second(c, False, steps, xml=xmls[c.name]) for c in cards]
+    return float(np.mean(rates))
+
+
 def unpack_revision(rev: str) -> Path:
     """The files of git revision ``rev`` of this repository, unpacked to a temporary tree."""
     tree = Path(tempfile.mkdtemp(prefix="bench_physics_rev_"))
@@ -149,7 +179,8 @@ def unpack_revision(rev: str) -> Path:
 
 
 def run_against(rev: str, cards: str, seeds: int) -> dict[str, Any]:
-    """This benchmark as revision ``rev`` has it, on its own code (PYTHONPATH and cwd)."""
+    """This benchmark as revision ``rev`` has it, on its own code (PYTHONPATH and cwd), and
+    the sha256 of that revision's MJCF of each card (None where it cannot say)."""
     commit = subprocess.run(
         ["git", "-C", str(HERE.parent), "rev-parse", rev], capture_output=True, text=True
     ).stdout.strip()
@@ -167,6 +198,10 @@ def run_against(rev: str, cards: str, seeds: int) -> dict[str, Any]:
         if proc.returncode != 0:
             raise SystemExit(f"bench/physics.py: the run at {rev} failed: {proc.stderr.strip()}")
         theirs = json.loads((tree / "bench" / "physics.json").read_text())
+        hashes = subprocess.run(
+            [sys.executable, "-c", _REV_MJCF, cards], cwd=tree, env=env, capture_output=True
+        )
+        their_mjcf = json.loads(hashes.stdout) if hashes.returncode == 0 else {}
     finally:
         shutil.rmtree(tree, ignore_errors=True)
     print(proc.stdout, end="")
@@ -174,6 +209,8 @@ def run_against(rev: str, cards: str, seeds: int) -> dict[str, Any]:
         "revision": rev,
         "commit": commit,
         "load_average_before": load,
+        "load_average_after": list(os.getloadavg()),
+        "mjcf_sha256": {name: their_mjcf.get(name) for name in cards.split(",") if name},
         "spiral_rtf_by_period": theirs["spiral_rtf_by_period"],
         "glue_rtf": {name: e["glue"]["rtf"] for name, e in theirs["cards"].items()},
         "bare_steps_per_s_free": {
@@ -195,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     cards = [load_card(n) for n in args.cards.split(",") if n]
+    xmls = {card.name: build_mjcf(card) for card in cards}
+    gauges = [gauge(cards, xmls)] if args.against is not None else []
     results: dict[str, Any] = {
         "machine": {
             "cpu_count": os.cpu_count(),
@@ -212,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         pressed = bare_steps_per_second(card, pressed=True, steps=5000)
         entry: dict[str, Any] = {
             "timestep_s": dt,
+            "mjcf_sha256": mjcf_sha256(card),
             "bare": {
                 "steps_per_s_free": free,
                 "steps_per_s_pressed": pressed,
@@ -242,6 +282,10 @@ def main(argv: list[str] | None = None) -> int:
         summary_cpu[f"{period * 1e3:.0f}ms"] = sim / sum(r["cpu_s"] for r in runs)
     results["spiral_rtf_by_period"] = summary
     results["spiral_rtf_cpu_by_period"] = summary_cpu
+    # The same run's baseline: the bare MJCF's RTF (free, no Python per step) of the cards.
+    bare_rtf = float(np.mean([e["bare"]["rtf_free"] for e in results["cards"].values()]))
+    results["bare_rtf_free_mean"] = bare_rtf
+    results["spiral_rtf_vs_bare_by_period"] = {k: v / bare_rtf for k, v in summary.items()}
     default = f"{DEFAULT_CONTROL_PERIOD * 1e3:.0f}ms"
     results["spiral_rtf_at_default_period"] = summary[default]
     met = [k for k, v in summary.items() if v >= TARGET_RTF]
@@ -253,28 +297,55 @@ def main(argv: list[str] | None = None) -> int:
         + f" the cell's default is {default}); per CPU second: "
         + ", ".join(f"{k}: {v:.1f}" for k, v in summary_cpu.items())
     )
+    results["machine"]["load_average_after"] = list(os.getloadavg())
+    print(
+        "spiral RTF / bare MJCF RTF (same run): "
+        + ", ".join(f"{k}: {v:.2f}" for k, v in results["spiral_rtf_vs_bare_by_period"].items())
+        + f"  (bare {bare_rtf:.1f}); load average {results['machine']['load_average'][0]:.1f}"
+        + f" -> {results['machine']['load_average_after'][0]:.1f}"
+    )
     if args.against is not None:
+        gauges.append(gauge(cards, xmls))
         against = results["against"] = run_against(args.against, args.cards, args.seeds)
+        gauges.append(gauge(cards, xmls))
         theirs = against["spiral_rtf_by_period"]
-        # The load changes between the two runs: the bare MJCF (the same physics in both)
-        # measures how fast the machine was for each, so the ratio is also given normalised.
-        ours_bare = float(
-            np.mean([e["bare"]["steps_per_s_free"] for e in results["cards"].values()])
-        )
-        their_bare = float(np.mean(list(against["bare_steps_per_s_free"].values())))
+        ours_mjcf = {name: e["mjcf_sha256"] for name, e in results["cards"].items()}
+        their_mjcf = against["mjcf_sha256"]
+        same = {
+            n: None if their_mjcf.get(n) is None else their_mjcf[n] == h
+            for n, h in ours_mjcf.items()
+        }
+        against["same_mjcf"] = same
+        # The load changes between the two runs.  The gauge is the same MJCF (this tree's)
+        # stepped bare around each run, so it measures the machine's speed for each; the
+        # revisions' own bare figures are not a gauge where their MJCFs differ.
+        ours_gauge, their_gauge = (gauges[0] + gauges[1]) / 2, (gauges[1] + gauges[2]) / 2
+        against["gauge"] = {
+            "what": "this tree's MJCF of every card, bare steps/s (free), mean over the cards,"
+            " before, between and after the two runs",
+            "steps_per_s": gauges,
+            "this_run": ours_gauge,
+            "their_run": their_gauge,
+        }
         ratio = {k: summary[k] / theirs[k] for k in summary if k in theirs}
         against["speedup"] = ratio
-        against["speedup_normalised_by_bare"] = {
-            k: v * their_bare / ours_bare for k, v in ratio.items()
+        against["speedup_normalised_by_gauge"] = {
+            k: v * their_gauge / ours_gauge for k, v in ratio.items()
         }
+        differ = sorted(n for n, ok in same.items() if ok is False)
+        unknown = sorted(n for n, ok in same.items() if ok is None)
         print(
             f"at {args.against}: spiral RTF "
             + ", ".join(f"{k}: {v:.1f}" for k, v in theirs.items())
             + "; this tree / that: "
             + ", ".join(f"{k}: x{v:.2f}" for k, v in ratio.items())
-            + f" (bare MJCF {ours_bare:.0f} vs {their_bare:.0f} steps/s: normalised "
-            + ", ".join(f"{k}: x{v:.2f}" for k, v in against["speedup_normalised_by_bare"].items())
-            + ")"
+            + f" (gauge, the same MJCF: {ours_gauge:.0f} vs {their_gauge:.0f} steps/s;"
+            + " normalised "
+            + ", ".join(f"{k}: x{v:.2f}" for k, v in against["speedup_normalised_by_gauge"].items())
+            + "); the revisions' MJCFs "
+            + (f"differ for {', '.join(differ)}" if differ else "are the same")
+            + (f" (unknown for {', '.join(unknown)})" if unknown else "")
+            + " (sha256 in bench/physics.json)"
         )
     out = Path(__file__).with_suffix(".json")
     tmp = out.with_suffix(".json.tmp")
