@@ -1,14 +1,21 @@
 """Benchmark: inference latency of one servo iteration (the crops of both cameras in one batch).
 
-For the compact default and for the paper's ResNet50, eager PyTorch against
-the exported forms (frozen TorchScript, ONNX Runtime), on this CPU with
-``--threads`` (2).  The paper's figure is about 130 ms per iteration on a laptop
-CPU (ResNet50); the figure to reach for the default is <= 10 ms.  Then the
-deployed path — :class:`models.Regressor` over the TorchScript form, uint8 crops
-in, ``y`` out, in a fresh process as the cell loads it — with one intra-op thread
-(the regressor's default) against two, on a quiet machine and beside a running
-``vszoo train`` (the trainer that ``vsplant configure`` runs beside the servo).
-Prints a table and writes ``bench/inference.json``.
+First, for the compact default and for the paper's ResNet50, eager PyTorch
+against the exported forms (frozen TorchScript, ONNX Runtime), on this CPU with
+``--threads`` (2): what each form costs, for reference.  The paper's figure is
+about 130 ms per iteration on a laptop CPU (ResNet50).
+
+Then the target, <= 10 ms per servo iteration for the default, is judged on the
+path the cell deploys: a compact model trained (one epoch) and published into a
+fresh registry, promoted to ``LED@deployed``, and loaded in a fresh process by
+``Registry.load(ref)`` with its default form — whatever runtime that is (the
+bench reports it: TorchScript or ONNX Runtime) — uint8 crops in, ``y`` out,
+with one intra-op thread (the regressor's default) against two, on a quiet
+machine and beside a running ``vszoo train`` (the trainer that ``vsplant
+configure`` runs beside the servo).  Its baseline, in the same fresh process,
+is the same version loaded eager (``form="eager"``, the network rebuilt from
+its weights), timed in alternation with it.  Prints a table and writes
+``bench/inference.json`` (with the load average).
 
     python bench/inference.py [--iterations 200] [--resolution 64] [--threads 2]
 """
@@ -34,7 +41,7 @@ import torch
 
 from models import DeployModule, Regressor, build_model, count_parameters
 from models.export import load_torchscript, onnx_bytes, torchscript_bytes
-from models.preprocess import Preprocessing
+from models.regressor import INFERENCE_THREADS
 
 TARGET_MS = 10.0
 TRAINER_WARMUP_S = 15.0
@@ -71,17 +78,37 @@ def _time(fn: Callable[[], Any], iterations: int, budget_s: float) -> dict[str, 
     }
 
 
-def _start_trainer(folder: Path) -> subprocess.Popen[bytes]:
-    """The competing process: ``vszoo train`` on a small sim dataset, as the trainer that
-    ``vsplant configure`` runs beside the servo; returns once it is past its start-up."""
+def _build_data(folder: Path) -> Path:
+    """A small sim dataset of the LED card (8 insertions x 100 samples)."""
     data = folder / "LED"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     build = [sys.executable, "-m", "vsdata.cli", "build", "--source", "sim", "--card", "LED"]
     build += ["--insertions", "8", "--samples", "100", "--out", str(data), "--quiet"]
-    subprocess.run(build, check=True, env=env, capture_output=True)
+    subprocess.run(build, check=True, env=_env(), capture_output=True)
+    return data
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def _publish(data: Path, registry: Path) -> str:
+    """Train one epoch, publish, promote (forced: one epoch does not pass the gate)."""
     train = [sys.executable, "-m", "models.cli", "train", "--data", str(data), "--quiet"]
-    train += ["--registry", str(folder / "zoo"), "--epochs", "100000", "--no-leaky-contrast"]
-    trainer = subprocess.Popen(train, env=env, stdout=subprocess.DEVNULL)
+    train += ["--registry", str(registry), "--epochs", "1", "--no-leaky-contrast"]
+    subprocess.run(train, check=True, env=_env(), capture_output=True)
+    promote = [sys.executable, "-m", "models.cli", "promote", "LED/1", "deployed", "--force"]
+    subprocess.run(
+        [*promote, "--registry", str(registry)], check=True, env=_env(), capture_output=True
+    )
+    return "LED@deployed"
+
+
+def _start_trainer(data: Path, registry: Path) -> subprocess.Popen[bytes]:
+    """The competing process: ``vszoo train`` on the sim dataset, as the trainer that
+    ``vsplant configure`` runs beside the servo; returns once it is past its start-up."""
+    train = [sys.executable, "-m", "models.cli", "train", "--data", str(data), "--quiet"]
+    train += ["--registry", str(registry), "--epochs", "100000", "--no-leaky-contrast"]
+    trainer = subprocess.Popen(train, env=_env(), stdout=subprocess.DEVNULL)
     time.sleep(TRAINER_WARMUP_S)
     if trainer.poll() is not None:
         raise RuntimeError(f"the competing trainer exited with {trainer.returncode}")
@@ -91,47 +118,112 @@ def _start_trainer(folder: Path) -> subprocess.Popen[bytes]:
 _CHILD = "import sys; sys.path.insert(0, sys.argv[1]); import inference; inference._child()"
 
 
+def runtime_of(regressor: Regressor) -> str:
+    """Which runtime a loaded regressor's forward pass goes through."""
+    form = getattr(regressor, "form", None)
+    module = regressor.module
+    kind = f"{type(module).__module__}.{type(module).__qualname__}"
+    if form == "onnx" or "onnx" in kind.lower():
+        return f"ONNX Runtime ({kind})"
+    if form == "torchscript" or isinstance(module, torch.jit.ScriptModule):
+        return f"TorchScript ({kind})"
+    if form == "eager" or isinstance(module, torch.nn.Module):
+        return f"eager PyTorch ({kind})"
+    return f"{form or 'unknown'} ({kind})"
+
+
+def _time_alternating(
+    fns: dict[str, Callable[[], Any]], iterations: int, budget_s: float
+) -> dict[str, dict[str, float]]:
+    """:func:`_time`'s figures of several calls timed in alternation (one call of each per
+    round), so that they share the machine's load as it drifts."""
+    for fn in fns.values():
+        for _ in range(5):
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    start = time.perf_counter()
+    for _ in range(iterations):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            samples[name].append((time.perf_counter() - t0) * 1e3)
+        if time.perf_counter() - start > budget_s:
+            break
+    out = {}
+    for name, values in samples.items():
+        values.sort()
+        out[name] = {
+            "median_ms": statistics.median(values),
+            "p90_ms": values[int(0.9 * (len(values) - 1))],
+            "min_ms": values[0],
+            "runs": float(len(values)),
+        }
+    return out
+
+
 def _child() -> None:
-    """In the fresh process: time the regressor over the TorchScript file ``argv[2]`` with
-    ``argv[3]`` threads and print :func:`_time`'s figures as JSON."""
-    path, threads, cams, r, iterations, budget = sys.argv[2:8]
-    regressor = Regressor(
-        load_torchscript(Path(path).read_bytes()),
-        Preprocessing(int(r), int(cams), 10e-3),
-        {},
-        threads=int(threads),
-    )
-    crops = np.random.default_rng(0).integers(0, 256, (int(cams), int(r), int(r), 3), np.uint8)
-    print(json.dumps(_time(partial(regressor, crops), int(iterations), float(budget))))
+    """In the fresh process: load ``argv[3]`` from the registry ``argv[2]`` as the cell does
+    (``Registry.load`` with its default form) and eager, time both in alternation with
+    ``argv[4]`` threads, print the figures as JSON."""
+    from models import Registry
+
+    root, ref, threads, iterations, budget = sys.argv[2:7]
+    registry = Registry(root)
+    loaded = {"deployed": registry.load(ref), "eager": registry.load(ref, form="eager")}
+    calls: dict[str, Callable[[], Any]] = {}
+    for name, regressor in loaded.items():
+        regressor.threads = int(threads)
+        p = regressor.preprocessing
+        crops = np.random.default_rng(0).integers(
+            0, 256, (p.n_cameras, p.resolution, p.resolution, 3), np.uint8
+        )
+        calls[name] = partial(regressor, crops)
+    timing = _time_alternating(calls, int(iterations), float(budget))
+    out = {name: {"runtime": runtime_of(loaded[name]), **timing[name]} for name in loaded}
+    print(json.dumps(out))
 
 
 def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, Any]]:
-    """The regressor over TorchScript in a fresh process (as the cell loads it), 1 vs 2
-    threads, quiet and beside a trainer."""
+    """The deployed regressor in a fresh process (as the cell loads it) against the same
+    version eager, 1 vs 2 threads, quiet and beside a trainer."""
     rows = []
-    for contended in (False, True):
-        scratch = tempfile.TemporaryDirectory(prefix="pegvs-bench-")
-        model = Path(scratch.name) / "model.torchscript.pt"
-        model.write_bytes(torchscript_bytes(_trained_like("compact")))
-        trainer = _start_trainer(Path(scratch.name)) if contended else None
-        try:
-            for threads in (1, 2):
-                child = [sys.executable, "-c", _CHILD, str(Path(__file__).parent), str(model)]
-                child += [str(threads), str(args.cameras), str(args.resolution)]
-                child += [str(args.iterations), str(budget_s)]
-                out = subprocess.run(child, check=True, capture_output=True, text=True)
-                timing = json.loads(out.stdout)
-                rows.append({"threads": threads, "contended": contended, **timing})
-                print(
-                    f"Regressor (compact, TorchScript) threads {threads}"
-                    f" {'beside a trainer' if contended else 'quiet':<16}"
-                    f" median {timing['median_ms']:7.2f} ms  p90 {timing['p90_ms']:7.2f} ms"
-                )
-        finally:
-            if trainer is not None:
-                trainer.kill()
-                trainer.wait()
-            scratch.cleanup()
+    with tempfile.TemporaryDirectory(prefix="pegvs-bench-") as scratch:
+        folder = Path(scratch)
+        data = _build_data(folder)
+        ref = _publish(data, folder / "zoo")
+        for contended in (False, True):
+            trainer = _start_trainer(data, folder / "zoo-trainer") if contended else None
+            try:
+                for threads in (1, 2):
+                    child = [sys.executable, "-c", _CHILD, str(Path(__file__).parent)]
+                    child += [str(folder / "zoo"), ref, str(threads)]
+                    child += [str(args.iterations), str(budget_s)]
+                    out = subprocess.run(child, check=True, capture_output=True, text=True)
+                    timing = json.loads(out.stdout)
+                    deployed, eager = timing["deployed"], timing["eager"]
+                    rows.append(
+                        {
+                            "ref": ref,
+                            "threads": threads,
+                            "contended": contended,
+                            "runtime": deployed["runtime"],
+                            **{k: v for k, v in deployed.items() if k != "runtime"},
+                            "eager_baseline": eager,
+                            "vs_eager": deployed["median_ms"] / eager["median_ms"],
+                        }
+                    )
+                    print(
+                        f"deployed {ref} via {deployed['runtime']} threads {threads}"
+                        f" {'beside a trainer' if contended else 'quiet':<16}"
+                        f" median {deployed['median_ms']:7.2f} ms"
+                        f"  p90 {deployed['p90_ms']:7.2f} ms"
+                        f"  ({deployed['median_ms'] / eager['median_ms']:.2f}x eager"
+                        f" {eager['median_ms']:.2f} ms)"
+                    )
+            finally:
+                if trainer is not None:
+                    trainer.kill()
+                    trainer.wait()
     return rows
 
 
@@ -205,7 +297,11 @@ def main() -> None:
                 f"{arch:<9} {form:<12} median {timing['median_ms']:7.2f} ms  "
                 f"p90 {timing['p90_ms']:7.2f} ms  ({params / 1e6:.2f} M params)"
             )
+    load_before = list(os.getloadavg())
     deployed = _deployed_path(args, args.budget)
+    default_threads = INFERENCE_THREADS
+    judged = [r for r in deployed if r["threads"] == default_threads]
+    worst = max(judged, key=lambda r: r["median_ms"])
     best_default = min(r["median_ms"] for r in results if r["arch"] == "compact")
     baseline = next(r for r in results if r["arch"] == "resnet50" and r["form"] == "eager")
     summary = {
@@ -214,23 +310,35 @@ def main() -> None:
         "threads": args.threads,
         "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
+        "load_average_before": load_before,
         "load_average_1min": os.getloadavg()[0],
         "torch": torch.__version__,
         "results": results,
         "deployed_regressor": deployed,
-        "default_best_median_ms": best_default,
+        "deployed_runtime": worst["runtime"],
+        "judged_on": (
+            f"the deployed path: Registry.load({worst['ref']!r}) default form,"
+            f" {default_threads} thread(s) (the regressor's default), the worse median of"
+            " quiet and beside a trainer"
+        ),
+        "deployed_median_ms": worst["median_ms"],
+        "deployed_vs_eager": worst["vs_eager"],
         "target_ms": TARGET_MS,
-        "meets_target": best_default <= TARGET_MS,
+        "meets_target": worst["median_ms"] <= TARGET_MS,
+        "default_best_form_median_ms": best_default,
         "baseline_resnet50_eager_median_ms": baseline["median_ms"],
-        "speedup_vs_resnet50_eager": baseline["median_ms"] / best_default,
+        "speedup_vs_resnet50_eager": baseline["median_ms"] / worst["median_ms"],
         "paper_ms_laptop_cpu_resnet50": PAPER_MS,
     }
     args.out.write_text(json.dumps(summary, indent=1) + "\n")
     print(
-        f"default (compact) best: {best_default:.2f} ms per iteration (target <= {TARGET_MS} ms: "
-        f"{'met' if summary['meets_target'] else 'NOT met'}); ResNet50 eager "
-        f"{baseline['median_ms']:.1f} ms (paper: ~{PAPER_MS:.0f} ms on a laptop CPU); "
-        f"load average {summary['load_average_1min']:.1f}; wrote {args.out}"
+        f"deployed path ({worst['runtime']}, {default_threads} thread(s)):"
+        f" {worst['median_ms']:.2f} ms per iteration, {worst['vs_eager']:.2f}x eager"
+        f" (target <= {TARGET_MS} ms: {'met' if summary['meets_target'] else 'NOT met'});"
+        f" the fastest form of the compact model {best_default:.2f} ms; ResNet50 eager"
+        f" {baseline['median_ms']:.1f} ms (paper: ~{PAPER_MS:.0f} ms on a laptop CPU);"
+        f" load average {load_before[0]:.1f} -> {summary['load_average_1min']:.1f};"
+        f" wrote {args.out}"
     )
 
 
