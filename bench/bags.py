@@ -14,7 +14,9 @@ PNG for mcap), measured in one run on the same insertions:
    >= 0.5x the sim source's samples/s.
 
 Every built dataset is checked against the sim source's (crops bit-identical).
-Prints the figures and writes ``bench/bags.json``.
+Prints the figures and writes ``bench/bags.json`` (with the load average before
+and after: the machine is shared, so the figures to read are the ratios to the
+sim source of the same run).
 
     python bench/bags.py [--card LED] [--insertions 3] [--samples 30]
 """
@@ -87,6 +89,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     card = load_card(args.card)
+    load_before = list(os.getloadavg())
     tmp = Path(tempfile.mkdtemp(prefix="bench_bags_"))
     try:
         began = time.perf_counter()
@@ -163,11 +166,15 @@ def main() -> None:
             "worst_build_vs_sim_source": worst,
             "target_met": worst >= 0.5,
             "all_datasets_equal": all(r["dataset_equals_sim_source"] for r in results),
+            "cpu_count": os.cpu_count(),
+            "load_average_before": load_before,
+            "load_average_after": list(os.getloadavg()),
         }
         (HERE / "bags.json").write_text(json.dumps(report, indent=2) + "\n")
         print(
             f"worst build/sim ratio {worst:.2f}x (target >= 0.5x): "
-            f"{'met' if worst >= 0.5 else 'NOT met'}; wrote {HERE / 'bags.json'}"
+            f"{'met' if worst >= 0.5 else 'NOT met'}; load average {load_before[0]:.1f} ->"
+            f" {report['load_average_after'][0]:.1f}; wrote {HERE / 'bags.json'}"
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
