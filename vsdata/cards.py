@@ -150,6 +150,7 @@ class Training:
     max_epochs: int
     patience: int
     val_fraction: float
+    test_fraction: float  # held out from training and selection; decides the deploy gate
     seed: int
     augment: Augment
 
@@ -351,6 +352,7 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
         "max_epochs": _integer(1),
         "patience": _integer(1),
         "val_fraction": _number(0.01, 0.9),
+        "test_fraction": _number(0.0, 0.9),
         "seed": _integer(0),
         "augment": lambda v: v,  # validated as its own section below
     },

@@ -28,6 +28,20 @@ def _count(n: int, fraction: float, name: str) -> int:
     return max(1, round(fraction * n))
 
 
+def split_sizes(n: int, *, val: float, test: float = 0.0) -> tuple[int, int, int]:
+    """``(train, val, test)`` insertion counts that :func:`split_by_insertion` gives ``n`` ids.
+
+    A positive ratio gets ``max(1, round(ratio * n))`` insertions; train must keep
+    at least one, else :class:`SplitError`.
+    """
+    n_val, n_test = _count(n, val, "val"), _count(n, test, "test")
+    if n_val + n_test >= n:
+        raise SplitError(
+            f"{n} insertions cannot give {n_val} val + {n_test} test and keep one for train"
+        )
+    return n - n_val - n_test, n_val, n_test
+
+
 def split_by_insertion(
     ids: Iterable[str], *, val: float, test: float = 0.0, seed: int = 0
 ) -> dict[str, list[str]]:
@@ -39,12 +53,7 @@ def split_by_insertion(
     unique = sorted(set(given))
     if len(unique) != len(given):
         raise SplitError("ids: contain duplicates")
-    n = len(unique)
-    n_val, n_test = _count(n, val, "val"), _count(n, test, "test")
-    if n_val + n_test >= n:
-        raise SplitError(
-            f"{n} insertions cannot give {n_val} val + {n_test} test and keep one for train"
-        )
+    _, n_val, n_test = split_sizes(len(unique), val=val, test=test)
     order = sorted(unique, key=lambda i: hashlib.sha256(f"{seed}:{i}".encode()).hexdigest())
     out = {
         "train": sorted(order[n_test + n_val :]),

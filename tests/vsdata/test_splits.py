@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from tests.vsdata._fixtures import assert_clean_error, run_cli, tree, write_dataset
-from vsdata import Dataset, SplitError, split_by_ids, split_by_insertion
+from vsdata import Dataset, SplitError, load_card, split_by_ids, split_by_insertion
+from vsdata.splits import split_sizes
 
 IDS = [f"ins{k:03d}" for k in range(10)]
 
@@ -26,19 +27,57 @@ def test_deterministic_and_order_independent() -> None:
     assert len(others) > 5  # the seed matters
 
 
-@pytest.mark.parametrize("n", [2, 3, 7, 10, 41, 100])
-@pytest.mark.parametrize("val,test", [(0.2, 0.0), (0.1, 0.1), (0.5, 0.3), (0.01, 0.0)])
-def test_disjoint_and_covering(n: int, val: float, test: float) -> None:
+# (train, val, test) for n ids, worked out by hand from "a positive ratio gets
+# max(1, round(ratio * n)) insertions, train keeps at least one" (round: half to even);
+# None: no such split.
+SIZES = {
+    (0.2, 0.0): {2: (1, 1, 0), 3: (2, 1, 0), 7: (6, 1, 0), 10: (8, 2, 0), 41: (33, 8, 0)},
+    (0.1, 0.1): {2: None, 3: (1, 1, 1), 7: (5, 1, 1), 10: (8, 1, 1), 41: (33, 4, 4)},
+    (0.5, 0.3): {2: None, 3: None, 7: (1, 4, 2), 10: (2, 5, 3), 41: (9, 20, 12)},
+    (0.01, 0.0): {2: (1, 1, 0), 3: (2, 1, 0), 7: (6, 1, 0), 10: (9, 1, 0), 41: (40, 1, 0)},
+}
+CASES = [(n, val, test, sizes) for (val, test), by_n in SIZES.items() for n, sizes in by_n.items()]
+
+
+@pytest.mark.parametrize(("n", "val", "test", "sizes"), CASES)
+def test_disjoint_and_covering(
+    n: int, val: float, test: float, sizes: tuple[int, int, int] | None
+) -> None:
     ids = [f"i{k}" for k in range(n)]
+    if sizes is None:
+        with pytest.raises(SplitError, match="keep one for train"):
+            split_sizes(n, val=val, test=test)
+        with pytest.raises(SplitError, match="keep one for train"):
+            split_by_insertion(ids, val=val, test=test, seed=0)
+        return
+    assert split_sizes(n, val=val, test=test) == sizes
     for seed in range(5):
-        try:
-            splits = split_by_insertion(ids, val=val, test=test, seed=seed)
-        except SplitError as exc:
-            assert "keep one for train" in str(exc)
-            continue
+        splits = split_by_insertion(ids, val=val, test=test, seed=seed)
+        got = tuple(len(splits.get(name, [])) for name in ("train", "val", "test"))
+        assert got == sizes
+        assert ("test" in splits) is (test > 0)
         members = [i for part in splits.values() for i in part]
         assert sorted(members) == sorted(ids) and len(set(members)) == n
-        assert splits["train"] and splits["val"]  # a positive ratio gets at least one
+
+
+@pytest.mark.parametrize(
+    ("card", "sizes"),
+    [
+        ("LED", (7, 2, 1)),
+        ("C1", (7, 2, 1)),
+        ("C2", (7, 2, 1)),
+        ("PH", (14, 4, 2)),
+        ("DSUB", (35, 10, 5)),
+    ],
+)
+def test_the_cards_default_collections_hold_out_a_test_insertion(
+    card: str, sizes: tuple[int, int, int]
+) -> None:
+    """val 0.2 and test 0.1 of each card's default insertions (10, 20 or 50)."""
+    c = load_card(card)
+    assert (c.training.val_fraction, c.training.test_fraction) == (0.2, 0.1)
+    n = c.collection.insertions
+    assert split_sizes(n, val=c.training.val_fraction, test=c.training.test_fraction) == sizes
 
 
 def test_appending_moves_few_insertions() -> None:
