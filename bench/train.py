@@ -74,6 +74,7 @@ def _run(data: Path, card: str, label: str, **overrides: Any) -> dict[str, Any]:
         "stop_reason": m["stop_reason"],
         "train_images_per_second": m["train_images_per_second"],
         "val_rmse_mm": m["val_rmse_mm"],
+        "test_rmse_mm": m.get("test_rmse_mm"),  # the gate's figure (test insertions)
         "val_zero_rmse_mm": m["val_zero_rmse_mm"],
         "val_true_rmse_mm": m.get("val_true_rmse_mm"),
         "val_label_noise_rms_mm": m.get("val_label_noise_rms_mm"),
@@ -88,7 +89,8 @@ def _run(data: Path, card: str, label: str, **overrides: Any) -> dict[str, Any]:
         f" {m['train_images_per_second']:6.0f} img/s; "
         f"val {m['val_rmse_mm']:.4f} mm (truth {m.get('val_true_rmse_mm', float('nan')):.4f} mm,"
         f" label noise {m.get('val_label_noise_rms_mm', float('nan')):.4f} mm, zero "
-        f"{m['val_zero_rmse_mm']:.4f} mm); gate {gate:.4f} mm reached at "
+        f"{m['val_zero_rmse_mm']:.4f} mm), test {m.get('test_rmse_mm', float('nan')):.4f} mm;"
+        f" gate {gate:.4f} mm {'passed' if m['passes_gate'] else 'failed'} on test, met by val at "
         f"{out['seconds_to_gate']} s (labels), {out['seconds_to_gate_vs_truth']} s (truth)",
         flush=True,
     )

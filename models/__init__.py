@@ -4,8 +4,8 @@ from models import Registry, train, load_regressor
 
 result = train("data/LED", card="LED")              # early stopping on the insertion split
 Registry("zoo").publish(result)                     # LED/1, alias candidate
-Registry("zoo").promote("LED/1", "deployed")        # the deploy gate (force=True records it)
-regressor = load_regressor("LED", registry="zoo")   # LED@deployed, sha256-checked
+Registry("zoo").promote("LED/1", "deployed")        # the gate (test split; force=True records it)
+regressor = load_regressor("LED", registry="zoo")   # LED@deployed, sha256-checked, ONNX Runtime
 y = regressor(crops)                                # uint8 [cams, r, r, 3] -> y [cams]
 e = regressor.in_plane_error(crops)                 # least squares over the cameras
 """
@@ -43,6 +43,7 @@ _EXPORTS: dict[str, str] = {
     "ModelsError": "models.errors",
     "RegistryError": "models.errors",
     "TrainingError": "models.errors",
+    "OnnxModel": "models.export",
     "load_torchscript": "models.export",
     "onnx_bytes": "models.export",
     "to_torchscript": "models.export",
@@ -50,8 +51,11 @@ _EXPORTS: dict[str, str] = {
     "Preprocessing": "models.preprocess",
     "DEPLOYED": "models.registry",
     "ENV_VAR": "models.registry",
+    "GateDecision": "models.registry",
     "ModelRef": "models.registry",
+    "Promotion": "models.registry",
     "Registry": "models.registry",
+    "VersionRow": "models.registry",
     "default_root": "models.registry",
     "Regressor": "models.regressor",
     "TrainConfig": "models.training",
@@ -86,9 +90,24 @@ if TYPE_CHECKING:
         RegistryError,
         TrainingError,
     )
-    from models.export import load_torchscript, onnx_bytes, to_torchscript, torchscript_bytes
+    from models.export import (
+        OnnxModel,
+        load_torchscript,
+        onnx_bytes,
+        to_torchscript,
+        torchscript_bytes,
+    )
     from models.preprocess import Preprocessing
-    from models.registry import DEPLOYED, ENV_VAR, ModelRef, Registry, default_root
+    from models.registry import (
+        DEPLOYED,
+        ENV_VAR,
+        GateDecision,
+        ModelRef,
+        Promotion,
+        Registry,
+        VersionRow,
+        default_root,
+    )
     from models.regressor import Regressor
     from models.training import TrainConfig, TrainResult, train
 
@@ -103,9 +122,13 @@ def __getattr__(name: str) -> Any:
 
 
 def load_regressor(
-    ref: str, registry: str | os.PathLike[str] | None = None, form: str = "torchscript"
+    ref: str, registry: str | os.PathLike[str] | None = None, form: str = "deployed"
 ) -> Regressor:
-    """The sha256-checked deployable regressor ``ref`` names (``LED`` = ``LED@deployed``)."""
+    """The sha256-checked deployable regressor ``ref`` names (``LED`` = ``LED@deployed``).
+
+    ``form="deployed"`` runs the form the version deploys (ONNX; TorchScript for
+    versions published before ONNX deployment); see :meth:`Registry.load`.
+    """
     from models.registry import Registry
 
     return Registry(registry).load(ref, form=form)
@@ -136,13 +159,16 @@ __all__ = [
     "CheckpointError",
     "DeployModule",
     "ExportError",
+    "GateDecision",
     "GateError",
     "InputError",
     "IntegrityError",
     "ModelRef",
     "ModelRefError",
     "ModelsError",
+    "OnnxModel",
     "Preprocessing",
+    "Promotion",
     "Registry",
     "RegistryError",
     "Regressor",
@@ -150,6 +176,7 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "TrainingError",
+    "VersionRow",
     "architecture_names",
     "build_model",
     "count_parameters",

@@ -110,11 +110,16 @@ class SplitChoice:
     source: str  # "stored" (the dataset's own split) or "derived (...)"
 
 
-def choose_split(dataset: Dataset, val_fraction: float, seed: int) -> SplitChoice:
-    """The dataset's stored insertion split, else a deterministic one by ``val_fraction``.
+def choose_split(
+    dataset: Dataset, val_fraction: float, seed: int, test_fraction: float = 0.0
+) -> SplitChoice:
+    """The dataset's stored insertion split, else a deterministic one by the fractions.
 
     A stored split needs a non-empty ``val``; insertions in no stored split
-    join ``train`` unless a ``test`` split exists (then they stay out).
+    join ``train`` unless a ``test`` split exists (then they stay out).  A stored
+    split without ``test`` is kept as stored: the model then has no gate figure.
+    Without a stored split, ``test_fraction`` of the insertions (at least one
+    when positive) go to ``test``, ``val_fraction`` to ``val``.
     """
     ids = dataset.insertion_ids
     stored = dataset.splits
@@ -127,16 +132,22 @@ def choose_split(dataset: Dataset, val_fraction: float, seed: int) -> SplitChoic
         )
         source = "stored"
     else:
-        if len(ids) < 2:
+        need = 3 if test_fraction > 0 else 2
+        if len(ids) < need:
+            parts = "train, val and test" if need == 3 else "train and val"
             raise TrainingError(
-                f"{dataset.root}: {len(ids)} insertion(s); the insertion split needs at least 2"
+                f"{dataset.root}: {len(ids)} insertion(s); the insertion split needs at least"
+                f" {need} ({parts})"
             )
         try:
-            split = split_by_insertion(ids, val=val_fraction, seed=seed)
+            split = split_by_insertion(ids, val=val_fraction, test=test_fraction, seed=seed)
         except VsdataError as exc:
             raise TrainingError(f"cannot split {dataset.root} by insertion: {exc}") from None
-        train, val, test = split["train"], split["val"], []
-        source = f"derived (no stored split; val_fraction={val_fraction}, seed={seed})"
+        train, val, test = split["train"], split["val"], split.get("test", [])
+        source = (
+            f"derived (no stored split; val_fraction={val_fraction},"
+            f" test_fraction={test_fraction}, seed={seed})"
+        )
     if not train:
         raise TrainingError(f"{dataset.root}: the split leaves no insertion for training")
     return SplitChoice(train, val, test, source)

@@ -22,17 +22,66 @@ HEADER_KEYS = (
     "dataset_source",
     "card_fingerprint",
     "val_rmse_mm",
+    "test_rmse_mm",
     "val_zero_rmse_mm",
+    "test_zero_rmse_mm",
     "leaky_val_rmse_mm",
+    "gate_split",
     "gate_threshold_mm",
     "passes_gate",
+    "deploy_form",
     "resolution",
     "n_cameras",
 )
 
 
+_FORM_TEXT = {
+    "onnx": "ONNX (`model.onnx`), run by ONNX Runtime with one intra-op thread",
+    "torchscript": "frozen TorchScript (`model.torchscript.pt`)",
+}
+
+
 def _mm(value: Any) -> str:
     return f"{value:.4f} mm" if isinstance(value, int | float) else "n/a"
+
+
+def _num(value: Any, spec: str = ".5f") -> str:
+    return format(value, spec) if isinstance(value, int | float) else "n/a"
+
+
+def _figures(m: dict[str, Any], d: dict[str, Any]) -> list[str]:
+    """The val and test figures side by side, as a Markdown table."""
+    rows = [
+        ("insertions", str(len(d["val"])), str(len(d.get("test") or []))),
+        ("samples", str(m.get("val_samples", "n/a")), str(m.get("test_samples", "n/a"))),
+        ("in-plane error RMSE", _mm(m.get("val_rmse_mm")), _mm(m.get("test_rmse_mm"))),
+        ("95th percentile", _mm(m.get("val_p95_mm")), _mm(m.get("test_p95_mm"))),
+        (
+            "predict-zero baseline (no servoing)",
+            _mm(m.get("val_zero_rmse_mm")),
+            _mm(m.get("test_zero_rmse_mm")),
+        ),
+        (
+            "largest mean error of one insertion",
+            _mm(m.get("val_max_insertion_bias_mm")),
+            _mm(m.get("test_max_insertion_bias_mm")),
+        ),
+        ("RMSE of y", _num(m.get("val_rmse_y")), _num(m.get("test_rmse_y"))),
+    ]
+    if m.get("val_true_rmse_mm") is not None or m.get("test_true_rmse_mm") is not None:
+        rows.append(
+            (
+                "against the simulator's truth",
+                _mm(m.get("val_true_rmse_mm")),
+                _mm(m.get("test_true_rmse_mm")),
+            )
+        )
+    lines = [
+        "| | val (chose the epoch) | test (decides the gate) |",
+        "| --- | --- | --- |",
+    ]
+    lines += [f"| {name} | {val} | {test} |" for name, val, test in rows]
+    return lines
 
 
 def render_model_card(meta: dict[str, Any]) -> str:
@@ -51,10 +100,14 @@ def render_model_card(meta: dict[str, Any]) -> str:
         "dataset_source": d["source"],
         "card_fingerprint": meta["card"]["fingerprint"],
         "val_rmse_mm": m.get("val_rmse_mm"),
+        "test_rmse_mm": m.get("test_rmse_mm"),
         "val_zero_rmse_mm": m.get("val_zero_rmse_mm"),
+        "test_zero_rmse_mm": m.get("test_zero_rmse_mm"),
         "leaky_val_rmse_mm": m.get("leaky_val_rmse_mm"),
+        "gate_split": m.get("gate_split"),
         "gate_threshold_mm": m.get("gate_threshold_mm"),
         "passes_gate": m.get("passes_gate"),
+        "deploy_form": meta.get("deploy_form", "torchscript"),
         "resolution": pre["resolution"],
         "n_cameras": pre["n_cameras"],
     }
@@ -72,23 +125,30 @@ def render_model_card(meta: dict[str, Any]) -> str:
         "reconstructs the in-plane correction by least squares over the cameras and moves by it, "
         "then a spiral search of the search tolerance finishes the insertion.",
         "",
+        f"Deployment form: {_FORM_TEXT.get(header['deploy_form'], header['deploy_form'])}; "
+        "normalisation is inside the graph, so it runs without the zoo's code.",
+        "",
         "## Data",
         "",
         f"- dataset fingerprint (manifest sha256): `{d['fingerprint']}` (source: {d['source']})",
         f"- split ({d['split_source']}): {len(d['train'])} train insertions, "
-        f"{len(d['val'])} val insertions" + (f", {len(d['test'])} test" if d.get("test") else ""),
-        f"- samples: {m.get('train_samples')} train, {m.get('val_samples')} val",
+        f"{len(d['val'])} val, {len(d.get('test') or [])} test insertions",
+        f"- samples: {m.get('train_samples')} train, {m.get('val_samples')} val"
+        + (f", {m.get('test_samples')} test" if m.get("test_samples") else ""),
         "",
-        "## Metrics (validation insertions never seen in training)",
+        "## Metrics (insertions never seen in training)",
         "",
-        f"- in-plane error RMSE: **{_mm(m.get('val_rmse_mm'))}** (the deploy figure); "
-        f"95th percentile {_mm(m.get('val_p95_mm'))}",
-        f"- predict-zero baseline (no servoing): {_mm(m.get('val_zero_rmse_mm'))}",
-        f"- RMSE of y: {m.get('val_rmse_y', float('nan')):.5f}",
-        f"- largest mean error of one val insertion: {_mm(m.get('val_max_insertion_bias_mm'))}",
-        f"- deploy gate: below {_mm(m.get('gate_threshold_mm'))} "
-        f"({meta['card']['gate_fraction']} x clearance {meta['card']['clearance_m'] * 1e3:.3f} mm)"
-        f" — {'passes' if m.get('passes_gate') else 'does not pass'}",
+        "The val insertions chose the best epoch, so their figure is biased low; the test",
+        "insertions were used neither in training nor in that choice, and were measured once,",
+        "after training: their figure is the deploy figure.",
+        "",
+        *_figures(m, d),
+        "",
+        f"- deploy gate: the test in-plane RMSE must lie below {_mm(m.get('gate_threshold_mm'))} "
+        f"({meta['card']['gate_fraction']} x clearance {meta['card']['clearance_m'] * 1e3:.3f} mm);"
+        f" it is **{_mm(m.get('test_rmse_mm'))}** — "
+        f"{'passes' if m.get('passes_gate') else 'does not pass'}"
+        + (f" ({m['gate_note']})" if m.get("gate_note") else ""),
     ]
     if leaky is not None:
         lines.append(
@@ -118,7 +178,7 @@ def render_model_card(meta: dict[str, Any]) -> str:
         "- Trained on the variation the dataset covers (lighting, grasp, board, bent pins); a "
         "change of supplier, background, lighting or calibration needs new data: monitor the "
         "deployed error.",
-        "- The validation figure rests on few insertions; it estimates, not guarantees, the error "
+        "- The test figure rests on few insertions; it estimates, not guarantees, the error "
         "on new insertions.",
         "",
     ]

@@ -10,6 +10,7 @@ only; progress goes to stderr.  The registry is ``--registry DIR``, else
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from typing import Any
 
@@ -120,7 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser("export", help="write a version's deployment form")
     ex.add_argument("ref", help="the version: LED, LED@candidate, LED/3")
-    ex.add_argument("--format", required=True, choices=("torchscript", "onnx"), dest="fmt")
+    ex.add_argument(
+        "--format",
+        required=True,
+        choices=("onnx", "torchscript"),
+        dest="fmt",
+        help="onnx: the form the registry deploys (ONNX Runtime); torchscript: for users who"
+        " need it (torch.jit is deprecated in torch 2.13)",
+    )
     ex.add_argument("--out", required=True, metavar="FILE", help="output file")
     _registry_arg(ex)
 
@@ -133,6 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _mm(value: Any) -> str:
     return f"{value:.4f}" if isinstance(value, int | float) else "-"
+
+
+def _figures(m: dict[str, Any]) -> str:
+    """The val (selection) and test (gate) in-plane RMSE side by side."""
+    return f"val {_mm(m.get('val_rmse_mm'))} mm, test {_mm(m.get('test_rmse_mm'))} mm"
 
 
 def _extras(m: dict[str, Any]) -> str:
@@ -174,22 +187,28 @@ def _cmd_train(args: argparse.Namespace) -> int:
     code = 0
     if args.deploy or args.alias == DEPLOYED:
         if result.passes_gate:
-            deployed = registry.promote(row["ref"], DEPLOYED)
+            deployed = registry.promote(row.ref, DEPLOYED)
         else:
             code = 1
     m = result.metrics
     if args.json:
-        print_json({"published": row, "deployed": deployed, "metrics": m})
+        print_json(
+            {
+                "published": dataclasses.asdict(row),
+                "deployed": dataclasses.asdict(deployed) if deployed else None,
+                "metrics": m,
+            }
+        )
     else:
         gate = "passes" if m["passes_gate"] else "fails"
+        note = f" ({m['gate_note']})" if m.get("gate_note") else ""
         print(
-            f"{row['ref']}: val in-plane RMSE {_mm(m['val_rmse_mm'])} mm "
-            f"({_extras(m)}); "
-            f"{gate} the gate {_mm(m['gate_threshold_mm'])} mm;"
-            f" aliases: {', '.join(row['aliases']) or '-'}" + ("; deployed" if deployed else "")
+            f"{row.ref}: in-plane RMSE {_figures(m)} ({_extras(m)}); "
+            f"{gate} the gate {_mm(m['gate_threshold_mm'])} mm on test{note};"
+            f" aliases: {', '.join(row.aliases) or '-'}" + ("; deployed" if deployed else "")
         )
     if code:
-        print(f"vszoo: {row['ref']} fails the deploy gate; not deployed", file=sys.stderr)
+        print(f"vszoo: {row.ref} fails the deploy gate; not deployed", file=sys.stderr)
     return code
 
 
@@ -198,16 +217,19 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
     rows = Registry(args.registry).list_versions()
     if args.json:
-        print_json(rows)
+        print_json([dataclasses.asdict(r) for r in rows])
         return 0
     if not rows:
         print("(no versions)")
         return 0
-    print(f"{'REF':<14} {'ARCH':<10} {'VAL mm':>8} {'GATE mm':>8}  {'ALIASES':<20} CREATED")
+    print(
+        f"{'REF':<14} {'ARCH':<10} {'VAL mm':>8} {'TEST mm':>8} {'GATE mm':>8}  "
+        f"{'ALIASES':<20} CREATED"
+    )
     for r in rows:
         print(
-            f"{r['ref']:<14} {r['arch'] or '-':<10} {_mm(r['val_rmse_mm']):>8} "
-            f"{_mm(r['gate_threshold_mm']):>8}  {','.join(r['aliases']) or '-':<20} {r['created']}"
+            f"{r.ref:<14} {r.arch or '-':<10} {_mm(r.val_rmse_mm):>8} {_mm(r.test_rmse_mm):>8} "
+            f"{_mm(r.gate_threshold_mm):>8}  {','.join(r.aliases) or '-':<20} {r.created}"
         )
     return 0
 
@@ -227,11 +249,14 @@ def _cmd_show(args: argparse.Namespace) -> int:
         f"  created        {meta['created']}",
         f"  input          {pre['n_cameras']} cameras x {pre['resolution']} px"
         f" over {pre['crop_side'] * 1e3:.2f} mm",
-        f"  val error      {_mm(m.get('val_rmse_mm'))} mm ({_extras(m)})",
-        f"  gate           {_mm(m.get('gate_threshold_mm'))} mm:"
-        f" {'passes' if m.get('passes_gate') else 'fails'}",
+        f"  in-plane RMSE  {_figures(m)} ({_extras(m)})",
+        f"  gate           test below {_mm(m.get('gate_threshold_mm'))} mm:"
+        f" {'passes' if m.get('passes_gate') and m.get('test_rmse_mm') is not None else 'fails'}"
+        + (" (no test figure)" if m.get("test_rmse_mm") is None else ""),
+        f"  form           {meta.get('deploy_form', 'torchscript')}",
         f"  dataset        {meta['dataset']['fingerprint']} ({meta['dataset']['source']},"
-        f" {len(meta['dataset']['train'])} train / {len(meta['dataset']['val'])} val insertions)",
+        f" {len(meta['dataset']['train'])} train / {len(meta['dataset']['val'])} val"
+        f" / {len(meta['dataset'].get('test') or [])} test insertions)",
     ]
     for alias, rec in sorted(meta.get("alias_records", {}).items()):
         forced = " FORCED past the gate" if rec.get("forced") else ""
@@ -246,10 +271,12 @@ def _cmd_promote(args: argparse.Namespace) -> int:
     registry = Registry(args.registry)
     record = registry.promote(args.ref, args.alias, force=args.force, reason=args.reason)
     if args.json:
-        print_json(record)
+        print_json(dataclasses.asdict(record))
     else:
-        forced = " (FORCED past the gate; recorded)" if record["forced"] else ""
-        print(f"{record['component']}@{args.alias} -> {record['ref']}{forced}")
+        forced = " (FORCED past the gate; recorded)" if record.forced else ""
+        print(f"{record.component}@{args.alias} -> {record.ref}{forced}")
+        if record.gate is not None:
+            print(f"  gate: {record.gate.describe()}")
     return 0
 
 

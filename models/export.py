@@ -1,26 +1,41 @@
-"""Exported inference forms of a regressor: TorchScript and ONNX.
+"""Exported inference forms of a regressor: ONNX (the deployed form) and TorchScript.
 
 Both take the deployment input ``uint8 [B, cams, r, r, 3]`` and return
 ``y float32 [B, cams]``; normalisation is inside the graph, so neither needs
-the zoo's code to run.  TorchScript is frozen (weights inlined, BatchNorm
-folded where possible).  ONNX uses torch's TorchScript-based exporter, which
-needs the ``onnx`` package (a dependency of pegvs); with torch 2.13 the newer
-``dynamo`` exporter would also need ``onnxscript`` and takes ~10x longer, so it
-is only the fallback.
+the zoo's code to run.
+
+ONNX is what the registry deploys and :class:`OnnxModel` runs it under ONNX
+Runtime: on this CPU, one servo iteration of the compact model (2 crops of
+64 px, one thread) takes a median of 0.26 ms there against 0.85 ms for
+TorchScript, 1.1 ms eager and 1.4 ms for a ``torch.export`` program; and
+``torch.jit`` is deprecated in torch 2.13.  The graph is made by torch's
+``torch.export``-based exporter (``dynamo=True``; it needs ``onnxscript``): the
+TorchScript-based one is deprecated too.  It takes 1-5 s per model, once per
+publish.
+
+TorchScript stays an export format for users who ask for it (frozen: weights
+inlined, BatchNorm folded where possible).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import io
+import logging
 import os
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from models.architectures import DeployModule
 from models.errors import ExportError
+from vsdata import write_atomic
 
 FORMATS = ("torchscript", "onnx")
 
@@ -61,61 +76,139 @@ def load_torchscript(data: bytes) -> torch.jit.ScriptModule:
     return module.eval()
 
 
-def onnx_bytes(module: DeployModule, n_cameras: int, resolution: int) -> bytes:
-    """The ONNX form of ``module`` (opset 17, dynamic batch axis), serialised."""
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Silence the exporter's log lines and warnings (e.g. "torchvision is not installed")."""
+    logger = logging.getLogger("torch.onnx")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
     try:
-        import onnx  # noqa: F401 - torch.onnx.export needs it
-    except ImportError:
-        raise ExportError("ONNX export needs the 'onnx' package: pip install onnx") from None
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logger.setLevel(level)
+
+
+def onnx_bytes(module: DeployModule, n_cameras: int, resolution: int) -> bytes:
+    """The ONNX form of ``module`` (dynamic batch axis, input ``crops``, output ``y``)."""
+    for package in ("onnx", "onnxscript"):
+        try:
+            __import__(package)
+        except ImportError:
+            raise ExportError(
+                f"ONNX export needs the {package!r} package: pip install {package}"
+            ) from None
     model = copy.deepcopy(module).eval()
     example = (_example(n_cameras, resolution),)
-    buffer = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with _quiet_exporter():
         try:
-            torch.onnx.export(
+            program = torch.onnx.export(
                 model,
                 example,
-                buffer,  # type: ignore[arg-type]  # a file-like object is accepted
-                dynamo=False,
-                opset_version=17,
+                dynamo=True,
                 input_names=["crops"],
                 output_names=["y"],
-                dynamic_axes={"crops": {0: "batch"}, "y": {0: "batch"}},
+                dynamic_shapes={"crops": {0: torch.export.Dim("batch")}},
+                verbose=False,
             )
-        except Exception as legacy_exc:
+        except Exception as exc:  # the exporter raises many types
+            raise ExportError(f"ONNX export failed: {str(exc).splitlines()[0]}") from None
+    if program is None:
+        raise ExportError("the ONNX exporter returned nothing")
+    return bytes(program.model_proto.SerializeToString())
+
+
+def _onnxruntime() -> Any:
+    try:
+        import onnxruntime
+    except ImportError:
+        raise ExportError(
+            "the deployed (ONNX) form needs onnxruntime: pip install onnxruntime"
+        ) from None
+    return onnxruntime
+
+
+class OnnxModel:
+    """An ONNX form under ONNX Runtime: ``uint8 [B, cams, r, r, 3]`` -> ``y float32 [B, cams]``.
+
+    ``threads`` of a call is ONNX Runtime's intra-op thread count (inter-op: 1,
+    sequential execution); None leaves both to ONNX Runtime.  Unlike torch's
+    setting it belongs to the session, not the process: one session per count,
+    made on first use.  The session of ``threads`` given here is made now, so a
+    file ONNX Runtime cannot load fails at load, not in the first servo iteration.
+    """
+
+    def __init__(self, data: bytes, threads: int | None = 1) -> None:
+        self.data = data
+        self._sessions: dict[int | None, Any] = {}
+        self.session(threads)
+
+    def session(self, threads: int | None) -> Any:
+        """The ``onnxruntime.InferenceSession`` that runs with ``threads`` intra-op threads."""
+        if threads not in self._sessions:
+            ort = _onnxruntime()
+            options = ort.SessionOptions()
+            if threads is not None:
+                options.intra_op_num_threads = int(threads)
+                options.inter_op_num_threads = 1
+                options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
             try:
-                program = torch.onnx.export(
-                    model,
-                    example,
-                    dynamo=True,
-                    input_names=["crops"],
-                    output_names=["y"],
-                    dynamic_shapes={"crops": {0: torch.export.Dim("batch")}},
-                    verbose=False,
+                session = ort.InferenceSession(
+                    self.data, options, providers=["CPUExecutionProvider"]
                 )
-                if program is None:
-                    raise ExportError("the dynamo ONNX exporter returned nothing") from None
-                return bytes(program.model_proto.SerializeToString())
-            except ExportError:
-                raise
-            except Exception:
-                raise ExportError(f"ONNX export failed: {legacy_exc}") from None
-    return buffer.getvalue()
+            except Exception as exc:  # onnxruntime raises its own, unexported types
+                raise ExportError(f"not a loadable ONNX model: {exc}") from None
+            names = [i.name for i in session.get_inputs()]
+            if names != ["crops"]:
+                raise ExportError(f"the ONNX model takes {names}, expected ['crops']")
+            self._sessions[threads] = session
+        return self._sessions[threads]
+
+    def __call__(self, crops: NDArray[np.uint8], threads: int | None = 1) -> NDArray[np.float32]:
+        """``y`` of a batch of crops (C-contiguous uint8)."""
+        (y,) = self.session(threads).run(None, {"crops": crops})
+        out: NDArray[np.float32] = np.asarray(y, dtype=np.float32)
+        return out
+
+
+def check_equal(
+    module: DeployModule,
+    form: OnnxModel | torch.jit.ScriptModule,
+    n_cameras: int,
+    resolution: int,
+    what: str,
+) -> None:
+    """Refuse an exported form whose ``y`` differs from the eager model's (batches of 1 and 3)."""
+    gen = torch.Generator().manual_seed(0)
+    for batch in (1, 3):
+        crops = torch.randint(0, 256, (batch, n_cameras, resolution, resolution, 3), generator=gen)
+        crops = crops.to(torch.uint8)
+        with torch.inference_mode():
+            expected = module(crops)
+            if isinstance(form, OnnxModel):
+                got = torch.from_numpy(form(crops.numpy()))
+            else:
+                got = form(crops)
+        if got.shape != expected.shape:
+            raise ExportError(
+                f"the {what} form gives y of shape {list(got.shape)},"
+                f" the eager model {list(expected.shape)}"
+            )
+        if not torch.allclose(expected, got, atol=1e-5, rtol=1e-4):
+            err = float((expected - got).abs().max())
+            raise ExportError(f"the {what} form differs from the eager model by {err:.3g}")
 
 
 def write_export(data: bytes, out: str | os.PathLike[str]) -> Path:
-    """Write exported bytes to ``out`` atomically (temp file + ``os.replace``)."""
+    """Write exported bytes to ``out`` atomically (:func:`vsdata.write_atomic`)."""
     path = Path(out)
     if path.is_dir():
         raise ExportError(f"{path}: is a directory; give a file name")
     if not path.parent.is_dir():
         raise ExportError(f"{path.parent}: no such directory")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+        write_atomic(path, data)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise ExportError(f"{path}: cannot write: {exc.strerror}") from None
     return path

@@ -8,17 +8,25 @@ Layout (root from ``--registry``, else ``$PEGVS_REGISTRY``, else
     .lock                    fcntl lock taken by every change of the index
     LED/1/                   one version, never changed after its publish:
         weights.pt           state_dict + model config (rebuilds the eager model)
-        model.torchscript.pt frozen TorchScript deployment form (needs no zoo code)
+        model.onnx           the deployment form, run by ONNX Runtime (needs no zoo code)
         metadata.json        component, version, arch, preprocessing, geometry, card, gate, ...
         metrics.json  training.json  dataset.json  MODEL_CARD.md
         manifest.json        sha256 and size of every file above (written last)
 
+Versions published before ONNX deployment (``metadata.json`` ``format_version``
+1) hold ``model.torchscript.pt`` instead of ``model.onnx``; they keep loading,
+in that form.  ``vszoo export`` writes either form of any version.
+
 References: ``LED`` (= ``LED@deployed``, what a cell should run), ``LED@ALIAS``,
 ``LED@latest`` (the newest version), ``LED/3``.
 
+The deploy gate decides on the version's test figure: the in-plane RMSE on
+insertions used neither in training nor in choosing the epoch
+(:mod:`models._gate`).
+
 A publish writes the version in a staging directory, then — holding the lock —
 takes the next free number, moves the directory into place with one
-``rename`` and replaces the index atomically (temp file + ``os.replace``), so
+``rename`` and replaces the index atomically (:func:`vsdata.write_atomic`), so
 processes publishing at once never lose a version or corrupt the index, and a
 killed publish leaves no half version.  :meth:`Registry.load` checks the
 manifest against the index and every file against the manifest, so a
@@ -28,6 +36,7 @@ tampered or truncated artifact is refused.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
 import fcntl
 import getpass
@@ -45,14 +54,19 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from models import _gate
 from models._modelcard import render_model_card
 from models.errors import ExportError, GateError, IntegrityError, ModelRefError, RegistryError
 from models.preprocess import Preprocessing
+from vsdata import write_atomic
 from vsdata.cards import load_card
 from vsdata.errors import VsdataError
 
 if TYPE_CHECKING:  # torch loads only where a model is built, loaded or exported
+    import torch
+
     from models.architectures import DeployModule
+    from models.export import OnnxModel
     from models.regressor import Regressor
     from models.training import TrainResult
 
@@ -65,7 +79,8 @@ INDEX_FORMAT = "pegvs-registry"
 INDEX_VERSION = 1
 
 WEIGHTS = "weights.pt"
-TORCHSCRIPT = "model.torchscript.pt"
+ONNX = "model.onnx"
+TORCHSCRIPT = "model.torchscript.pt"  # the deployment form of format-1 versions
 METADATA = "metadata.json"
 METRICS = "metrics.json"
 TRAINING = "training.json"
@@ -73,9 +88,13 @@ DATASET = "dataset.json"
 MODEL_CARD = "MODEL_CARD.md"
 MANIFEST = "manifest.json"
 
+MODEL_FORMAT_VERSION = 2  # 1: TorchScript deployment form; 2: ONNX
+
 DEPLOYED = "deployed"
 LATEST = "latest"  # virtual alias: the newest version
-FORMS = ("torchscript", "eager")
+DEPLOY_FORM = "deployed"  # Registry.load's default: the form the version deploys
+FORMS = (DEPLOY_FORM, "onnx", "torchscript", "eager")
+_FORM_FILES = {"onnx": ONNX, "torchscript": TORCHSCRIPT}
 
 _COMPONENT = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
 _ALIAS = r"[a-z][a-z0-9_-]{0,31}"
@@ -116,6 +135,74 @@ class ModelRef:
         return f"{self.component}@{self.alias or DEPLOYED}"
 
 
+@dataclass(frozen=True)
+class VersionRow:
+    """One version as :meth:`Registry.list_versions` lists it (the index's record of it).
+
+    ``val_rmse_mm`` chose the best epoch; ``test_rmse_mm`` (None for a version
+    trained without test insertions, or published before they existed) is the
+    deploy-gate figure.  ``passes_gate`` is the decision recorded at training on
+    that figure (False where there is none: the gate refuses such a version).
+    """
+
+    component: str
+    version: int
+    ref: str
+    arch: str | None
+    val_rmse_mm: float | None
+    test_rmse_mm: float | None
+    gate_threshold_mm: float | None
+    passes_gate: bool | None
+    aliases: tuple[str, ...]
+    created: str | None
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """The deploy gate on one version: its test figure against the card's threshold now.
+
+    ``note`` says why a version without a test figure cannot pass.
+    """
+
+    ref: str
+    val_rmse_mm: float | None
+    test_rmse_mm: float | None
+    threshold_mm: float
+    threshold_source: str
+    passed: bool
+    note: str | None = None
+
+    def describe(self) -> str:
+        """One line: both figures and the decision."""
+        val = f"{self.val_rmse_mm:.4f} mm" if self.val_rmse_mm is not None else "n/a"
+        if self.test_rmse_mm is None:
+            return f"{self.ref}: val {val}, test n/a ({self.note})"
+        verdict = "below" if self.passed else "not below"
+        return (
+            f"{self.ref}: test in-plane RMSE {self.test_rmse_mm:.4f} mm (val {val}) is {verdict}"
+            f" the gate {self.threshold_mm:.4f} mm ({self.threshold_source})"
+        )
+
+
+@dataclass(frozen=True)
+class Promotion:
+    """An alias set by :meth:`Registry.promote` (what the index records, with the ref)."""
+
+    component: str
+    alias: str
+    ref: str
+    version: int
+    set_at: str
+    forced: bool
+    previous: int | None
+    gate: GateDecision | None = None
+    reason: str | None = None
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
@@ -141,15 +228,6 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, float) and not np.isfinite(obj):
         return None
     return obj
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 class Registry:
@@ -198,7 +276,10 @@ class Registry:
         return index
 
     def _write_index(self, index: dict[str, Any]) -> None:
-        _write_atomic(self.root / INDEX, _json_bytes(index))
+        try:
+            write_atomic(self.root / INDEX, _json_bytes(index))
+        except OSError as exc:
+            raise RegistryError(f"{self.root}: cannot write the index: {exc.strerror}") from None
 
     def _log(self, event: dict[str, Any]) -> None:
         record = {"at": _now(), "user": getpass.getuser(), "pid": os.getpid(), **event}
@@ -296,11 +377,13 @@ class Registry:
         meta["files"] = {name: len(data) for name, data in files.items()}
         return meta
 
-    def load(self, ref: str | ModelRef, form: str = "torchscript") -> Regressor:
+    def load(self, ref: str | ModelRef, form: str = DEPLOY_FORM) -> Regressor:
         """The deployable regressor of ``ref``, after checking the sha256 of every file.
 
-        ``form="torchscript"`` runs the exported form (no zoo code involved);
-        ``"eager"`` rebuilds the network from ``weights.pt``.
+        ``form="deployed"`` (the default) runs the form the version deploys:
+        ONNX under ONNX Runtime, or TorchScript for a version published before
+        ONNX deployment.  ``"onnx"`` and ``"torchscript"`` ask for that stored
+        file; ``"eager"`` rebuilds the network from ``weights.pt``.
         """
         if form not in FORMS:
             raise RegistryError(f"unknown form {form!r} (known: {', '.join(FORMS)})")
@@ -314,20 +397,31 @@ class Registry:
             a for a, v in entry.get("aliases", {}).items() if v["version"] == version
         )
         preprocessing = Preprocessing.from_dict(meta["preprocessing"])
-        import torch
-
-        from models.export import load_torchscript
+        name = f"{component}/{version}"
+        if form == DEPLOY_FORM:
+            form = _deploy_form(meta, files)
+        from models.export import OnnxModel, load_torchscript
         from models.regressor import Regressor
 
-        module: torch.nn.Module
-        if form == "torchscript":
-            try:
-                module = load_torchscript(files[TORCHSCRIPT])
-            except ExportError as exc:
-                raise IntegrityError(f"{component}/{version}: {exc}") from None
+        module: torch.nn.Module | OnnxModel
+        if form == "eager":
+            module = self._eager(files[WEIGHTS], name)
         else:
-            module = self._eager(files[WEIGHTS], f"{component}/{version}")
-        return Regressor(module, preprocessing, meta)
+            stored = _FORM_FILES[form]
+            if stored not in files:
+                has = ", ".join(f for f, n in _FORM_FILES.items() if n in files)
+                raise RegistryError(
+                    f"{name} stores no {form} form (it has: {has}, eager);"
+                    f" write one with: vszoo export {name} --format {form} --out FILE"
+                )
+            try:
+                if form == "onnx":
+                    module = OnnxModel(files[ONNX])
+                else:
+                    module = load_torchscript(files[TORCHSCRIPT])
+            except ExportError as exc:
+                raise IntegrityError(f"{name}: {exc}") from None
+        return Regressor(module, preprocessing, meta, form=form)
 
     @staticmethod
     def _eager(weights: bytes, ref: str) -> DeployModule:
@@ -343,8 +437,8 @@ class Registry:
             raise IntegrityError(f"{ref}: {WEIGHTS} does not load: {exc}") from None
         return DeployModule(net).eval()
 
-    def list_versions(self) -> list[dict[str, Any]]:
-        """One row per version: component, version, arch, val error, gate, aliases, created."""
+    def list_versions(self) -> list[VersionRow]:
+        """One row per version: component, version, arch, val and test error, gate, aliases."""
         self._require()
         index = self._read_index()
         rows = []
@@ -353,20 +447,24 @@ class Registry:
             aliases = entry.get("aliases", {})
             for v in sorted(entry["versions"], key=int):
                 info = entry["versions"][v]
+                test = _number(info.get("test_rmse_mm"))
+                # a version without a test figure (format 1 gated on val) does not pass now
+                passes = info.get("passes_gate") if test is not None else False
                 rows.append(
-                    {
-                        "component": component,
-                        "version": int(v),
-                        "ref": f"{component}/{v}",
-                        "arch": info.get("arch"),
-                        "val_rmse_mm": info.get("val_rmse_mm"),
-                        "gate_threshold_mm": info.get("gate_threshold_mm"),
-                        "passes_gate": info.get("passes_gate"),
-                        "aliases": sorted(
-                            a for a, rec in aliases.items() if rec["version"] == int(v)
+                    VersionRow(
+                        component=component,
+                        version=int(v),
+                        ref=f"{component}/{v}",
+                        arch=info.get("arch"),
+                        val_rmse_mm=_number(info.get("val_rmse_mm")),
+                        test_rmse_mm=test,
+                        gate_threshold_mm=_number(info.get("gate_threshold_mm")),
+                        passes_gate=passes if isinstance(passes, bool) else None,
+                        aliases=tuple(
+                            sorted(a for a, rec in aliases.items() if rec["version"] == int(v))
                         ),
-                        "created": info.get("created"),
-                    }
+                        created=info.get("created"),
+                    )
                 )
         return rows
 
@@ -389,11 +487,13 @@ class Registry:
         return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]
 
     # --- publishing ----------------------------------------------------------------------
-    def publish(self, result: TrainResult, *, alias: str | None = "candidate") -> dict[str, Any]:
+    def publish(self, result: TrainResult, *, alias: str | None = "candidate") -> VersionRow:
         """Store ``result`` as the component's next version; point ``alias`` at it (None: none).
 
         The ``deployed`` alias is never set here: that goes through the gate in
-        :meth:`promote`.  Returns the version's row (as :meth:`list` gives it).
+        :meth:`promote`.  The deployment form is ONNX, checked against the eager
+        model before anything is written.  Returns the version's row (as
+        :meth:`list_versions` gives it).
         """
         if alias is not None:
             self.check_alias(alias)
@@ -407,11 +507,12 @@ class Registry:
         deploy = result.deploy_module()
         import torch
 
-        from models.export import torchscript_bytes
+        from models.export import OnnxModel, check_equal, onnx_bytes
         from models.regressor import geometry_record
 
-        ts = torchscript_bytes(deploy)
-        _check_export(deploy, ts, result.preprocessing)
+        pre = result.preprocessing
+        onnx = onnx_bytes(deploy, pre.n_cameras, pre.resolution)
+        check_equal(deploy, OnnxModel(onnx), pre.n_cameras, pre.resolution, "ONNX")
         weights = io.BytesIO()
         torch.save(
             {"model_config": result.model_config, "state_dict": result.model.state_dict()}, weights
@@ -427,7 +528,7 @@ class Registry:
         dataset = _jsonable({**result.dataset, "info": result.info.to_dict()})
         files = {
             WEIGHTS: weights.getvalue(),
-            TORCHSCRIPT: ts,
+            ONNX: onnx,
             METRICS: _json_bytes(metrics),
             TRAINING: _json_bytes(training),
             DATASET: _json_bytes(dataset),
@@ -435,7 +536,7 @@ class Registry:
         info = result.info
         meta_base = {
             "format": "pegvs-model",
-            "format_version": 1,
+            "format_version": MODEL_FORMAT_VERSION,
             "component": component,
             "arch": result.config.arch,
             "model_config": result.model_config,
@@ -449,7 +550,8 @@ class Registry:
                 for k in ("fingerprint", "source", "split_source", "train", "val", "test", "root")
             },
             "training": training["config"],
-            "forms": {"torchscript": TORCHSCRIPT, "weights": WEIGHTS},
+            "forms": {"onnx": ONNX, "weights": WEIGHTS},
+            "deploy_form": "onnx",
             "torch_version": torch.__version__,
         }
         staging_root = self.root / STAGING
@@ -507,6 +609,7 @@ class Registry:
                 "created": meta["created"],
                 "arch": meta["arch"],
                 "val_rmse_mm": metrics.get("val_rmse_mm"),
+                "test_rmse_mm": metrics.get("test_rmse_mm"),
                 "gate_threshold_mm": metrics.get("gate_threshold_mm"),
                 "passes_gate": metrics.get("passes_gate"),
             }
@@ -518,7 +621,7 @@ class Registry:
                 }
             self._write_index(index)
             self._log({"event": "publish", "ref": f"{component}/{version}", "alias": alias})
-        return next(r for r in self.list_versions() if r["ref"] == f"{component}/{version}")
+        return next(r for r in self.list_versions() if r.ref == f"{component}/{version}")
 
     def _next_version(self, component: str, entry: dict[str, Any]) -> int:
         """One past every version in the index and on disk (skips an interrupted publish too)."""
@@ -540,12 +643,14 @@ class Registry:
         if alias == LATEST:
             raise RegistryError("'latest' always names the newest version; it cannot be set")
 
-    def gate(self, ref: str | ModelRef) -> dict[str, Any]:
-        """The deploy-gate decision for a version: its val error against the card's threshold.
+    def gate(self, ref: str | ModelRef) -> GateDecision:
+        """The deploy-gate decision for a version: its test error against the card's threshold.
 
         The threshold comes from the card the model was trained with, re-read
         now (so a tightened gate applies), else the card of that name, else the
-        threshold recorded at training.
+        threshold recorded at training.  A version with no test figure does not
+        pass (``note`` says why): the val figure chose its epoch, so it is not
+        an estimate of the error on new insertions.
         """
         meta = self.metadata(ref)
         card = meta["card"]
@@ -560,19 +665,21 @@ class Registry:
             if loaded.name == meta["component"]:
                 threshold_m, source = loaded.gate_threshold, f"card {loaded.path}"
                 break
-        value = meta["metrics"].get("val_rmse_mm")
-        passed = isinstance(value, int | float) and value < threshold_m * 1e3
-        return {
-            "ref": f"{meta['component']}/{meta['version']}",
-            "val_rmse_mm": value,
-            "threshold_mm": threshold_m * 1e3,
-            "threshold_source": source,
-            "passed": bool(passed),
-        }
+        metrics = meta["metrics"]
+        test = _gate.figure(metrics)
+        return GateDecision(
+            ref=f"{meta['component']}/{meta['version']}",
+            val_rmse_mm=_number(metrics.get("val_rmse_mm")),
+            test_rmse_mm=test,
+            threshold_mm=threshold_m * 1e3,
+            threshold_source=source,
+            passed=_gate.passes(test, threshold_m * 1e3),
+            note=None if test is not None else _gate.NO_TEST_FIGURE,
+        )
 
     def promote(
         self, ref: str | ModelRef, alias: str, *, force: bool = False, reason: str | None = None
-    ) -> dict[str, Any]:
+    ) -> Promotion:
         """Point ``alias`` at the version ``ref`` names; ``deployed`` must pass the gate (or force).
 
         A forced promotion is recorded in the alias record and the event log.
@@ -580,13 +687,17 @@ class Registry:
         self.check_alias(alias)
         component, version = self.resolve(ref)
         decision = self.gate(f"{component}/{version}") if alias == DEPLOYED else None
-        if decision is not None and not decision["passed"] and not force:
-            value = decision["val_rmse_mm"]
-            shown = f"{value:.4f} mm" if isinstance(value, int | float) else "unknown"
+        if decision is not None and not decision.passed and not force:
+            if decision.test_rmse_mm is None:
+                raise GateError(
+                    f"{component}/{version} cannot pass the deploy gate: {decision.note};"
+                    f" {_gate.NO_TEST_HINT}"
+                )
             raise GateError(
-                f"{component}/{version} fails the deploy gate: val in-plane error {shown} is not "
-                f"below {decision['threshold_mm']:.4f} mm ({decision['threshold_source']}); "
-                "collect more data and retrain, or use --force"
+                f"{component}/{version} fails the deploy gate: test in-plane error"
+                f" {decision.test_rmse_mm:.4f} mm (val {_mm(decision.val_rmse_mm)}) is not below"
+                f" {decision.threshold_mm:.4f} mm ({decision.threshold_source});"
+                " collect more data and retrain, or use --force"
             )
         with self._locked():
             index = self._read_index()
@@ -594,15 +705,26 @@ class Registry:
             if str(version) not in entry["versions"]:
                 raise ModelRefError(f"{component} has no version {version}")
             previous = entry.get("aliases", {}).get(alias, {}).get("version")
-            forced = bool(force and decision is not None and not decision["passed"])
+            forced = bool(force and decision is not None and not decision.passed)
+            promotion = Promotion(
+                component=component,
+                alias=alias,
+                ref=f"{component}/{version}",
+                version=version,
+                set_at=_now(),
+                forced=forced,
+                previous=previous,
+                gate=decision,
+                reason=reason or None,
+            )
             record: dict[str, Any] = {
                 "version": version,
-                "set_at": _now(),
+                "set_at": promotion.set_at,
                 "forced": forced,
                 "previous": previous,
             }
             if decision is not None:
-                record["gate"] = decision
+                record["gate"] = dataclasses.asdict(decision)
             if reason:
                 record["reason"] = reason
             entry.setdefault("aliases", {})[alias] = record
@@ -617,7 +739,7 @@ class Registry:
                     "reason": reason,
                 }
             )
-        return {"component": component, "alias": alias, "ref": f"{component}/{version}", **record}
+        return promotion
 
     # --- integrity and export ----------------------------------------------------------------
     def verify(self) -> list[str]:
@@ -657,8 +779,20 @@ class Registry:
         return problems
 
     def export(self, ref: str | ModelRef, fmt: str, out: str | os.PathLike[str]) -> Path:
-        """Write the version's deployment form as ``torchscript`` or ``onnx`` to ``out``."""
-        from models.export import FORMATS, onnx_bytes, write_export
+        """Write the version's deployment form as ``onnx`` or ``torchscript`` to ``out``.
+
+        A stored form is copied (after its sha256 check); the other is made from
+        the checked weights and compared with the eager model first.
+        """
+        from models.export import (
+            FORMATS,
+            OnnxModel,
+            check_equal,
+            load_torchscript,
+            onnx_bytes,
+            torchscript_bytes,
+            write_export,
+        )
 
         if fmt not in FORMATS:
             raise ExportError(f"unknown export format {fmt!r} (known: {', '.join(FORMATS)})")
@@ -667,30 +801,31 @@ class Registry:
         component, version = self._resolve(index, ref)
         entry = index["components"][component]
         files = self._read_files(component, version, entry["versions"][str(version)])
-        if fmt == "torchscript":
-            data = files[TORCHSCRIPT]
+        stored = _FORM_FILES[fmt]
+        if stored in files:
+            data = files[stored]
         else:
             meta = json.loads(files[METADATA])
             pre = Preprocessing.from_dict(meta["preprocessing"])
             module = self._eager(files[WEIGHTS], f"{component}/{version}")
-            data = onnx_bytes(module, pre.n_cameras, pre.resolution)
+            if fmt == "onnx":
+                data = onnx_bytes(module, pre.n_cameras, pre.resolution)
+                check_equal(module, OnnxModel(data), pre.n_cameras, pre.resolution, "ONNX")
+            else:
+                data = torchscript_bytes(module)
+                check_equal(
+                    module, load_torchscript(data), pre.n_cameras, pre.resolution, "TorchScript"
+                )
         return write_export(data, out)
 
 
-def _check_export(module: DeployModule, ts: bytes, pre: Preprocessing) -> None:
-    """Refuse to publish a TorchScript form that does not reproduce the eager model."""
-    import torch
+def _mm(value: float | None) -> str:
+    return f"{value:.4f} mm" if value is not None else "n/a"
 
-    from models.export import load_torchscript
 
-    gen = torch.Generator().manual_seed(0)
-    crops = torch.randint(
-        0, 256, (2, pre.n_cameras, pre.resolution, pre.resolution, 3), generator=gen
-    )
-    crops = crops.to(torch.uint8)
-    with torch.inference_mode():
-        expected = module(crops)
-        got = load_torchscript(ts)(crops)
-    if not torch.allclose(expected, got, atol=1e-5, rtol=1e-4):
-        err = float((expected - got).abs().max())
-        raise ExportError(f"the TorchScript form differs from the eager model by {err:.3g}")
+def _deploy_form(meta: dict[str, Any], files: dict[str, bytes]) -> str:
+    """The form a version deploys: recorded (format 2), else the one its files hold."""
+    recorded = meta.get("deploy_form")
+    if isinstance(recorded, str) and recorded in _FORM_FILES:
+        return recorded
+    return "onnx" if ONNX in files else "torchscript"

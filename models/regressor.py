@@ -6,6 +6,10 @@ iteration ``[cams, r, r, 3]`` (or a batch ``[B, cams, r, r, 3]``), as
 (or ``[B, cams]``).  :meth:`Regressor.in_plane_error` goes on to the in-plane
 correction ``e`` with the calibration the model was trained with (or one the
 caller passes), by least squares over the cameras.
+
+The module is the registry's deployed form — an ONNX model under ONNX Runtime
+(:class:`models.export.OnnxModel`) — or a torch module (TorchScript of a version
+published before ONNX deployment, or the eager network).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from models.errors import InputError
+from models.export import OnnxModel
 from models.preprocess import Preprocessing
 from vsdata.labels import error_from_labels
 
@@ -26,28 +31,34 @@ few small crops: more threads gain nothing and stall whenever another process ho
 cores — as the trainer beside the servo in ``vsplant configure`` does.  ``bench/inference.py``
 on this 2-core machine, compact model, fresh process beside a running ``vszoo train``:
 with 1 thread a median of 1.2-1.6 ms (p90 <= 5.8 ms) in every run; with 2 the stall comes
-and goes: medians of 5.6, 96, 1.6 and 94 ms in four runs.  Quiet, both take ~1 ms."""
+and goes: medians of 5.6, 96, 1.6 and 94 ms in four runs.  Quiet, both take ~1 ms.
+The ONNX form runs its session with the same count of intra-op threads (and one
+inter-op thread)."""
 
 
 class Regressor:
     """A loaded model with its preprocessing and metadata (component, version, metrics, ...).
 
-    ``threads`` is torch's intra-op thread count during :meth:`predict` (torch's
-    setting is process-wide: it is switched for the pass and restored after); None
-    leaves torch's setting alone, e.g. for large offline batches.
+    ``threads`` is the intra-op thread count of a :meth:`predict`: for the ONNX
+    form, its ONNX Runtime session's (inter-op: 1); for a torch module, torch's
+    (process-wide: switched for the pass and restored after).  None leaves the
+    runtime's own setting, e.g. for large offline batches.  ``form`` names what
+    runs: ``onnx``, ``torchscript`` or ``eager``.
     """
 
     def __init__(
         self,
-        module: torch.nn.Module,
+        module: torch.nn.Module | OnnxModel,
         preprocessing: Preprocessing,
         metadata: dict[str, Any],
         *,
         threads: int | None = INFERENCE_THREADS,
+        form: str | None = None,
     ) -> None:
         if threads is not None and threads < 1:
             raise InputError(f"threads must be at least 1 (or None), got {threads}")
-        self.module = module.eval()
+        self.module = module if isinstance(module, OnnxModel) else module.eval()
+        self.form = form or ("onnx" if isinstance(module, OnnxModel) else "eager")
         self.preprocessing = preprocessing
         self.metadata = metadata
         self.threads = threads
@@ -71,7 +82,7 @@ class Regressor:
 
     @property
     def metrics(self) -> dict[str, Any]:
-        """Validation metrics recorded at training (``val_rmse_mm`` is the deploy figure)."""
+        """Metrics recorded at training (``test_rmse_mm`` is the deploy-gate figure)."""
         return dict(self.metadata.get("metrics", {}))
 
     @property
@@ -108,6 +119,9 @@ class Regressor:
     def predict(self, crops: ArrayLike) -> NDArray[np.float32]:
         """Labels ``y`` of every camera's crop, all in one forward pass."""
         arr, single = self._check(crops)
+        if isinstance(self.module, OnnxModel):
+            y_onnx = self.module(arr, self.threads)
+            return y_onnx[0] if single else y_onnx
         previous = torch.get_num_threads()
         switch = self.threads is not None and self.threads != previous
         if switch:
@@ -150,9 +164,13 @@ class Regressor:
         return error_from_labels(self.predict(crops), U_, f_, z_, self.resolution)
 
     def __repr__(self) -> str:
-        mm = self.metrics.get("val_rmse_mm")
-        figure = f", val {mm:.3f} mm" if isinstance(mm, float) else ""
-        return f"Regressor({self.ref}, {self.metadata.get('arch', '?')}{figure})"
+        m = self.metrics
+        figure = "".join(
+            f", {name} {m[key]:.3f} mm"
+            for name, key in (("val", "val_rmse_mm"), ("test", "test_rmse_mm"))
+            if isinstance(m.get(key), float)
+        )
+        return f"Regressor({self.ref}, {self.metadata.get('arch', '?')}, {self.form}{figure})"
 
 
 def geometry_record(

@@ -12,8 +12,16 @@ insertions join the training set (the validation set stays fixed for the run,
 so early stopping compares like with like; insertions the stored split puts in
 ``val``/``test`` stay out).
 
-Metrics: val RMSE of ``y``; val RMSE (mm) of the in-plane error reconstructed
-from all cameras (the deploy figure, compared with the card's gate); the
+Three disjoint sets of insertions: ``train`` fits the weights, ``val`` chooses
+the best epoch (early stopping), and ``test`` — the card's ``test_fraction``
+where the dataset stores no split — is evaluated once, after training, with
+the kept checkpoint.  Nothing during training reads it, so it never stops or
+steers a run, and its figure is the one the deploy gate compares with the
+card's threshold (:mod:`models._gate`); the val figure, biased low by the
+choice it made, is reported beside it.
+
+Metrics: val and test RMSE of ``y``; val and test RMSE (mm) of the in-plane
+error reconstructed from all cameras (the test one is the deploy figure); the
 predict-zero baseline; and, as a contrast, the same figure for a model trained
 and validated on a random *leaky* split of the samples, which mixes every
 insertion into both sides and so flatters the model.  On simulated data whose
@@ -43,6 +51,7 @@ import torch
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from models import _gate
 from models._data import SampleSet, choose_split, joins_training, leaky_rows, load_samples
 from models._metrics import evaluate, predict_images
 from models.architectures import DeployModule, RegressorNet, build_model, count_parameters
@@ -71,6 +80,7 @@ class TrainConfig:
     max_epochs: int = 60
     patience: int = 12
     val_fraction: float = 0.2  # only when the dataset stores no split
+    test_fraction: float = 0.1  # likewise; the test insertions decide the deploy gate
     seed: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     pretrained: str | None = None  # local torchvision-format checkpoint (ResNet archs)
@@ -98,6 +108,13 @@ class TrainConfig:
                 problems.append(f"{name} must be a positive integer, got {value!r}")
         if not (0 < self.val_fraction < 1):
             problems.append(f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
+        if not (0 <= self.test_fraction < 1):
+            problems.append(f"test_fraction must lie in [0, 1), got {self.test_fraction!r}")
+        elif 0 < self.val_fraction < 1 and self.val_fraction + self.test_fraction >= 1:
+            problems.append(
+                f"val_fraction + test_fraction must stay below 1, got"
+                f" {self.val_fraction!r} + {self.test_fraction!r}"
+            )
         if self.max_seconds is not None and not (self.max_seconds > 0):
             problems.append(f"max_seconds must be positive, got {self.max_seconds!r}")
         if not (0.0 <= self.ema_decay < 1.0):
@@ -118,6 +135,7 @@ class TrainConfig:
             "max_epochs": t.max_epochs,
             "patience": t.patience,
             "val_fraction": t.val_fraction,
+            "test_fraction": t.test_fraction,
             "seed": t.seed,
             "augment": AugmentConfig(
                 translate=t.augment.translate,
@@ -161,8 +179,8 @@ class TrainResult:
 
     @property
     def passes_gate(self) -> bool:
-        """Whether the val in-plane RMSE is below the card's threshold."""
-        return float(self.metrics["val_rmse_mm"]) < self.gate_threshold * 1e3
+        """Whether the test in-plane RMSE is below the card's threshold (no test split: no)."""
+        return _gate.passes(_gate.figure(self.metrics), self.gate_threshold * 1e3)
 
     def deploy_module(self) -> DeployModule:
         """The deployment form of the model (a copy, eval mode)."""
@@ -324,6 +342,8 @@ class _Run:
                     val=val["mse_y"],
                     val_mm=val["rmse_mm"],
                 )
+                # a report of the val curve (when the gate could first have been met); the
+                # gate itself is decided on the test insertions after training
                 if gate_seconds is None and self.gate_mm and val["rmse_mm"] < self.gate_mm:
                     gate_seconds = record["seconds"]
                 if stale >= cfg.patience:
@@ -374,7 +394,7 @@ def train(
     resolved = _resolve_card(card, info)
     cfg = config if config is not None else TrainConfig.from_card(resolved, **overrides)
     fingerprint_start = dataset.fingerprint()
-    split = choose_split(dataset, cfg.val_fraction, cfg.seed)
+    split = choose_split(dataset, cfg.val_fraction, cfg.seed, cfg.test_fraction)
     if not split.val:
         raise TrainingError(f"{dataset.root}: the split has no validation insertion")
     with _threads(cfg.threads):
@@ -432,15 +452,29 @@ def train(
         if "true_rmse_mm" in val_metrics:  # sim data: against the simulator's truth
             metrics["val_true_rmse_mm"] = val_metrics["true_rmse_mm"]
             metrics["val_label_noise_rms_mm"] = val_metrics["label_noise_rms_mm"]
-        if split.test:
+        if split.test:  # once, with the kept checkpoint: it steered nothing above
             test_set = load_samples(dataset, split.test)
             test = evaluate(predict_images(model, test_set.crops), test_set, info)
-            metrics.update(test_rmse_mm=test["rmse_mm"], test_zero_rmse_mm=test["zero_rmse_mm"])
+            metrics.update(
+                test_mse_y=test["mse_y"],
+                test_rmse_y=test["rmse_y"],
+                test_rmse_mm=test["rmse_mm"],
+                test_p95_mm=test["p95_mm"],
+                test_max_insertion_bias_mm=test["max_insertion_bias_mm"],
+                test_zero_rmse_mm=test["zero_rmse_mm"],
+                test_samples=len(test_set),
+            )
+            if "true_rmse_mm" in test:
+                metrics["test_true_rmse_mm"] = test["true_rmse_mm"]
+                metrics["test_label_noise_rms_mm"] = test["label_noise_rms_mm"]
         if cfg.leaky_contrast:
             metrics.update(_leaky_contrast(cfg, info, train_set.concat(val_set), progress))
     gate = resolved.gate_threshold
     metrics["gate_threshold_mm"] = gate * 1e3
-    metrics["passes_gate"] = metrics["val_rmse_mm"] < gate * 1e3
+    metrics["gate_split"] = _gate.GATE_SPLIT if split.test else None
+    metrics["passes_gate"] = _gate.passes(_gate.figure(metrics), gate * 1e3)
+    if not split.test:
+        metrics["gate_note"] = _gate.NO_TEST_FIGURE
     return TrainResult(
         model=model,
         model_config=main.model_config,

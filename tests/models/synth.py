@@ -67,8 +67,13 @@ def write_dataset(
     seed: int = 0,
     component: str = "LED",
     splits: bool = True,
+    test: bool = True,
 ) -> Path:
-    """A dataset of ``insertions`` x ``samples`` drawn samples; stores an 80/20 insertion split."""
+    """A dataset of ``insertions`` x ``samples`` drawn samples and a stored insertion split.
+
+    The split: the first ``max(1, insertions // 5)`` ids validate, the next one
+    tests (with ``test``, from 3 insertions on), the rest train.
+    """
     info = make_info(component, r)
     rng = np.random.default_rng(seed)
     writer = DatasetWriter.create(root, info)
@@ -93,6 +98,10 @@ def write_dataset(
         ids.append(ident)
     if splits:
         n_val = max(1, insertions // 5)
-        writer.set_splits({"train": ids[n_val:], "val": ids[:n_val]})
+        n_test = 1 if test and insertions >= 3 else 0
+        stored = {"train": ids[n_val + n_test :], "val": ids[:n_val]}
+        if n_test:
+            stored["test"] = ids[n_val : n_val + n_test]
+        writer.set_splits(stored)
     writer.close()
     return root

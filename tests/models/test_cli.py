@@ -59,6 +59,9 @@ def zoo(tmp_path_factory: pytest.TempPathFactory, synth_root: Path) -> Path:
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary["published"]["ref"] == "LED/1" and summary["deployed"] is None
+    published, m = summary["published"], summary["metrics"]
+    assert published["aliases"] == ["candidate"] and published["version"] == 1
+    assert published["test_rmse_mm"] == m["test_rmse_mm"] and m["gate_split"] == "test"
     assert "train LED" in proc.stderr  # progress on stderr
     return root
 
@@ -77,7 +80,8 @@ def test_train_deploy_flag_applies_the_gate(zoo: Path, synth_root: Path) -> None
         "--quiet",
     )
     assert proc.returncode == 1  # trained and published, but fails the gate: not deployed
-    assert "LED/2: val in-plane RMSE" in proc.stdout and "fails the gate" in proc.stdout
+    assert "LED/2: in-plane RMSE val " in proc.stdout and " mm, test " in proc.stdout
+    assert "fails the gate" in proc.stdout and "on test" in proc.stdout
     assert "fails the deploy gate; not deployed" in proc.stderr
     assert (
         "deployed"
@@ -89,10 +93,29 @@ def test_list_show_promote_verify(zoo: Path) -> None:
     reg = ("--registry", str(zoo))
     rows = json.loads(vszoo("list", "--json", *reg).stdout)
     assert rows[0]["ref"] == "LED/1" and rows[0]["arch"] == "compact"
-    text = vszoo("list", *reg).stdout
-    assert "LED/1" in text and "VAL mm" in text
+    assert set(rows[0]) == {
+        "component",
+        "version",
+        "ref",
+        "arch",
+        "val_rmse_mm",
+        "test_rmse_mm",
+        "gate_threshold_mm",
+        "passes_gate",
+        "aliases",
+        "created",
+    }
+    text = vszoo("list", *reg).stdout.splitlines()
+    assert text[0].split()[:8] == ["REF", "ARCH", "VAL", "mm", "TEST", "mm", "GATE", "mm"]
+    line = text[1].split()
+    assert line[0] == "LED/1" and line[2] == f"{rows[0]['val_rmse_mm']:.4f}"
+    assert line[3] == f"{rows[0]['test_rmse_mm']:.4f}"
     shown = vszoo("show", "LED/1", *reg)
-    assert shown.returncode == 0 and "val error" in shown.stdout and "compact" in shown.stdout
+    assert shown.returncode == 0 and "compact" in shown.stdout
+    assert f"val {rows[0]['val_rmse_mm']:.4f} mm, test {rows[0]['test_rmse_mm']:.4f} mm" in (
+        shown.stdout
+    )
+    assert "form           onnx" in shown.stdout
     meta = json.loads(vszoo("show", "LED@latest", "--json", *reg).stdout)
     assert meta["component"] == "LED"
     # environment variable instead of --registry
@@ -105,7 +128,12 @@ def test_list_show_promote_verify(zoo: Path) -> None:
     forced = vszoo(
         "promote", "LED/1", "deployed", "--force", "--reason", "bring-up", "--json", *reg
     )
-    assert forced.returncode == 0 and json.loads(forced.stdout)["forced"] is True
+    assert forced.returncode == 0
+    record = json.loads(forced.stdout)
+    assert record["forced"] is True and record["reason"] == "bring-up"
+    assert record["ref"] == "LED/1" and record["alias"] == "deployed"
+    assert record["gate"]["passed"] is False
+    assert record["gate"]["test_rmse_mm"] == rows[0]["test_rmse_mm"]
     assert "FORCED" in vszoo("show", "LED", *reg).stdout
     assert vszoo("promote", "LED/1", "qa", *reg).stdout.strip() == "LED@qa -> LED/1"
 

@@ -1,4 +1,4 @@
-"""Exported forms (TorchScript, ONNX) give the eager model's outputs to 1e-5, at any batch size."""
+"""Exported forms (ONNX, TorchScript) give the eager model's outputs to 1e-5, at any batch size."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from models import DeployModule, ExportError, Registry, TrainResult, build_model
-from models.export import load_torchscript, onnx_bytes, torchscript_bytes, write_export
+from models import DeployModule, ExportError, OnnxModel, Registry, TrainResult, build_model
+from models.export import check_equal, load_torchscript, onnx_bytes, torchscript_bytes, write_export
 
 
 def _module(arch: str) -> DeployModule:
@@ -41,11 +41,13 @@ def test_torchscript_equals_eager(arch: str) -> None:
 
 @pytest.mark.parametrize("arch", ["compact", "resnet18"])
 def test_onnx_equals_eager(arch: str) -> None:
-    ort = pytest.importorskip("onnxruntime")  # a dev dependency (pyproject)
+    import onnxruntime as ort  # a runtime dependency: the deployed form runs on it
+
     module = _module(arch)
     data = onnx_bytes(module, n_cameras=2, resolution=64)
     session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == ["crops"]
+    deployed = OnnxModel(data)
     for batch in (1, 4):
         x = _crops(batch)
         with torch.inference_mode():
@@ -53,19 +55,38 @@ def test_onnx_equals_eager(arch: str) -> None:
         (got,) = session.run(None, {"crops": x.numpy()})
         assert got.shape == (batch, 2)
         np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+        np.testing.assert_allclose(deployed(x.numpy()), expected, atol=1e-5, rtol=0)
+
+
+def test_check_equal_refuses_a_form_that_differs() -> None:
+    module = _module("compact")
+    other = _module("compact")
+    with torch.no_grad():  # a changed last bias: every y moves
+        list(other.net.parameters())[-1].add_(0.5)
+    check_equal(module, OnnxModel(onnx_bytes(module, 2, 32)), 2, 32, "ONNX")
+    with pytest.raises(ExportError, match="the ONNX form differs from the eager model by"):
+        check_equal(module, OnnxModel(onnx_bytes(other, 2, 32)), 2, 32, "ONNX")
+    with pytest.raises(ExportError, match="the TorchScript form differs"):
+        check_equal(module, load_torchscript(torchscript_bytes(other)), 2, 32, "TorchScript")
+    with pytest.raises(ExportError, match="not a loadable ONNX model"):
+        OnnxModel(b"not onnx")
 
 
 def test_registry_export_both_forms(tmp_path: Path, trained: TrainResult) -> None:
-    ort = pytest.importorskip("onnxruntime")
+    import onnxruntime as ort
+
     registry = Registry(tmp_path / "zoo")
     registry.publish(trained)
     regressor = registry.load("LED/1", form="eager")
     x = _crops(2, r=32).numpy()
+    # TorchScript on request: made from the weights (new versions store none)
     ts = registry.export("LED@candidate", "torchscript", tmp_path / "led.pt")
     with torch.inference_mode():
-        got = torch.jit.load(str(ts))(torch.from_numpy(x)).numpy()
+        got = load_torchscript(ts.read_bytes())(torch.from_numpy(x)).numpy()
     np.testing.assert_allclose(got, regressor(x), atol=1e-5)
+    # ONNX: the stored, sha256-checked deployment form itself
     onnx_path = registry.export("LED/1", "onnx", tmp_path / "led.onnx")
+    assert onnx_path.read_bytes() == (registry.root / "LED" / "1" / "model.onnx").read_bytes()
     (got_onnx,) = ort.InferenceSession(str(onnx_path)).run(None, {"crops": x})
     np.testing.assert_allclose(got_onnx, regressor(x), atol=1e-5)
     with pytest.raises(ExportError, match="unknown export format 'tflite'"):

@@ -3,8 +3,9 @@
 The dataset comes from the simulated cell through ``vsdata build --source sim``
 (spiral search, probes centring the success position in the region where the
 pins go in, then the paper's sampling around it), so the labels are within a few
-microns of the simulator's truth (recorded for evaluation only) and the val
-figure against them is the model's own accuracy.  Finally the published model,
+microns of the simulator's truth (recorded for evaluation only) and the figures
+against them are the model's own accuracy: val (it chose the epoch) and test (the
+build's held-out insertion, the deploy figure).  Finally the published model,
 loaded from the registry, corrects fresh renders of an insertion it never saw.
 """
 
@@ -26,9 +27,15 @@ CLEARANCE_MM = 0.3  # LED: 0.8 mm holes, 0.5 mm pins
 def test_compact_model_learns_the_in_plane_error(sim_root: Path, tmp_path: Path) -> None:
     result = train(sim_root, card="LED", max_epochs=40, progress=False)
     m = result.metrics
-    # against the self-supervised labels (the deploy figure), on insertions never trained on
+    # against the self-supervised labels, on insertions never trained on: the build holds
+    # out 2 val and 1 test insertion of 10 (the card's fractions 0.2 and 0.1)
+    assert len(result.dataset["val"]) == 2 and len(result.dataset["test"]) == 1
     assert m["val_rmse_mm"] < 0.25 * CLEARANCE_MM, m
     assert m["val_rmse_mm"] < 0.35 * m["val_zero_rmse_mm"], m
+    # the deploy figure: the test insertion, which neither training nor selection saw
+    assert m["test_rmse_mm"] < 0.25 * CLEARANCE_MM, m
+    assert m["test_rmse_mm"] < 0.35 * m["test_zero_rmse_mm"], m
+    assert result.passes_gate and m["passes_gate"] is True
     # against the simulator's truth (evaluation only): the same, the labels being centred
     assert m["val_true_rmse_mm"] < 0.25 * CLEARANCE_MM, m
     assert 0.0 < m["val_label_noise_rms_mm"] < 0.01, m
@@ -39,7 +46,8 @@ def test_compact_model_learns_the_in_plane_error(sim_root: Path, tmp_path: Path)
     # insertion the model never saw (another variation seed than the dataset's)
     registry = Registry(tmp_path / "zoo")
     row = registry.publish(result)
-    regressor = registry.load(row["ref"])
+    regressor = registry.load(row.ref)
+    assert regressor.form == "onnx"
     from plant.sim.physics import Plant
     from plant.sim.variation import sample_variation
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import shutil
 import stat
 import subprocess
 import sys
@@ -19,14 +21,17 @@ from models import (
     IntegrityError,
     ModelRef,
     ModelRefError,
+    OnnxModel,
     Registry,
     RegistryError,
     TrainResult,
     default_root,
     load_regressor,
+    train,
 )
+from tests.models._old_registry import publish_format1
 from tests.models.conftest import REPO, write_card
-from vsdata import Dataset, load_card
+from vsdata import Dataset, DatasetWriter, load_card
 
 
 @pytest.fixture
@@ -66,8 +71,12 @@ def test_default_root_follows_the_environment(
 
 def test_versions_aliases_and_resolution(registry: Registry, trained: TrainResult) -> None:
     rows = registry.list_versions()
-    assert [r["ref"] for r in rows] == ["LED/1", "LED/2"]
-    assert rows[1]["aliases"] == ["candidate"] and rows[0]["aliases"] == []  # candidate moved
+    assert [r.ref for r in rows] == ["LED/1", "LED/2"]
+    assert rows[1].aliases == ("candidate",) and rows[0].aliases == ()  # candidate moved
+    assert rows[0].test_rmse_mm == pytest.approx(trained.metrics["test_rmse_mm"])
+    assert rows[0].val_rmse_mm == pytest.approx(trained.metrics["val_rmse_mm"])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rows[0].version = 3  # type: ignore[misc]
     assert registry.resolve("LED/1") == ("LED", 1)
     assert registry.resolve("LED@candidate") == ("LED", 2)
     assert registry.resolve("LED@latest") == ("LED", 2)
@@ -105,7 +114,7 @@ def test_versions_are_immutable(registry: Registry, trained: TrainResult) -> Non
     # a leftover version directory (an interrupted publish) is never reused
     (registry.root / "LED" / "4").mkdir()
     row = registry.publish(trained)
-    assert row["version"] == 5
+    assert row.version == 5 and row.ref == "LED/5"
     assert any("LED/4: on disk but not in the index" in p for p in registry.verify())
 
 
@@ -118,7 +127,7 @@ def test_version_files_and_model_card(
     names = {p.name for p in folder.iterdir()}
     assert names == {
         "weights.pt",
-        "model.torchscript.pt",
+        "model.onnx",
         "metadata.json",
         "metrics.json",
         "training.json",
@@ -132,19 +141,30 @@ def test_version_files_and_model_card(
     assert header["architecture"] == "compact"
     assert header["dataset_fingerprint"] == Dataset.open(synth_root).fingerprint()
     assert header["val_rmse_mm"] == pytest.approx(trained.metrics["val_rmse_mm"])
+    assert header["test_rmse_mm"] == pytest.approx(trained.metrics["test_rmse_mm"])
+    assert header["gate_split"] == "test" and header["deploy_form"] == "onnx"
     for section in ("## Intended use", "## Data", "## Metrics", "## Limits", "predict-zero"):
         assert section in card
+    # val and test side by side: one row, the val figure then the test figure
+    m = trained.metrics
+    assert "| | val (chose the epoch) | test (decides the gate) |" in card
+    assert (
+        f"| in-plane error RMSE | {m['val_rmse_mm']:.4f} mm | {m['test_rmse_mm']:.4f} mm |" in card
+    )
+    assert "| insertions | 1 | 1 |" in card  # the drawn dataset: 4 train, 1 val, 1 test
     training = json.loads((folder / "training.json").read_text())
     assert training["config"]["arch"] == "compact" and len(training["history"]) == 2
     meta = registry.metadata("LED/2")
+    assert meta["format_version"] == 2 and meta["deploy_form"] == "onnx"
     assert meta["preprocessing"]["resolution"] == 32
     assert np.allclose(meta["geometry"]["U"], trained.info.U)
 
 
 def test_load_gives_a_deployable_regressor(registry: Registry, synth_root: Path) -> None:
     crops = np.asarray(Dataset.open(synth_root).insertion("ins000").crops[:5])
-    scripted = registry.load("LED/2")
+    scripted = registry.load("LED/2")  # the deployed form: ONNX under ONNX Runtime
     eager = registry.load("LED/2", form="eager")
+    assert scripted.form == "onnx" and registry.load("LED/2", form="onnx").form == "onnx"
     assert scripted.ref == "LED/2" and scripted.version == 2 and scripted.component == "LED"
     y = scripted(crops)
     assert y.shape == (5, 2) and y.dtype == np.float32
@@ -157,8 +177,23 @@ def test_load_gives_a_deployable_regressor(registry: Registry, synth_root: Path)
         scripted(crops.astype(np.float32))
     with pytest.raises(InputError, match=r"\[B, 2, 32, 32, 3\], got \[5, 2, 16, 16, 3\]"):
         scripted(crops[:, :, :16, :16])
-    with pytest.raises(RegistryError, match="unknown form"):
-        registry.load("LED/2", form="onnx")
+    with pytest.raises(RegistryError, match="unknown form 'tflite'"):
+        registry.load("LED/2", form="tflite")
+    with pytest.raises(RegistryError, match=r"LED/2 stores no torchscript form .*vszoo export"):
+        registry.load("LED/2", form="torchscript")
+
+
+def test_the_onnx_form_runs_one_thread(registry: Registry, synth_root: Path) -> None:
+    """ONNX Runtime's session: 1 intra-op and 1 inter-op thread by default, like torch's path."""
+    crops = np.asarray(Dataset.open(synth_root).insertion("ins001").crops[:3])
+    deployed = registry.load("LED/2")
+    assert deployed.threads == 1
+    options = deployed.module.session(1).get_session_options()
+    assert options.intra_op_num_threads == 1 and options.inter_op_num_threads == 1
+    y = deployed(crops)
+    deployed.threads = None  # ONNX Runtime's own setting: another session, the same y
+    np.testing.assert_allclose(deployed(crops), y, atol=1e-6)
+    assert deployed.module.session(None).get_session_options().intra_op_num_threads == 0
 
 
 def test_a_forward_pass_runs_on_the_regressors_threads(
@@ -187,7 +222,7 @@ def test_a_forward_pass_runs_on_the_regressors_threads(
     ("damage", "message"),
     [
         ("flip", "weights.pt fails its sha256 check"),
-        ("truncate", "model.torchscript.pt is truncated"),
+        ("truncate", "model.onnx is truncated"),
         ("delete", "metrics.json is missing"),
         ("manifest", "manifest.json does not match the index"),
     ],
@@ -198,7 +233,7 @@ def test_tampered_or_truncated_artifacts_are_refused(
     folder = registry.root / "LED" / "1"
     target = {
         "flip": "weights.pt",
-        "truncate": "model.torchscript.pt",
+        "truncate": "model.onnx",
         "delete": "metrics.json",
         "manifest": "manifest.json",
     }[damage]
@@ -227,26 +262,126 @@ def test_unlisted_file_is_reported(registry: Registry) -> None:
     assert registry.verify() == ["LED/2: unlisted file 'extra.bin'"]
 
 
-def test_the_deploy_gate(registry: Registry, tmp_path: Path) -> None:
+def test_the_deploy_gate(registry: Registry, tmp_path: Path, trained: TrainResult) -> None:
     threshold = load_card("LED").gate_threshold * 1e3
     gate = registry.gate("LED/1")
-    assert gate["threshold_mm"] == pytest.approx(threshold) and gate["passed"] is False
-    assert str(REPO / "cards" / "LED.toml") in gate["threshold_source"]
+    assert gate.threshold_mm == pytest.approx(threshold) and gate.passed is False
+    assert gate.test_rmse_mm == pytest.approx(trained.metrics["test_rmse_mm"])
+    assert str(REPO / "cards" / "LED.toml") in gate.threshold_source
     with pytest.raises(
-        GateError, match=rf"LED/1 fails the deploy gate: .* not below {threshold:.4f}"
+        GateError, match=rf"LED/1 fails the deploy gate: test in-plane .* not below {threshold:.4f}"
     ):
         registry.promote("LED/1", "deployed")
     with pytest.raises(ModelRefError):
         registry.resolve("LED")  # the refusal changed nothing
     record = registry.promote("LED/1", "deployed", force=True, reason="bring-up")
-    assert record["forced"] is True and record["reason"] == "bring-up"
+    assert record.forced is True and record.reason == "bring-up"
+    assert record.gate is not None and record.gate.passed is False
     assert registry.aliases("LED")["deployed"]["forced"] is True
     assert registry.aliases("LED")["deployed"]["gate"]["passed"] is False
+    assert registry.aliases("LED")["deployed"]["gate"]["test_rmse_mm"] == gate.test_rmse_mm
     last = registry.events()[-1]
     assert last["event"] == "promote" and last["forced"] is True and last["alias"] == "deployed"
     assert load_regressor("LED", registry=registry.root).ref == "LED/1"
     # other aliases need no gate
-    assert registry.promote("LED/1", "candidate")["forced"] is False
+    other = registry.promote("LED/1", "candidate")
+    assert other.forced is False and other.gate is None
+
+
+@pytest.mark.parametrize(
+    ("val_mm", "test_mm", "passes"),
+    [
+        (0.010, 0.500, False),  # val below the gate, test above: refused
+        (0.500, 0.050, True),  # val above, test below: deploys
+        (0.010, 0.0751, False),  # test just above the threshold (0.25 x 0.3 mm)
+        (0.010, 0.0749, True),
+    ],
+)
+def test_the_gate_decides_on_the_test_figure(
+    tmp_path: Path, trained: TrainResult, val_mm: float, test_mm: float, passes: bool
+) -> None:
+    """Constructed figures against the LED card's gate, 0.25 x (0.8 - 0.5 mm) = 0.075 mm."""
+    metrics = {**trained.metrics, "val_rmse_mm": val_mm, "test_rmse_mm": test_mm}
+    result = dataclasses.replace(trained, metrics=metrics)
+    assert result.passes_gate is passes
+    registry = Registry(tmp_path / "zoo")
+    row = registry.publish(result)
+    assert (row.val_rmse_mm, row.test_rmse_mm) == (val_mm, test_mm)
+    decision = registry.gate(row.ref)
+    assert decision.threshold_mm == pytest.approx(0.075)
+    assert decision.passed is passes and decision.test_rmse_mm == test_mm
+    if passes:
+        assert registry.promote(row.ref, "deployed").forced is False
+        assert registry.resolve("LED") == ("LED", 1)
+    else:
+        with pytest.raises(GateError, match=rf"test in-plane error {test_mm:.4f} mm"):
+            registry.promote(row.ref, "deployed")
+
+
+def test_a_version_without_a_test_figure_is_refused(tmp_path: Path, synth_root: Path) -> None:
+    """No test split: the gate refuses (never falls back to the val figure that chose the epoch)."""
+    root = tmp_path / "LED"
+    shutil.copytree(synth_root, root)
+    with DatasetWriter.open(root) as writer:  # a split stored without test insertions
+        writer.set_splits({"train": ["ins002", "ins003", "ins004", "ins005"], "val": ["ins000"]})
+    result = train(root, card="LED", max_epochs=1, leaky_contrast=False, progress=False)
+    assert "test_rmse_mm" not in result.metrics and result.metrics["gate_split"] is None
+    assert "no test figure" in result.metrics["gate_note"]
+    # even a val figure far below the gate does not pass
+    result = dataclasses.replace(result, metrics={**result.metrics, "val_rmse_mm": 0.001})
+    assert result.passes_gate is False
+    registry = Registry(tmp_path / "zoo")
+    row = registry.publish(result)
+    assert row.test_rmse_mm is None and row.passes_gate is False
+    decision = registry.gate(row.ref)
+    assert decision.passed is False and decision.test_rmse_mm is None
+    assert decision.note is not None and "no test figure" in decision.note
+    with pytest.raises(
+        GateError, match=r"LED/1 cannot pass the deploy gate: no test figure.*--test"
+    ):
+        registry.promote(row.ref, "deployed")
+    forced = registry.promote(row.ref, "deployed", force=True, reason="no test split")
+    assert forced.forced is True
+
+
+def test_versions_published_the_old_way_keep_loading(
+    tmp_path: Path, trained: TrainResult, synth_root: Path
+) -> None:
+    """A format-1 version (TorchScript, gated on val, no test figure) beside a new one."""
+    registry = Registry(tmp_path / "zoo")
+    old_ref = publish_format1(registry, trained)
+    assert old_ref == "LED/1"
+    assert not (registry.root / "LED" / "1" / "model.onnx").exists()
+    assert registry.verify() == []
+    crops = np.asarray(Dataset.open(synth_root).insertion("ins002").crops[:4])
+    old = registry.load("LED@candidate")  # the default form: what the version deploys
+    assert old.form == "torchscript" and old.ref == "LED/1"
+    eager = registry.load(old_ref, form="eager")
+    np.testing.assert_allclose(old(crops), eager(crops), atol=1e-5)
+    with pytest.raises(RegistryError, match=r"LED/1 stores no onnx form"):
+        registry.load(old_ref, form="onnx")
+    (row,) = registry.list_versions()
+    assert row.test_rmse_mm is None and row.val_rmse_mm == pytest.approx(
+        trained.metrics["val_rmse_mm"]
+    )
+    assert row.passes_gate is False  # its recorded val decision no longer counts
+    assert registry.gate(old_ref).note is not None
+    with pytest.raises(GateError, match="no test figure"):
+        registry.promote(old_ref, "deployed")
+    registry.promote(old_ref, "deployed", force=True, reason="deployed before test splits")
+    assert load_regressor("LED", registry=registry.root).form == "torchscript"
+    # both forms export from an old version; the ONNX one equals the eager model
+    onnx_path = registry.export(old_ref, "onnx", tmp_path / "old.onnx")
+    np.testing.assert_allclose(OnnxModel(onnx_path.read_bytes())(crops), eager(crops), atol=1e-5)
+    ts_path = registry.export(old_ref, "torchscript", tmp_path / "old.pt")
+    assert (
+        ts_path.read_bytes() == (registry.root / "LED" / "1" / "model.torchscript.pt").read_bytes()
+    )
+    # a new publish into the old registry: version 2, ONNX, and both keep loading
+    new = registry.publish(trained)
+    assert new.ref == "LED/2" and registry.load("LED@candidate").form == "onnx"
+    assert registry.load("LED").ref == "LED/1"
+    assert registry.verify() == []
 
 
 def test_a_model_below_the_threshold_deploys_and_the_card_governs(
@@ -257,7 +392,7 @@ def test_a_model_below_the_threshold_deploys_and_the_card_governs(
     registry.publish(result)
     assert result.passes_gate
     record = registry.promote("WIDE/1", "deployed")
-    assert record["forced"] is False and record["gate"]["passed"] is True
+    assert record.forced is False and record.gate is not None and record.gate.passed is True
     assert registry.resolve("WIDE") == ("WIDE", 1)
     # tighten the card's gate: the registry re-reads it, the same model no longer passes
     text = card.read_text()
@@ -324,13 +459,13 @@ def test_concurrent_publishes_lose_nothing(tmp_path: Path, synth_root: Path) -> 
         assert child.returncode == 0, err
     registry = Registry(root)
     rows = registry.list_versions()
-    assert [r["version"] for r in rows] == list(range(1, procs * per + 1))
+    assert [r.version for r in rows] == list(range(1, procs * per + 1))
     assert registry.verify() == []
     assert len([e for e in registry.events() if e["event"] == "publish"]) == procs * per
     assert len({e["pid"] for e in registry.events()}) == procs
     assert not any((root / ".staging").iterdir())
     for r in rows:
-        registry.load(r["ref"])
+        registry.load(r.ref)
 
 
 def test_write_card_helper_makes_a_valid_card(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@ metrics, refresh while a collector appends, and the refusals."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 from pathlib import Path
@@ -30,30 +31,80 @@ def test_result_records_everything(trained: TrainResult, synth_root: Path) -> No
         "train_images_per_second",
         "gate_threshold_mm",
         "passes_gate",
+        "test_rmse_mm",
+        "test_zero_rmse_mm",
+        "test_samples",
     ):
         assert key in m, key
     assert m["val_rmse_mm"] > 0 and math.isfinite(m["val_rmse_mm"])
-    led = load_card("LED")
-    assert m["gate_threshold_mm"] == pytest.approx(led.deploy.gate_fraction * led.clearance * 1e3)
-    assert m["passes_gate"] is (m["val_rmse_mm"] < m["gate_threshold_mm"])
+    # LED: hole 0.8 mm, pins 0.5 mm, gate 0.25 x clearance = 0.075 mm
+    assert m["gate_threshold_mm"] == pytest.approx(0.075)
+    # two epochs on drawn crops learn next to nothing: the test error stays near the
+    # predict-zero baseline (offsets uniform in a 1 mm disc: RMS ~0.6 mm), far above 0.075
+    assert m["test_rmse_mm"] > 0.3 and m["test_zero_rmse_mm"] > 0.3
+    assert m["passes_gate"] is False and trained.passes_gate is False
+    assert m["gate_split"] == "test" and "gate_note" not in m
     assert len(trained.history) == m["epochs"] == 2
+    # the test insertions are evaluated once, after training: no epoch records them
+    assert not any(k.startswith("test") for h in trained.history for k in h)
     ds = Dataset.open(synth_root)
     assert trained.dataset["fingerprint"] == ds.fingerprint()
     assert trained.dataset["split_source"] == "stored"
     assert (
-        trained.dataset["val"] == ds.splits["val"]
+        trained.dataset["val"] == ds.splits["val"] == ["ins000"]
+        and trained.dataset["test"] == ds.splits["test"] == ["ins001"]
         and trained.dataset["train"] == ds.splits["train"]
     )
+    assert m["val_samples"] == m["test_samples"] == 40 and m["train_samples"] == 160
     assert (
         trained.card["name"] == "LED"
         and trained.card["fingerprint"] == load_card("LED").fingerprint()
     )
     assert trained.preprocessing.resolution == 32 and trained.preprocessing.n_cameras == 2
     assert trained.config.learning_rate == load_card("LED").training.learning_rate
-    # predict-zero baseline on the val insertion: the RMS of the true in-plane error
-    ins = ds.insertion(ds.splits["val"][0])
-    e = -ins.offsets[:, :2]
-    assert m["val_zero_rmse_mm"] == pytest.approx(np.sqrt(np.mean(np.sum(e**2, 1))) * 1e3)
+    # predict-zero baseline on the val and the test insertion: the RMS of the true in-plane error
+    for split in ("val", "test"):
+        ins = ds.insertion(ds.splits[split][0])
+        e = -ins.offsets[:, :2]
+        expected = np.sqrt(np.mean(np.sum(e**2, 1))) * 1e3
+        assert m[f"{split}_zero_rmse_mm"] == pytest.approx(expected)
+
+
+def test_passes_gate_is_the_test_figure_below_the_threshold(trained: TrainResult) -> None:
+    """Constructed figures against LED's 0.075 mm gate: the val figure never decides."""
+    cases = [
+        ({"val_rmse_mm": 0.01, "test_rmse_mm": 0.2}, False),
+        ({"val_rmse_mm": 0.2, "test_rmse_mm": 0.01}, True),
+        ({"val_rmse_mm": 0.01, "test_rmse_mm": 0.0751}, False),  # just above
+        ({"val_rmse_mm": 0.01, "test_rmse_mm": 0.0749}, True),  # just below
+        ({"val_rmse_mm": 0.01, "test_rmse_mm": float("nan")}, False),
+        ({"val_rmse_mm": 0.01}, False),  # no test split
+    ]
+    base = {k: v for k, v in trained.metrics.items() if k != "test_rmse_mm"}
+    for figures, expected in cases:
+        result = dataclasses.replace(trained, metrics={**base, **figures})
+        assert result.passes_gate is expected, figures
+
+
+def test_the_test_split_steers_nothing(tmp_path: Path) -> None:
+    """Training with a test insertion equals training without it; only the test figure differs."""
+    with_test = write_dataset(tmp_path / "a" / "LED", insertions=6, samples=24)
+    without = tmp_path / "b" / "LED"
+    shutil.copytree(with_test, without)
+    ds = Dataset.open(with_test)
+    with DatasetWriter.open(without) as writer:
+        writer.set_splits({"train": ds.splits["train"], "val": ds.splits["val"]})
+    a = train(with_test, card="LED", max_epochs=3, leaky_contrast=False, progress=False)
+    b = train(without, card="LED", max_epochs=3, leaky_contrast=False, progress=False)
+    assert a.dataset["test"] == ["ins001"] and b.dataset["test"] == []
+    strip = ("seconds",)
+    assert [{k: v for k, v in h.items() if k not in strip} for h in a.history] == [
+        {k: v for k, v in h.items() if k not in strip} for h in b.history
+    ]
+    assert a.metrics["best_epoch"] == b.metrics["best_epoch"]
+    assert a.metrics["val_rmse_mm"] == b.metrics["val_rmse_mm"]
+    assert "test_rmse_mm" in a.metrics and "test_rmse_mm" not in b.metrics
+    assert b.metrics["passes_gate"] is False and b.metrics["gate_split"] is None
 
 
 def test_best_checkpoint_is_kept_and_early_stopping_stops(synth_root: Path) -> None:
@@ -87,8 +138,18 @@ def test_no_stored_split_derives_one(tmp_path: Path) -> None:
     root = write_dataset(tmp_path / "LED", insertions=5, samples=12, splits=False)
     result = train(root, card="LED", **FAST)
     assert result.dataset["split_source"].startswith("derived")
-    assert len(result.dataset["val"]) == 1 and len(result.dataset["train"]) == 4
-    assert not set(result.dataset["val"]) & set(result.dataset["train"])
+    assert "test_fraction=0.1" in result.dataset["split_source"]
+    # the card's fractions of 5: val max(1, round(1.0)) = 1, test max(1, round(0.5)) = 1
+    assert len(result.dataset["val"]) == 1 and len(result.dataset["test"]) == 1
+    assert len(result.dataset["train"]) == 3
+    parts = [set(result.dataset[k]) for k in ("train", "val", "test")]
+    assert set.union(*parts) == set(Dataset.open(root).insertion_ids)
+    assert sum(map(len, parts)) == 5  # disjoint
+    assert result.metrics["gate_split"] == "test" and result.metrics["test_samples"] == 12
+    # test_fraction 0: no test split, so no gate figure
+    none = train(root, card="LED", test_fraction=0.0, **FAST)
+    assert none.dataset["test"] == [] and len(none.dataset["train"]) == 4
+    assert none.metrics["passes_gate"] is False and "no test figure" in none.metrics["gate_note"]
 
 
 def test_leaky_contrast_is_reported(synth_root: Path) -> None:
@@ -134,9 +195,10 @@ def test_refresh_picks_up_insertions_appended_while_training(tmp_path: Path) -> 
     assert result.metrics["stop_reason"] == "callback"
     assert result.dataset["appended_during_training"] == ["ins010", "ins011"]
     assert {"ins010", "ins011"} <= set(result.dataset["train"])
-    assert [h["train_insertions"] for h in result.history] == [3, 5, 5]
+    # 4 stored: ins000 val, ins001 test, 2 train; then 2 more train
+    assert [h["train_insertions"] for h in result.history] == [2, 4, 4]
     assert result.dataset["fingerprint"] == fingerprint != result.dataset["fingerprint_after"]
-    assert result.metrics["train_samples"] == 5 * 12
+    assert result.metrics["train_samples"] == 4 * 12
 
 
 def test_without_refresh_the_snapshot_holds(tmp_path: Path) -> None:
@@ -158,7 +220,7 @@ def test_without_refresh_the_snapshot_holds(tmp_path: Path) -> None:
 
     result = train(root, card="LED", on_epoch=append, **FAST)
     assert "late" not in result.dataset["train"]
-    assert [h["train_insertions"] for h in result.history] == [3, 3]
+    assert [h["train_insertions"] for h in result.history] == [2, 2]
 
 
 def test_regressor_from_training_predicts_in_one_call(
@@ -181,8 +243,17 @@ def test_refusals(tmp_path: Path, synth_root: Path) -> None:
     with pytest.raises(TrainingError, match=r"no card for component 'NOPE'.*--card"):
         train(other, **FAST)
     one = write_dataset(tmp_path / "one", insertions=1, samples=4, splits=False)
-    with pytest.raises(TrainingError, match="at least 2"):
-        train(one, card="LED", **FAST)
+    with pytest.raises(TrainingError, match=r"at least 2 \(train and val\)"):
+        train(one, card="LED", test_fraction=0.0, **FAST)
+    two = write_dataset(tmp_path / "two", insertions=2, samples=4, splits=False)
+    with pytest.raises(
+        TrainingError, match=r"2 insertion\(s\); .* at least 3 \(train, val and test"
+    ):
+        train(two, card="LED", **FAST)
+    with pytest.raises(TrainingError, match="test_fraction must lie in"):
+        TrainConfig(test_fraction=1.0)
+    with pytest.raises(TrainingError, match=r"val_fraction \+ test_fraction must stay below 1"):
+        TrainConfig(val_fraction=0.6, test_fraction=0.4)
     with pytest.raises(TrainingError, match="unknown training setting 'epochs'"):
         train(synth_root, card="LED", epochs=3)
     with pytest.raises(TrainingError, match="batch_size must be a positive integer"):
