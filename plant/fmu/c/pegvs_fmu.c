@@ -1,7 +1,11 @@
 /* pegvs plant core: model loading, variation writes, stepping, variables and state.
  * See pegvs_fmu.h for the contract and the step-size rule. */
+#define _GNU_SOURCE /* dladdr, dl_iterate_phdr, RTLD_NODELETE */
+#include <dlfcn.h>
+#include <link.h>
 #include <math.h>
 #include <pthread.h>
+#include <stddef.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -29,30 +33,67 @@ void pv_log(const pv_instance* inst, int status, const char* category, const cha
  * error jumps back to pv_guarded (which returns PV_ERROR), a warning is
  * logged.
  *
- * MuJoCo has one log handler for the whole process, while guarded calls of
- * several instances may run at once on several threads.  So the handler is
- * installed by the first guarded call to start (on any thread) and the host's
- * (it may have loaded libmujoco itself, e.g. Python's mujoco bindings) put back
- * by the last one to end, both counted under one lock; which instance a message
- * belongs to is the calling thread's g_active.  A message from a thread that is
- * not inside a guarded call (the host using MuJoCo itself meanwhile) goes on to
- * the host's handler.  Saving and restoring the handler in every call instead
- * loses the host's handler as soon as two calls overlap: the one that ends last
- * restores ours, which then stays installed for good. */
+ * MuJoCo has one log handler for the whole process, while guarded calls may run
+ * at once on several threads, and from several copies of this library: every FMU
+ * (and fmpy's every unpacking of one) loads its own pegvs_plant.so, but they all
+ * share the one libmujoco of that soname.  So the copies share one guard, the
+ * pv_guard of the first copy loaded, which later copies find (pegvs_fmu_guard_v1)
+ * when they are loaded, and which stays loaded so that the guard and its handler
+ * never dangle.  The guard counts the guarded calls in flight under its lock: the
+ * first to start installs the guard's dispatcher, the last to end puts back the
+ * host's handler (the host may have loaded libmujoco itself, e.g. Python's mujoco
+ * bindings).  The dispatcher sends a message to the innermost guarded call of the
+ * calling thread (a pv_frame, kept in a thread-specific slot of the guard, whose
+ * function belongs to the frame's own copy), or, on a thread inside no guarded
+ * call (the host using MuJoCo meanwhile), on to the host's handler.  Saving and
+ * restoring the handler in every call instead loses the host's handler as soon
+ * as two calls overlap: the one that ends last restores ours for good, and once
+ * its library is unloaded the process crashes at MuJoCo's next message. */
 
-static __thread pv_instance* g_active = NULL;
+#define PV_GUARD_MAGIC 0x70764755u /* "pvGU" */
+#define PV_GUARD_VERSION 1u        /* bump when pv_guard or pv_frame change */
 
-static pthread_mutex_t g_handler_lock = PTHREAD_MUTEX_INITIALIZER;
-static int g_handler_users = 0;       /* guarded calls in flight, all threads */
-static mjfLogHandler g_host_handler;  /* what was installed before the first of them */
+typedef struct {
+  uint32_t magic, version;
+  pthread_mutex_t lock;
+  int users;               /* guarded calls in flight: every copy, every thread */
+  mjfLogHandler host;      /* the handler installed before the first of them */
+  mjfLogHandler dispatch;  /* the owning copy's pv_dispatch */
+  pthread_key_t active;    /* per thread: the innermost guarded call's pv_frame */
+} pv_guard;
 
-static void pv_log_handler(const mjLogMessage* msg) {
-  pv_instance* inst = g_active;
-  if (!inst) {
-    mjfLogHandler host = __atomic_load_n(&g_host_handler, __ATOMIC_ACQUIRE);
-    if (host && host != pv_log_handler) host(msg);
+static pv_guard g_own_guard = {PV_GUARD_MAGIC, PV_GUARD_VERSION, PTHREAD_MUTEX_INITIALIZER,
+                               0, NULL, NULL, 0};
+static pv_guard* g_guard = &g_own_guard;  /* set once, in pv_guard_init */
+static int g_guard_shared = 0;            /* g_guard has its thread-specific slot */
+static __thread pv_frame* g_frame_tls;    /* the slot when it could not be created */
+
+/* The guard of this process, published for the copies loaded later. */
+__attribute__((visibility("default"))) pv_guard* pegvs_fmu_guard_v1 = NULL;
+
+static pv_frame* pv_frame_get(void) {
+  return g_guard_shared ? (pv_frame*)pthread_getspecific(g_guard->active) : g_frame_tls;
+}
+
+static void pv_frame_set(pv_frame* frame) {
+  if (g_guard_shared) pthread_setspecific(g_guard->active, frame);
+  else g_frame_tls = frame;
+}
+
+/* The handler while guarded calls are in flight (only the owning copy's is installed). */
+static void pv_dispatch(const mjLogMessage* msg) {
+  pv_frame* frame = pv_frame_get();
+  if (frame) {
+    frame->on_message(frame, msg);
     return;
   }
+  mjfLogHandler host = __atomic_load_n(&g_guard->host, __ATOMIC_ACQUIRE);
+  if (host && host != pv_dispatch) host(msg);
+}
+
+/* A message for an instance of this copy, inside one of its guarded calls. */
+static void pv_on_message(pv_frame* frame, const mjLogMessage* msg) {
+  pv_instance* inst = (pv_instance*)(void*)((char*)frame - offsetof(pv_instance, frame));
   if (msg->level >= mjLOG_ERROR) {
     snprintf(inst->mj_error, sizeof(inst->mj_error), "%s", msg->subject);
     if (inst->armed) {
@@ -64,32 +105,77 @@ static void pv_log_handler(const mjLogMessage* msg) {
   }
 }
 
-static void pv_handler_acquire(void) {
-  pthread_mutex_lock(&g_handler_lock);
-  if (g_handler_users++ == 0) {
-    mjfLogHandler host = mju_setLogHandler(pv_log_handler);
-    __atomic_store_n(&g_host_handler, host, __ATOMIC_RELEASE);
+/* Names of the loaded objects (collected first: dlopen is not called while iterating). */
+#define PV_MAX_OBJECTS 4096
+static const char* g_objects[PV_MAX_OBJECTS];
+
+static int pv_collect_object(struct dl_phdr_info* info, size_t size, void* data) {
+  (void)size;
+  int* n = (int*)data;
+  if (info->dlpi_name && info->dlpi_name[0] && *n < PV_MAX_OBJECTS) {
+    g_objects[(*n)++] = info->dlpi_name;
   }
-  pthread_mutex_unlock(&g_handler_lock);
+  return 0;
+}
+
+/* At load (constructors run one at a time, under the dynamic loader's lock): take the
+ * guard of a copy loaded before, else make this copy's the process's and keep this copy
+ * loaded for good. */
+__attribute__((constructor)) static void pv_guard_init(void) {
+  Dl_info self;
+  if (!dladdr((void*)&pegvs_fmu_guard_v1, &self)) self.dli_fname = NULL;
+  int n = 0;
+  dl_iterate_phdr(pv_collect_object, &n);
+  for (int i = 0; i < n; i++) {
+    if (self.dli_fname && strcmp(g_objects[i], self.dli_fname) == 0) continue;
+    void* h = dlopen(g_objects[i], RTLD_LAZY | RTLD_NOLOAD);
+    if (!h) continue;
+    pv_guard** theirs = (pv_guard**)dlsym(h, "pegvs_fmu_guard_v1");
+    pv_guard* g = theirs ? *theirs : NULL;
+    dlclose(h);
+    if (g && g != &g_own_guard && g->magic == PV_GUARD_MAGIC && g->version == PV_GUARD_VERSION) {
+      g_guard = g;
+      g_guard_shared = 1;
+      pegvs_fmu_guard_v1 = g;
+      return;
+    }
+  }
+  g_own_guard.dispatch = pv_dispatch;
+  if (pthread_key_create(&g_own_guard.active, NULL) != 0) return; /* this copy on its own */
+  if (!self.dli_fname || !dlopen(self.dli_fname, RTLD_LAZY | RTLD_NOLOAD | RTLD_NODELETE)) {
+    return; /* cannot stay loaded: a guard others used could dangle, so publish none */
+  }
+  g_guard_shared = 1;
+  pegvs_fmu_guard_v1 = &g_own_guard;
+}
+
+static void pv_handler_acquire(void) {
+  pv_guard* g = g_guard;
+  pthread_mutex_lock(&g->lock);
+  if (g->users++ == 0) {
+    mjfLogHandler host = mju_setLogHandler(g->dispatch);
+    __atomic_store_n(&g->host, host, __ATOMIC_RELEASE);
+  }
+  pthread_mutex_unlock(&g->lock);
 }
 
 static void pv_handler_release(void) {
-  pthread_mutex_lock(&g_handler_lock);
-  if (--g_handler_users == 0) {
-    mjfLogHandler current = mju_setLogHandler(g_host_handler);
-    /* someone else (another copy of this library, from another FMU) took over meanwhile:
-       theirs stays */
-    if (current != pv_log_handler) mju_setLogHandler(current);
+  pv_guard* g = g_guard;
+  pthread_mutex_lock(&g->lock);
+  if (--g->users == 0) {
+    mjfLogHandler current = mju_setLogHandler(g->host);
+    if (current != g->dispatch) mju_setLogHandler(current); /* the host set its own meanwhile */
   }
-  pthread_mutex_unlock(&g_handler_lock);
+  pthread_mutex_unlock(&g->lock);
 }
 
 int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg) {
-  pv_instance* volatile previous_active = g_active;
+  pv_frame* volatile previous = pv_frame_get();
   volatile int was_armed = inst->armed;
   volatile int status;
+  inst->frame.on_message = pv_on_message;
   pv_handler_acquire();
-  g_active = inst;
+  pv_frame_set(&inst->frame);
   inst->mj_error[0] = 0;
   if (setjmp(inst->jmp) == 0) {
     inst->armed = 1;
@@ -100,7 +186,7 @@ int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg) {
     status = PV_ERROR;
   }
   inst->armed = was_armed;
-  g_active = previous_active;
+  pv_frame_set(previous);
   pv_handler_release();
   return status;
 }

@@ -60,6 +60,12 @@ typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINA
 
 struct pv_render;  /* pegvs_render.c */
 
+/* A guarded call's entry for MuJoCo's messages (pegvs_fmu.c).  Its layout is shared with
+ * the other copies of this library in the process: change it only with PV_GUARD_VERSION. */
+typedef struct pv_frame {
+  void (*on_message)(struct pv_frame* frame, const mjLogMessage* msg);
+} pv_frame;
+
 struct pv_instance {
   char name[PV_NAME];
   char resource_dir[4096];
@@ -96,6 +102,7 @@ struct pv_instance {
   uint64_t warned_bits;     /* MuJoCo warnings already logged once */
 
   /* error guard */
+  pv_frame frame;
   jmp_buf jmp;
   int armed;
   char mj_error[1024];

@@ -108,7 +108,8 @@ static char g_osm_why[256];
  * would grow without bound.  A freed instance's context (its MuJoCo GL objects deleted
  * by mjr_freeContext) waits here instead and is bound to the next instance's buffer;
  * only contexts beyond PV_OSM_IDLE are destroyed.  The idle ones are destroyed when this
- * library is unloaded (fmpy unloads it with every instance) or the process exits: by an
+ * library is unloaded (fmpy unloads it with every instance; the first copy loaded in a
+ * process stays, pegvs_fmu.c's error guard) or the process exits: by an
  * atexit handler, which glibc runs at dlclose of the registering library, and which,
  * registered after OSMesa's own (made with its first context), runs before OSMesa tears
  * down its screen at exit.  A spin lock, since instances may be made and freed on
