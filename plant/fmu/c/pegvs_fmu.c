@@ -60,10 +60,11 @@ typedef struct {
   mjfLogHandler host;      /* the handler installed before the first of them */
   mjfLogHandler dispatch;  /* the owning copy's pv_dispatch */
   pthread_key_t active;    /* per thread: the innermost guarded call's pv_frame */
+  pthread_mutex_t gl_lock; /* pegvs_render.c: GL set-up, process-wide state in libmujoco */
 } pv_guard;
 
 static pv_guard g_own_guard = {PV_GUARD_MAGIC, PV_GUARD_VERSION, PTHREAD_MUTEX_INITIALIZER,
-                               0, NULL, NULL, 0};
+                               0, NULL, NULL, 0, PTHREAD_MUTEX_INITIALIZER};
 static pv_guard* g_guard = &g_own_guard;  /* set once, in pv_guard_init */
 static int g_guard_shared = 0;            /* g_guard has its thread-specific slot */
 static __thread pv_frame* g_frame_tls;    /* the slot when it could not be created */
@@ -148,6 +149,9 @@ __attribute__((constructor)) static void pv_guard_init(void) {
   g_guard_shared = 1;
   pegvs_fmu_guard_v1 = &g_own_guard;
 }
+
+void pv_gl_lock(void) { pthread_mutex_lock(&g_guard->gl_lock); }
+void pv_gl_unlock(void) { pthread_mutex_unlock(&g_guard->gl_lock); }
 
 static void pv_handler_acquire(void) {
   pv_guard* g = g_guard;

@@ -120,5 +120,9 @@ void pv_render_free(pv_instance* inst);
 
 /* pegvs_fmu.c: run fn(inst, arg) with MuJoCo errors turned into PV_ERROR. */
 int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg);
+/* pegvs_fmu.c: the lock of GL set-up, shared by every copy of this library in the process
+ * (they share libmujoco, whose GL loader is process-wide, and the environment). */
+void pv_gl_lock(void);
+void pv_gl_unlock(void);
 
 #endif

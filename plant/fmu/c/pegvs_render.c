@@ -11,11 +11,12 @@
  * current on every call and the previous one restored afterwards.
  *
  * Instances may render on several threads at once: the GL libraries are opened once, under
- * g_gl_lock, and MuJoCo's GL context creation (which reads MUJOCO_GL and loads the GL
- * functions process-wide) runs under the same lock; each instance has its own context. */
+ * pv_gl_lock (pegvs_fmu.c: one lock for every copy of this library in the process), and
+ * MuJoCo's GL context creation (which reads MUJOCO_GL and loads the GL functions
+ * process-wide, in the libmujoco all copies share) runs under the same lock; each instance
+ * has its own context. */
 #include <dlfcn.h>
 #include <math.h>
-#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -80,11 +81,8 @@ typedef struct {
 } pv_egl;
 
 static pv_egl g_egl;
-static int g_egl_state = 0; /* 0 untried, 1 ready, -1 unavailable; written under g_gl_lock */
+static int g_egl_state = 0; /* 0 untried, 1 ready, -1 unavailable; written under pv_gl_lock */
 static char g_egl_why[256]; /* why EGL is unavailable */
-
-/* Opening the GL libraries and MuJoCo's context creation, serialised across threads. */
-static pthread_mutex_t g_gl_lock = PTHREAD_MUTEX_INITIALIZER;
 
 /* OSMesa, declared here so that no OSMesa header is needed to build. */
 typedef void* OSMesaContext;
@@ -219,11 +217,11 @@ static int pv_egl_open(char* why, size_t nwhy) {
 /* Open EGL once per process (the first caller on any thread does it); 1 if ready, else 0
  * with the reason in why. */
 static int pv_egl_load(char* why, size_t nwhy) {
-  pthread_mutex_lock(&g_gl_lock);
+  pv_gl_lock();
   if (!g_egl_state) g_egl_state = pv_egl_open(g_egl_why, sizeof(g_egl_why)) ? 1 : -1;
   int ok = g_egl_state > 0;
   if (!ok) snprintf(why, nwhy, "%s", g_egl_why);
-  pthread_mutex_unlock(&g_gl_lock);
+  pv_gl_unlock();
   return ok;
 }
 
@@ -250,22 +248,22 @@ static int pv_osmesa_open(char* why, size_t nwhy) {
 }
 
 static int pv_osmesa_load(char* why, size_t nwhy) {
-  pthread_mutex_lock(&g_gl_lock);
+  pv_gl_lock();
   if (!g_osm_state) g_osm_state = pv_osmesa_open(g_osm_why, sizeof(g_osm_why)) ? 1 : -1;
   int ok = g_osm_state > 0;
   if (!ok) snprintf(why, nwhy, "%s", g_osm_why);
-  pthread_mutex_unlock(&g_gl_lock);
+  pv_gl_unlock();
   return ok;
 }
 
-/* MUJOCO_GL set to our backend around mjr_makeContext, under g_gl_lock.  A MuJoCo error
+/* MUJOCO_GL set to our backend around mjr_makeContext, under pv_gl_lock.  A MuJoCo error
  * inside jumps past pv_gl_env_end: pv_render_crop then calls it (g_env_held says so). */
 static __thread int g_env_held = 0;
 static int g_env_had;
 static char g_env_saved[64];
 
 static void pv_gl_env_begin(const char* backend) {
-  pthread_mutex_lock(&g_gl_lock);
+  pv_gl_lock();
   g_env_held = 1;
   const char* gl_env = getenv("MUJOCO_GL");
   g_env_had = gl_env != NULL;
@@ -278,7 +276,7 @@ static void pv_gl_env_end(void) {
   if (g_env_had) setenv("MUJOCO_GL", g_env_saved, 1);
   else unsetenv("MUJOCO_GL");
   g_env_held = 0;
-  pthread_mutex_unlock(&g_gl_lock);
+  pv_gl_unlock();
 }
 
 /* ---------------------------------------------------------------- per instance */

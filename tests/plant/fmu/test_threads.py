@@ -5,6 +5,7 @@ fmpy releases the GIL in every FMI call, so the two instances really run at once
 while both copies share the one ``libmujoco`` (one soname) and so the one MuJoCo log
 handler.  One instance steps a ramp; the other, on the second thread, presses onto the
 board with an arena too small for the contacts, so that MuJoCo fails again and again.
+With FMI 3.0 both render camera crops meanwhile, each copy setting up its GL context.
 The errors must reach that instance only, the first must run as if alone, and once both
 are closed (their libraries unloaded) MuJoCo's handler must be the host's again: the
 Python bindings' errors still raise ``mujoco.FatalError``.  It runs in a child process,
@@ -23,7 +24,7 @@ from pathlib import Path
 import pytest
 
 SCRIPT = r"""
-import ctypes, json, sys, threading
+import ctypes, hashlib, json, sys, threading
 from pathlib import Path
 import mujoco
 import numpy as np
@@ -34,12 +35,15 @@ good_fmu, bad_fmu, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
 RAMP = np.array([2e-4, -1e-4, -1.2e-3])
 
 def ramp(name):
+    crops = []
     with FmuPlant(good_fmu, seed=3, instance_name=name) as p:
         start = p.start_position
         for i in range(steps):
             p.set_target(start + (i + 1) / steps * (RAMP - start))
             p.step(1)
-        return [float(v) for v in p.tcp_position], p.force_along_l
+            if p.has_cameras and i % 250 == 0:  # FMI 3.0: rendered while the other renders
+                crops.append(hashlib.sha256(p.crops().tobytes()).hexdigest())
+        return [float(v) for v in p.tcp_position], p.force_along_l, crops
 
 alone = ramp("alone")
 done = threading.Event()
@@ -48,8 +52,10 @@ bad = {"episodes": 0, "errors": 0, "other": []}
 def bad_thread():
     while True:
         with FmuPlant(bad_fmu, seed=0, instance_name="bad") as p:
-            for _ in range(20):  # at rest first: long calls, while the other one steps
+            for k in range(20):  # at rest first: long calls, while the other one steps
                 p.step(50)
+                if p.has_cameras and k % 5 == 0:
+                    p.crops()  # the first read of each copy sets up its GL context
             p.set_target([5e-4, 3e-4, -1e-3])  # onto the board: contacts
             try:
                 for _ in range(400):
@@ -119,6 +125,7 @@ def test_two_library_copies_on_two_threads(
     assert res.returncode == 0 and len(lines) == 2, (res.returncode, res.stdout[-2000:], res.stderr)
     out = json.loads(lines[0])
     assert out["together"] == out["alone"]  # bit-identical: the errors never touched it
+    assert len(out["alone"][2]) == (6 if version == 3 else 0)  # crops (hashes) compared too
     bad_runs = out["bad"]
     assert bad_runs["episodes"] >= 1 and bad_runs["errors"] == bad_runs["episodes"]
     assert res.stdout.count("MuJoCo error: mj_stackAlloc") == bad_runs["errors"]
