@@ -1,23 +1,26 @@
 """Benchmark: training batches from a dataset on disk, cold and warm, against baselines.
 
 Writes a dataset of ``--samples`` samples (2 cameras, r = 128 by default) with
-:class:`vsdata.DatasetWriter`, then reads one epoch of shuffled batches of 64
+:class:`vsdata.DatasetWriter`, then reads epochs of shuffled batches of 64
 samples (crops + labels; every sample once, in a random order, as a trainer's
 epoch does):
 
 * through :class:`vsdata.SampleIndex` (copies from ``np.load(mmap_mode="r")`` maps),
 * with ``os.preadv`` of each sample's bytes into the batch (the alternative design),
 
-**cold** (the dataset's pages evicted from the page cache first, checked with
-``fincore``: the trainer's first epoch, which has to hit the disk) against the
-cold baseline of the same run, a sequential read of the same crop files (the
-disk's streaming rate in samples/s); and **warm** (later epochs) against the
-warm baseline, a fully loaded in-memory array (``array[idx]``).
+**cold** (the dataset's pages evicted from the page cache before each epoch,
+checked with ``fincore``: the trainer's first epoch, which has to hit the disk)
+against the cold baseline of the same run, a sequential read of the same crop
+files (the disk's streaming rate in samples/s), in ``--cold-rounds`` rounds
+interleaved with it (the disk is shared: its speed drifts); and **warm** (later
+epochs) against the warm baseline, a fully loaded in-memory array
+(``array[idx]``).
 
 Targets: warm >= 20,000 samples/s and >= 0.5x the in-memory array; cold
->= 5,000 samples/s (3x what training here consumes: ~1,600 images/s, i.e. ~800
-samples of 2 cameras per second, ``bench/train.json``) and >= 0.5x the
-sequential read of the same files.  Prints the figures and writes
+>= 5,000 samples/s (over 6x what training here consumes: ~1,600 images/s, i.e.
+~800 samples of 2 cameras per second, ``bench/train.json``) and >= 0.5x the
+sequential read of the same files.  The warm 20,000 is not a cold target: a
+cold epoch is bound by the disk.  Prints the figures and writes
 ``bench/loader.json`` (with the machine's load average).
 
     python bench/loader.py [--samples 20000] [--keep DIR]
@@ -191,6 +194,7 @@ def main() -> int:
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=5, help="warm epochs (best is kept)")
+    parser.add_argument("--cold-rounds", type=int, default=3, help="cold epochs per reader")
     parser.add_argument("--keep", type=Path, help="build (or reuse) the dataset here and keep it")
     parser.add_argument("--out", type=Path, default=HERE / "loader.json")
     args = parser.parse_args()
@@ -214,17 +218,27 @@ def main() -> int:
         batches = [order[k : k + args.batch] for k in range(0, n, args.batch)]
         reader = PreadReader(root, index)
 
-        # Cold, interleaved with its baseline: sequential, index, pread, sequential.
+        # Cold, interleaved with its baseline (the disk is shared too, its speed drifts):
+        # rounds of sequential, index, pread, closed by a last sequential read; each
+        # reader's ratio is to the mean of the sequential reads around it, medians kept.
         resident = cold(root)
         sequential = [sequential_samples_per_s(root, index.sample_bytes)]
-        cold(root)
-        cold_index = rate(index.batch, batches)
-        index.close()
-        cold(root)
-        cold_pread = rate(reader.batch, batches)
-        cold(root)
-        sequential.append(sequential_samples_per_s(root, index.sample_bytes))
-        cold_baseline = float(np.mean(sequential))
+        cold_runs: dict[str, list[float]] = {"index": [], "pread": []}
+        cold_ratios: dict[str, list[float]] = {"index": [], "pread": []}
+        for _ in range(args.cold_rounds):
+            cold(root)
+            cold_runs["index"].append(rate(index.batch, batches))
+            index.close()
+            cold(root)
+            cold_runs["pread"].append(rate(reader.batch, batches))
+            cold(root)
+            sequential.append(sequential_samples_per_s(root, index.sample_bytes))
+            around = (sequential[-2] + sequential[-1]) / 2
+            for name in cold_ratios:
+                cold_ratios[name].append(cold_runs[name][-1] / around)
+        cold_baseline = float(np.median(sequential))
+        cold_index, cold_pread = (float(np.median(cold_runs[k])) for k in ("index", "pread"))
+        index_ratio, pread_ratio = (float(np.median(cold_ratios[k])) for k in ("index", "pread"))
 
         memory = np.empty((n, *index.sample_shape), np.uint8)
         for k, ident in enumerate(index.insertion_ids):
@@ -248,7 +262,7 @@ def main() -> int:
 
         reader.close()
         warm_ok = warm_index >= WARM_TARGET and warm_index / baseline >= WARM_RATIO
-        cold_ok = cold_index >= COLD_TARGET and cold_index / cold_baseline >= COLD_RATIO
+        cold_ok = cold_index >= COLD_TARGET and index_ratio >= COLD_RATIO
         result = {
             "samples": n,
             "insertions": len(index.insertion_ids),
@@ -263,12 +277,15 @@ def main() -> int:
             " checked with fincore; the disk is a VM's virtual disk whose host may cache it",
             "resident_bytes_before_cold": resident,
             "cold": {
+                "rounds": args.cold_rounds,
                 "baseline_sequential_samples_per_s": cold_baseline,
                 "sequential_runs_samples_per_s": sequential,
                 "sample_index_samples_per_s": cold_index,
                 "preadv_samples_per_s": cold_pread,
-                "sample_index_vs_sequential": cold_index / cold_baseline,
-                "preadv_vs_sequential": cold_pread / cold_baseline,
+                "runs_samples_per_s": cold_runs,
+                "sample_index_vs_sequential": index_ratio,
+                "preadv_vs_sequential": pread_ratio,
+                "ratios_by_round": cold_ratios,
                 "target_samples_per_s": COLD_TARGET,
                 "target_ratio": COLD_RATIO,
                 "meets_target": bool(cold_ok),
@@ -298,15 +315,16 @@ def main() -> int:
     wrote = f", written in {write_s:.1f} s" if write_s else ""
     print(f"dataset: {n} samples, {result['insertions']} insertions, {gb:.2f} GB{wrote}")
     rows = [
-        ("cold: sequential read (baseline)", cold_baseline, cold_baseline, ""),
-        ("cold: SampleIndex", cold_index, cold_baseline, "sequential"),
-        ("cold: os.preadv", cold_pread, cold_baseline, "sequential"),
-        ("warm: in-memory array (baseline)", baseline, baseline, ""),
-        ("warm: SampleIndex", warm_index, baseline, "memory"),
-        ("warm: os.preadv", warm_pread, baseline, "memory"),
+        ("cold: sequential read (baseline)", cold_baseline, None, ""),
+        ("cold: SampleIndex", cold_index, index_ratio, "sequential"),
+        ("cold: os.preadv", cold_pread, pread_ratio, "sequential"),
+        ("warm: in-memory array (baseline)", baseline, None, ""),
+        ("warm: SampleIndex", warm_index, warm_index / baseline, "memory"),
+        ("warm: os.preadv", warm_pread, warm_pread / baseline, "memory"),
     ]
-    for label, value, base, name in rows:
-        extra = f"  ({value / base:.2f}x {name})" if name else ""
+    print(f"medians of {args.cold_rounds} cold rounds (ratios to the sequential reads around each)")
+    for label, value, ratio, name in rows:
+        extra = f"  ({ratio:.2f}x {name})" if ratio is not None else ""
         print(f"{label:<34}{value:12,.0f} samples/s{extra}")
     print(
         f"target warm: >= {WARM_TARGET:,} samples/s and >= {WARM_RATIO}x memory:"
