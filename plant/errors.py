@@ -36,3 +36,8 @@ class BagError(PlantError):
 
 class ExperimentError(PlantError):
     """An experiment could not be set up or run."""
+
+
+class ServoModelError(PlantError):
+    """A servo's model could not be loaded (registry, integrity, reference) or does not fit
+    the cell (no camera geometry, another component, other cameras or resolution)."""

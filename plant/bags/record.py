@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
@@ -41,6 +40,7 @@ from plant.bags._events import (
 from plant.bags.writer import BagWriter
 from plant.cell.controllers import Command, Controller, Observation
 from plant.cell.loop import Outcome
+from plant.cell.servo_model import ServoModel
 from plant.errors import BagError
 from plant.sim.physics import Plant
 from plant.sim.render import CropSet, close_shared_renderers
@@ -220,36 +220,19 @@ class RecordingController:
         return command
 
 
-@dataclass(frozen=True)
-class ServoSetup:
-    """What ``--controller servo`` needs: the regressor and the geometry it was trained with."""
-
-    regressor: Callable[[NDArray[np.uint8]], ArrayLike]
-    U: FloatArray
-    f: FloatArray
-    z: FloatArray
-    r: int
-    model: str  # reference, e.g. "LED/3"
-    n_iters: int = 3
-
-
-def _controller(card: Card, plant: Plant, servo: ServoSetup | None) -> Controller:
-    """The collection's spiral search, or the servo followed by it."""
+def _controller(card: Card, plant: Plant, servo: ServoModel | None, n_iters: int) -> Controller:
+    """The collection's spiral search, or the servo (``n_iters`` iterations) followed by it."""
     if servo is None:
         return collection_search(card, search_estimate(card, plant), plant.l)
     from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
-    from plant.cell.motion import MotionLimits
 
-    vs = VisualServo(
+    vs = VisualServo.from_regressor(
         servo.regressor,
-        servo.U,
-        servo.f,
-        servo.z,
-        servo.r,
-        plant.l,
-        plant.nominal_hole,
-        MotionLimits.from_card(card),
-        n_iters=servo.n_iters,
+        servo.geometry,
+        card,
+        l=plant.l,
+        contact_plane=plant.nominal_hole,
+        n_iters=n_iters,
     )
     return ServoThenSpiral(vs, lambda c: collection_search(card, c, plant.l))
 
@@ -259,9 +242,16 @@ class _BagHooks(CollectionHooks):
     the insertion's events around them."""
 
     def __init__(
-        self, bag: BagWriter, iid: str, base: int, rate: float, servo: ServoSetup | None
+        self,
+        bag: BagWriter,
+        iid: str,
+        base: int,
+        rate: float,
+        servo: ServoModel | None,
+        servo_iters: int = 3,
     ) -> None:
         self.bag, self.iid, self.base, self.rate, self.servo = bag, iid, base, rate, servo
+        self.servo_iters = servo_iters
         self.log: InsertionLog | None = None
 
     def _log(self) -> InsertionLog:
@@ -278,7 +268,7 @@ class _BagHooks(CollectionHooks):
         """``insertion_start`` (with the controller), the nominal hole, the TCP at t = 0."""
         log = self._log()
         source["controller"] = (
-            "spiral" if self.servo is None else f"servo+spiral ({self.servo.model})"
+            "spiral" if self.servo is None else f"servo+spiral ({self.servo.ref})"
         )
         log.event(0.0, INSERTION_START, source=source)
         log.hole(0.0, plant.nominal_hole)
@@ -286,7 +276,9 @@ class _BagHooks(CollectionHooks):
 
     def controller(self, card: Card, plant: Plant) -> Controller:
         """The collection's search, or the servo followed by it, its commands logged."""
-        return RecordingController(_controller(card, plant, self.servo), self._log())
+        return RecordingController(
+            _controller(card, plant, self.servo, self.servo_iters), self._log()
+        )
 
     def succeeded(
         self, plant: Plant, outcome: Outcome, label: FloatArray, extras: dict[str, FloatArray]
@@ -322,12 +314,13 @@ def record_insertion(
     samples: int,
     base: int,
     *,
-    servo: ServoSetup | None = None,
+    servo: ServoModel | None = None,
+    servo_iters: int = 3,
     rate: float = DEFAULT_RATE,
 ) -> tuple[bool, int, int]:
     """Record insertion ``index``: :func:`plant.workflows.collect.collect_insertion` with hooks that
     log it.  Returns ``(succeeded, attempts, last stamp)``."""
-    hooks = _BagHooks(bag, insertion_id(card, seed, index), base, rate, servo)
+    hooks = _BagHooks(bag, insertion_id(card, seed, index), base, rate, servo, servo_iters)
     result = collect_insertion(card, seed, index, samples, hooks=hooks)
     if isinstance(result, InsertionRecord):
         ok, attempts = True, result.attempts
@@ -385,7 +378,8 @@ def record(
     insertions: int,
     samples: int,
     seed: int = 0,
-    servo: ServoSetup | None = None,
+    servo: ServoModel | None = None,
+    servo_iters: int = 3,
     compressed_images: bool = False,
     rate: float = DEFAULT_RATE,
     progress: bool = True,
@@ -419,7 +413,7 @@ def record(
             resolution=card.cameras.resolution,
             card_fingerprint=card.fingerprint(),
             controller="spiral" if servo is None else "servo",
-            model=None if servo is None else servo.model,
+            model=None if servo is None else servo.ref,
             seed=int(seed),
             samples=int(samples),
         )
@@ -436,7 +430,15 @@ def record(
                         f"only {len(written)} recorded"
                     )
                 ok, n_attempts, end = record_insertion(
-                    bag, card, seed, index, samples, base, servo=servo, rate=rate
+                    bag,
+                    card,
+                    seed,
+                    index,
+                    samples,
+                    base,
+                    servo=servo,
+                    servo_iters=servo_iters,
+                    rate=rate,
                 )
                 iid = insertion_id(card, seed, index)
                 if ok:
@@ -455,7 +457,7 @@ def record(
         "format": fmt,
         "card": card.name,
         "controller": "spiral" if servo is None else "servo",
-        "model": None if servo is None else servo.model,
+        "model": None if servo is None else servo.ref,
         "seed": int(seed),
         "insertions": written,
         "failed_insertions": failed,

@@ -34,8 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from plant.bags import _events as ev
 from plant.bags.reader import BagLog, LoggedInsertion, image_near, iter_images, read_bag, seconds
 from plant.cell.controllers import Observation
-from plant.cell.controllers.servo import VisualServo
-from plant.cell.motion import MotionLimits
+from plant.cell.controllers.servo import ServoGeometry, VisualServo
 from plant.errors import BagError
 from vsdata import crop_geometry, extract_crop
 from vsdata.cards import Card
@@ -187,10 +186,17 @@ def replay(
     for (g, k), c, rgb in iter_images(log, wanted):
         crops[(g, k)][c] = extract_crop(rgb, geometry[c], r, card.cameras.oversample)
 
-    motion = MotionLimits.from_card(card)
+    servo_geometry = ServoGeometry(
+        np.asarray(U, dtype=np.float64),
+        np.asarray(f, dtype=np.float64),
+        np.asarray(z, dtype=np.float64),
+        int(r),
+    )
 
     def make_servo(n_iters: int) -> VisualServo:
-        return VisualServo(regressor, U, f, z, r, l_vec, hole, motion, n_iters=n_iters)
+        return VisualServo.from_regressor(
+            regressor, servo_geometry, card, l=l_vec, contact_plane=hole, n_iters=n_iters
+        )
 
     rows: list[dict[str, Any]] = []
     for g, caps in enumerate(groups):

@@ -14,9 +14,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from plant.errors import BagError
 
@@ -80,20 +77,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     rep.set_defaults(func=run_replay)
 
 
-def _load_model(ref: str, registry: str | None) -> tuple[Any, dict[str, Any]]:
-    """The regressor ``ref`` and the geometry it was trained with."""
-    from models import Registry
-
-    regressor = Registry(registry).load(ref)  # ModelsError: vsplant prints it, exit 2
-    geometry = regressor.metadata.get("geometry")
-    if not geometry:
-        raise BagError(f"model {regressor.ref} records no camera geometry; retrain it")
-    return regressor, geometry
-
-
 def run_record(args: argparse.Namespace) -> int:
     """``vsplant record``."""
-    from plant.bags.record import ServoSetup, record
+    from plant.bags.record import record
+    from plant.cell.servo_model import load_servo
     from vsdata.cards import load_card
 
     card = load_card(args.card)
@@ -105,16 +92,8 @@ def run_record(args: argparse.Namespace) -> int:
     if args.controller == "servo":
         if not args.model:
             raise BagError("--controller servo needs --model (e.g. LED@deployed)")
-        regressor, geometry = _load_model(args.model, args.registry)
-        servo = ServoSetup(
-            regressor=regressor,
-            U=np.asarray(geometry["U"], dtype=np.float64),
-            f=np.asarray(geometry["f"], dtype=np.float64),
-            z=np.asarray(geometry["z"], dtype=np.float64),
-            r=int(regressor.resolution),
-            model=regressor.ref,
-            n_iters=args.iters,
-        )
+        servo = load_servo(args.model, args.registry)  # ServoModelError: exit 2
+        servo.require_card(card)
     elif args.model:
         raise BagError("--model is for --controller servo")
     summary = record(
@@ -125,6 +104,7 @@ def run_record(args: argparse.Namespace) -> int:
         samples=samples,
         seed=args.seed,
         servo=servo,
+        servo_iters=args.iters,
         compressed_images=args.images == "png",
         rate=args.rate,
         progress=not args.quiet,
@@ -144,22 +124,23 @@ def run_replay(args: argparse.Namespace) -> int:
     """``vsplant replay``."""
     from plant.bags._topics import load_topic_map
     from plant.bags.replay import replay, write_report
+    from plant.cell.servo_model import load_servo
     from vsdata.cards import load_card
 
     topic_map = load_topic_map(args.topics)
     if not args.bag.exists():
         raise BagError(f"bag {args.bag}: no such file or directory")
-    regressor, geometry = _load_model(args.model, args.registry)
-    card = load_card(args.card or regressor.component)
+    model = load_servo(args.model, args.registry)  # ServoModelError: exit 2
+    card = load_card(args.card or model.component)
     report = replay(
         args.bag,
         card,
-        regressor,
-        geometry["U"],
-        geometry["f"],
-        geometry["z"],
-        int(regressor.resolution),
-        model=regressor.ref,
+        model.regressor,
+        model.geometry.U,
+        model.geometry.f,
+        model.geometry.z,
+        model.geometry.r,
+        model=model.ref,
         topic_map=topic_map,
         on_samples=args.on_samples,
     )

@@ -402,24 +402,14 @@ def read_card(fmu: str | os.PathLike[str]) -> Card:
 
 def _servo_controller(card: Card, ref: str, registry: str | os.PathLike[str] | None) -> Any:
     """Visual servo (Algorithm 1) with the registry's model, then the spiral where it ends."""
-    from models import Registry
     from plant.cell.controllers import SpiralSearch
     from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
-    from plant.cell.motion import MotionLimits
+    from plant.cell.servo_model import load_servo
 
-    regressor = Registry(registry).load(ref)
-    geometry = regressor.metadata.get("geometry")
-    if not geometry:
-        raise FmuError(f"{ref} records no camera geometry; retrain it")
+    model = load_servo(ref, registry)  # ServoModelError: vsplant prints it, exit 2
+    model.require_card(card)
     l = L_DIRECTION  # noqa: E741
-    servo = VisualServo(
-        regressor,
-        np.asarray(geometry["U"], dtype=np.float64),
-        np.asarray(geometry["f"], dtype=np.float64),
-        np.asarray(geometry["z"], dtype=np.float64),
-        regressor.resolution,
-        l,
-        NOMINAL_HOLE,
-        MotionLimits.from_card(card),
+    servo = VisualServo.from_regressor(
+        model.regressor, model.geometry, card, l=l, contact_plane=NOMINAL_HOLE
     )
     return ServoThenSpiral(servo, lambda centre: SpiralSearch.from_card(card, centre, l))

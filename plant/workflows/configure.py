@@ -30,12 +30,11 @@ import numpy as np
 from plant.cell.controllers import SpiralSearch
 from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
 from plant.cell.loop import run_controller
-from plant.cell.motion import MotionLimits
-from plant.errors import ExperimentError, PlantError
+from plant.cell.servo_model import ServoModel, load_servo
+from plant.errors import ExperimentError, PlantError, ServoModelError
 from plant.sim.physics import Plant
 from plant.sim.variation import Variation, sample_variation
 from plant.workflows.collect import label_position, sample_at_success, search_estimate
-from plant.workflows.experiment._servo_setup import load_servo_model
 from vsdata import DatasetWriter
 from vsdata.cards import Card
 from vsdata.labels import in_plane_distance
@@ -192,7 +191,7 @@ def configure(
     servo = _already_deployed(card, registry)
     if servo is not None:
         report.servo_switched_on_at = 0
-        event(0, "servo-on", f"{servo[0].ref} is already deployed: servoing from the start")
+        event(0, "servo-on", f"{servo.ref} is already deployed: servoing from the start")
     first = _next_index(writer, card)
     end = first + settings.max_insertions
     try:
@@ -270,16 +269,14 @@ def configure(
     finally:
         trainer.stop()
     if servo is not None:
-        report.deployed = servo[0].ref
+        report.deployed = servo.ref
     return report
 
 
-def _already_deployed(card: Card, registry: Path) -> tuple[Any, Any] | None:
-    from models.errors import ModelsError
-
+def _already_deployed(card: Card, registry: Path) -> ServoModel | None:
     try:
-        return load_servo_model(card.name, registry)
-    except ModelsError:
+        return load_servo(f"{card.name}@deployed", registry)
+    except ServoModelError:
         return None
 
 
@@ -303,8 +300,8 @@ def _after_training(
     report: LoopReport,
     event: Callable[[int, str, str], None],
     i: int,
-    servo: tuple[Any, Any] | None,
-) -> tuple[Any, Any] | None:
+    servo: ServoModel | None,
+) -> ServoModel | None:
     code, summary, err = finished
     ref = summary.get("ref") or summary.get("published", {}).get("ref")
     metrics = summary.get("metrics", {})
@@ -312,11 +309,11 @@ def _after_training(
     shown = f"{mm:.4f} mm" if isinstance(mm, int | float) else "?"
     gate = card.gate_threshold * 1e3
     if code == 0:
-        loaded = load_servo_model(card.name, registry)
+        loaded = load_servo(f"{card.name}@deployed", registry)
         event(
             i,
             "servo-on",
-            f"{loaded[0].ref} passed the gate (val in-plane RMSE {shown} < {gate:.4f} mm):"
+            f"{loaded.ref} passed the gate (val in-plane RMSE {shown} < {gate:.4f} mm):"
             " servoing switched on",
         )
         return loaded
@@ -332,7 +329,7 @@ def _after_training(
     return servo
 
 
-def _one_insertion(card: Card, plant: Plant, servo: tuple[Any, Any] | None) -> dict[str, Any]:
+def _one_insertion(card: Card, plant: Plant, servo: ServoModel | None) -> dict[str, Any]:
     l = plant.l  # noqa: E741
     hole = plant.nominal_hole
     start = plant.tcp_position
@@ -344,9 +341,10 @@ def _one_insertion(card: Card, plant: Plant, servo: tuple[Any, Any] | None) -> d
     if servo is None:  # a collecting insertion: the search centred as the sim source does
         controller = make_spiral(search_estimate(card, plant))
     else:
-        regressor, g = servo
         controller = ServoThenSpiral(
-            VisualServo(regressor, g.U, g.f, g.z, g.r, l, hole, MotionLimits.from_card(card)),
+            VisualServo.from_regressor(
+                servo.regressor, servo.geometry, card, l=l, contact_plane=hole
+            ),
             make_spiral,
         )
     outcome = run_controller(plant, controller, start=start, record=False)

@@ -7,6 +7,11 @@ the *nominal* calibration, and move the TCP by ``e`` in the plane.  The
 servo works at ``servo_height`` above the contact plane — inside the band of
 heights the training samples were taken at — and the spiral search then
 starts at the servoed position (:class:`ServoThenSpiral`), as in the paper.
+
+:class:`ServoGeometry` is the nominal calibration a regressor was trained
+with; :meth:`VisualServo.from_regressor` is the one way the cell's workflows
+build a servo from a regressor and its geometry (loaded together by
+:func:`plant.cell.servo_model.load_servo`).
 """
 
 from __future__ import annotations
@@ -21,14 +26,40 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plant.cell.controllers._base import Command, Observation
+from plant.cell.controllers.chain import Chain
 from plant.cell.controllers.spiral import SpiralSearch
 from plant.cell.motion import Hold, MotionLimits, Move, Segment
 from plant.errors import ControllerError
+from vsdata.cards import Card
 from vsdata.labels import error_from_labels, unit
 from vsdata.types import FloatArray
 
 Regressor = Callable[[NDArray[np.uint8]], ArrayLike]
 """Maps the crops of all cameras ``uint8 [cams, r, r, 3]`` to their labels ``y [cams]``."""
+
+SERVO_HEIGHT = 0.5e-3
+"""Default height (m) above the contact plane the servo captures at: inside the band of
+heights the training samples were taken at (0 to 1 mm above the success position)."""
+
+
+@dataclass(frozen=True)
+class ServoGeometry:
+    """The nominal calibration a regressor was trained with, which the servo solves with.
+
+    ``U [cams, 3]`` the error directions, ``f [cams]`` the crops' focal lengths
+    (crop pixels), ``z [cams]`` the depths of ``h``, ``r`` the crop resolution
+    (:attr:`vsdata.DatasetInfo.U` and friends).
+    """
+
+    U: FloatArray
+    f: FloatArray
+    z: FloatArray
+    r: int
+
+    @property
+    def n_cameras(self) -> int:
+        """Cameras the geometry has."""
+        return int(self.U.shape[0])
 
 
 @dataclass(frozen=True)
@@ -79,7 +110,7 @@ class VisualServo:
         *,
         n_iters: int = 3,
         stop_threshold: float = 0.0,
-        servo_height: float = 0.5e-3,
+        servo_height: float = SERVO_HEIGHT,
         settle_time: float = 0.0,
         inference_time: float | None = None,
     ) -> None:
@@ -113,6 +144,37 @@ class VisualServo:
         self.settle_time = float(settle_time)
         self.inference_time = inference_time
         self._phase: str | None = None
+
+    @classmethod
+    def from_regressor(
+        cls,
+        regressor: Regressor,
+        geometry: ServoGeometry,
+        motion: MotionLimits | Card,
+        *,
+        l: ArrayLike,  # noqa: E741 - the paper's name
+        contact_plane: ArrayLike,
+        **options: Any,
+    ) -> VisualServo:
+        """The servo of ``regressor`` solving with its ``geometry``.
+
+        ``motion`` is the robot's limits or a card (its robot's limits); ``l`` and
+        ``contact_plane`` are the cell's beliefs (the nominal insertion direction
+        and hole); ``options`` are the keyword arguments of the constructor
+        (``n_iters``, ``inference_time``, ``servo_height``, ...).
+        """
+        limits = MotionLimits.from_card(motion) if isinstance(motion, Card) else motion
+        return cls(
+            regressor,
+            geometry.U,
+            geometry.f,
+            geometry.z,
+            geometry.r,
+            l,
+            contact_plane,
+            limits,
+            **options,
+        )
 
     @property
     def result(self) -> ServoResult | None:
@@ -204,40 +266,23 @@ class VisualServo:
         return self._final
 
 
-class ServoThenSpiral:
+class ServoThenSpiral(Chain):
     """Visual servoing, then the spiral search centred at the servoed position.
 
     ``make_spiral(centre)`` builds the search around a point on the contact
     plane (e.g. ``lambda c: SpiralSearch.from_card(card, c)``).  The final
-    command's ``info`` carries the spiral's result keys plus ``servo``.
+    command's ``info`` carries the spiral's result keys plus ``servo`` and
+    ``handover`` (see :class:`~plant.cell.controllers.chain.Chain`).
     """
 
     def __init__(
         self, servo: VisualServo, make_spiral: Callable[[FloatArray], SpiralSearch]
     ) -> None:
+        super().__init__([("servo", servo)], make_spiral, servo.l, servo.contact_plane)
         self.servo = servo
-        self.make_spiral = make_spiral
-        self.spiral: SpiralSearch | None = None
 
-    def reset(self, start: ArrayLike) -> None:
-        """Begin with the servo."""
-        self.servo.reset(start)
-        self.spiral = None
-
-    def step(self, obs: Observation) -> Command:
-        """Servo until done, then search."""
-        if self.spiral is None:
-            command = self.servo.step(obs)
-            if not command.done:
-                return command
-            p = self.servo.result.servoed_position if self.servo.result else command.target
-            plane = self.servo.contact_plane
-            centre = p - float((p - plane) @ self.servo.l) * self.servo.l
-            self.spiral = self.make_spiral(centre)
-            self.spiral.reset(command.target)
-        command = self.spiral.step(obs)
-        if command.done and self.servo.result is not None:
-            info = dict(command.info)
-            info["servo"] = self.servo.result.info()
-            return Command(command.target, done=True, info=info, activity=command.activity)
-        return command
+    @property
+    def spiral(self) -> SpiralSearch | None:
+        """The search, once the servo has handed over."""
+        assert self.search is None or isinstance(self.search, SpiralSearch)
+        return self.search

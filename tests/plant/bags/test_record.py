@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 from plant.bags import build_dataset, read_bag
-from plant.bags.record import ServoSetup, record
+from plant.bags.record import record
 from plant.bags.replay import replay, write_report
+from plant.cell.controllers.servo import ServoGeometry
+from plant.cell.servo_model import ServoModel
 from plant.sim.physics import Plant
 from plant.workflows.collect import collect
 from vsdata import Dataset, load_card
@@ -201,10 +203,19 @@ def test_servo_recording_replays_to_the_logged_corrections(tmp_path: Path) -> No
     plant = Plant(card)
     info = plant.dataset_info()
     plant.close()
-    setup = ServoSetup(_regressor, info.U, info.f, info.z, info.resolution, "stand-in", n_iters=3)
+    geometry = ServoGeometry(info.U, info.f, info.z, info.resolution)
+    setup = ServoModel(_regressor, geometry, ref="stand-in", component="LED")
     bag = tmp_path / "servo.bag"
     summary = record(
-        card, bag, "ros1", insertions=2, samples=2, seed=1, servo=setup, progress=False
+        card,
+        bag,
+        "ros1",
+        insertions=2,
+        samples=2,
+        seed=1,
+        servo=setup,
+        servo_iters=3,
+        progress=False,
     )
     assert summary["controller"] == "servo"
     # 3 servo captures and 2 samples per insertion
