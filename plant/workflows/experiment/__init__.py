@@ -1,5 +1,12 @@
-"""The Table I / Fig. 7 experiment in simulation: trials with and without servoing, report."""
+"""The Table I / Fig. 7 experiment in simulation: arms on the same draws, statistics, report."""
 
+from plant.workflows.experiment._arms import (
+    DEFAULT_ARMS,
+    POSITIONING_STAGES,
+    SEARCH_STAGES,
+    Arm,
+    load_models,
+)
 from plant.workflows.experiment._records import (
     PAPER_TABLE_I,
     Summary,
@@ -7,15 +14,33 @@ from plant.workflows.experiment._records import (
     summarise,
     summarise_all,
 )
-from plant.workflows.experiment._report import plot_fig7, table_markdown, write_report
+from plant.workflows.experiment._report import (
+    plot_fig7,
+    results_record,
+    table_i,
+    table_markdown,
+    write_report,
+)
+from plant.workflows.experiment._run import run_component, timing_model
+from plant.workflows.experiment._settings import ExperimentSettings
 
 __all__ = [
+    "DEFAULT_ARMS",
     "PAPER_TABLE_I",
+    "POSITIONING_STAGES",
+    "SEARCH_STAGES",
+    "Arm",
+    "ExperimentSettings",
     "Summary",
     "Trial",
+    "load_models",
     "plot_fig7",
+    "results_record",
+    "run_component",
     "summarise",
     "summarise_all",
+    "table_i",
     "table_markdown",
+    "timing_model",
     "write_report",
 ]

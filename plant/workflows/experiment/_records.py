@@ -1,4 +1,4 @@
-"""One trial of the Table I experiment and the per-component summary of many trials."""
+"""One trial of the Table I experiment and the per-card, per-arm summary of many trials."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ from typing import Any
 
 import numpy as np
 
-METHODS = ("vs", "no vs")
+from plant.workflows.experiment import stats
+from plant.workflows.experiment.stats import Interval
+
 BREAKDOWN_KEYS = ("capture", "inference", "motion", "search")
 
 # Table I of Haugaard et al.: mean insertion times in seconds (real cell).
@@ -19,20 +21,23 @@ PAPER_TABLE_I: dict[str, dict[str, float]] = {
 
 @dataclass(frozen=True)
 class Trial:
-    """The outcome of one insertion attempt sequence (servo + spiral, or spiral only)."""
+    """The outcome of one arm on one draw (a trial index of a card)."""
 
     component: str
-    method: str  # "vs" or "no vs"
+    arm: str
     index: int
+    offset: list[float]  # the sampled initial error, in plane, world, metres
+    variation_seed: int  # seed of the plant's variation (the same for every arm)
     success: bool
+    timed_out: bool
     attempts: int
     insertion_time: float  # seconds of simulated time, from above the hole to success
     breakdown: dict[str, float]  # capture / inference / motion / search, seconds
-    retrospective_initial_error: float  # |success - start| in plane, metres
+    retrospective_initial_error: float | None  # |success - start| in plane (None: failed)
     true_initial_error: float  # |truth - start| in plane, metres (simulator only)
-    retrospective_residual: float | None = None  # |success - servoed| (vs only)
-    true_residual: float | None = None  # |truth - servoed| (vs only)
-    servo_corrections: list[float] = field(default_factory=list)  # |e| per iteration
+    retrospective_residual: float | None = None  # |success - handover| (positioning arms)
+    true_residual: float | None = None  # |truth - handover| (positioning arms)
+    servo_corrections: list[float] = field(default_factory=list)  # |e| per servo iteration
 
     @property
     def at_centre(self) -> bool:
@@ -51,52 +56,78 @@ class Trial:
 
 @dataclass(frozen=True)
 class Summary:
-    """Statistics of the trials of one component and method."""
+    """Statistics of the trials of one card and arm, with 95 % intervals (:mod:`.stats`)."""
 
     component: str
-    method: str
+    arm: str
     trials: int
+    successes: int
     success_rate: float
+    success_ci: Interval  # Wilson
+    centre: int
     centre_share: float
+    centre_ci: Interval  # Wilson
     mean_time: float  # over all trials, failures counted with their (long) time
+    mean_time_ci: Interval  # percentile bootstrap
     mean_attempts: float
     breakdown: dict[str, float]  # mean seconds per trial
     mean_retrospective_residual: float | None
     mean_true_residual: float | None
+    mean_true_residual_ci: Interval | None
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form."""
-        return asdict(self)
+        """JSON-ready form (intervals as ``[low, high]``)."""
+        out = asdict(self)
+        for key, value in out.items():
+            if isinstance(value, dict) and set(value) == {"low", "high"}:
+                out[key] = [value["low"], value["high"]]
+        return out
 
 
-def _mean_or_none(values: list[float | None]) -> float | None:
-    present = [v for v in values if v is not None]
-    return float(np.mean(present)) if present else None
-
-
-def summarise(trials: list[Trial], component: str, method: str) -> Summary:
-    """Summary of the trials of ``component`` with ``method`` (a ValueError if there are none)."""
-    chosen = [t for t in trials if t.component == component and t.method == method]
+def summarise(trials: list[Trial], component: str, arm: str) -> Summary:
+    """Summary of the trials of ``component`` with ``arm`` (a ValueError if there are none)."""
+    chosen = [t for t in trials if t.component == component and t.arm == arm]
     if not chosen:
-        raise ValueError(f"no trials for {component} / {method}")
+        raise ValueError(f"no trials for {component} / {arm}")
+    n = len(chosen)
+    successes = sum(t.success for t in chosen)
+    centre = sum(t.at_centre for t in chosen)
+    times = [t.insertion_time for t in chosen]
+    retro = [t.retrospective_residual for t in chosen if t.retrospective_residual is not None]
+    true = [t.true_residual for t in chosen if t.true_residual is not None]
     return Summary(
         component=component,
-        method=method,
-        trials=len(chosen),
-        success_rate=float(np.mean([t.success for t in chosen])),
-        centre_share=float(np.mean([t.at_centre for t in chosen])),
-        mean_time=float(np.mean([t.insertion_time for t in chosen])),
+        arm=arm,
+        trials=n,
+        successes=successes,
+        success_rate=successes / n,
+        success_ci=stats.wilson(successes, n),
+        centre=centre,
+        centre_share=centre / n,
+        centre_ci=stats.wilson(centre, n),
+        mean_time=float(np.mean(times)),
+        mean_time_ci=stats.mean_interval(times),
         mean_attempts=float(np.mean([t.attempts for t in chosen])),
         breakdown={
             k: float(np.mean([t.breakdown.get(k, 0.0) for t in chosen])) for k in BREAKDOWN_KEYS
         },
-        mean_retrospective_residual=_mean_or_none([t.retrospective_residual for t in chosen]),
-        mean_true_residual=_mean_or_none([t.true_residual for t in chosen]),
+        mean_retrospective_residual=float(np.mean(retro)) if retro else None,
+        mean_true_residual=float(np.mean(true)) if true else None,
+        mean_true_residual_ci=stats.mean_interval(true) if true else None,
     )
 
 
+def arms_of(trials: list[Trial]) -> list[str]:
+    """The arms of ``trials`` in the order they first appear."""
+    return list(dict.fromkeys(t.arm for t in trials))
+
+
+def components_of(trials: list[Trial]) -> list[str]:
+    """The cards of ``trials`` in the order they first appear."""
+    return list(dict.fromkeys(t.component for t in trials))
+
+
 def summarise_all(trials: list[Trial]) -> dict[str, dict[str, Summary]]:
-    """``{method: {component: Summary}}`` for every component and method present."""
-    components = list(dict.fromkeys(t.component for t in trials))
-    methods = [m for m in METHODS if any(t.method == m for t in trials)]
-    return {m: {c: summarise(trials, c, m) for c in components} for m in methods}
+    """``{arm: {component: Summary}}`` for every arm and component present."""
+    components = components_of(trials)
+    return {a: {c: summarise(trials, c, a) for c in components} for a in arms_of(trials)}

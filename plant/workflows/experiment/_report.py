@@ -1,79 +1,183 @@
-"""Table I (Markdown), results.json and Fig. 7 (PNG) of the simulated experiment."""
+"""Table I (Markdown), results.json and Fig. 7 (PNG) of the simulated experiment, any arms.
+
+Table I has one row of mean insertion times per arm, the paper's two rows
+beside them, and one row of speed-ups per arm against the spiral-only arm
+(the first arm whose chain is the spiral alone; none, no speed-ups).  Every
+figure of ours carries its 95 % interval (:mod:`.stats`): a percentile
+bootstrap for means and ratios of means — the speed-ups resample the paired
+trials of the two arms together — and Wilson for shares.  The "Avg" column
+averages the cards' means, each card resampled on its own.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from plant.workflows.experiment import stats
+from plant.workflows.experiment._arms import Arm
 from plant.workflows.experiment._records import (
     BREAKDOWN_KEYS,
-    METHODS,
     PAPER_TABLE_I,
     Summary,
     Trial,
+    arms_of,
+    components_of,
     summarise_all,
 )
+from plant.workflows.experiment.stats import Interval
 from vsdata import write_atomic
 
+AVG = "Avg"
 
-def _avg(values: list[float]) -> float:
-    return sum(values) / len(values)
+
+def _times(trials: list[Trial], arm: str, component: str) -> dict[int, float]:
+    return {t.index: t.insertion_time for t in trials if t.arm == arm and t.component == component}
+
+
+def _figure(value: float, ci: Interval) -> dict[str, Any]:
+    return {"value": value, "ci": ci.as_list()}
+
+
+def baseline_arm(trials: list[Trial], arms: Sequence[Arm]) -> str | None:
+    """The spiral-only arm the speed-ups are against (None: no such arm ran)."""
+    ran = set(arms_of(trials))
+    return next((a.name for a in arms if a.spiral_only and a.name in ran), None)
+
+
+def table_i(trials: list[Trial], arms: Sequence[Arm]) -> dict[str, Any]:
+    """Table I as data: per arm the mean time of each card and their average, and per arm
+    its speed-up against the spiral-only arm, each ``{"value", "ci"}``."""
+    if not trials:
+        raise ValueError("no trials to tabulate")
+    components = components_of(trials)
+    names = arms_of(trials)
+    summaries = summarise_all(trials)
+    rows: dict[str, dict[str, Any]] = {}
+    for arm in names:
+        row = {
+            c: _figure(summaries[arm][c].mean_time, summaries[arm][c].mean_time_ci)
+            for c in components
+        }
+        groups = [list(_times(trials, arm, c).values()) for c in components]
+        row[AVG] = _figure(
+            float(np.mean([summaries[arm][c].mean_time for c in components])),
+            stats.mean_of_means_interval(groups),
+        )
+        rows[arm] = row
+    base = baseline_arm(trials, arms)
+    speedups: dict[str, dict[str, Any]] = {}
+    if base is not None:
+        for arm in names:
+            if arm == base:
+                continue
+            pairs = []
+            row = {}
+            for c in components:
+                b, a = _times(trials, base, c), _times(trials, arm, c)
+                if set(b) != set(a):
+                    raise ValueError(f"{c}: arms {base!r} and {arm!r} ran different trials")
+                pair = np.array([[b[i], a[i]] for i in sorted(b)])
+                pairs.append(pair)
+                row[c] = _figure(
+                    float(pair[:, 0].mean() / pair[:, 1].mean()),
+                    stats.ratio_of_means_interval([pair]),
+                )
+            row[AVG] = _figure(
+                float(
+                    np.mean([p[:, 0].mean() for p in pairs])
+                    / np.mean([p[:, 1].mean() for p in pairs])
+                ),
+                stats.ratio_of_means_interval(pairs),
+            )
+            speedups[arm] = row
+    return {
+        "components": components,
+        "arms": names,
+        "baseline_arm": base,
+        "mean_time_s": rows,
+        "speed_up": speedups,
+        "paper": _paper(components),
+    }
+
+
+def _paper(components: list[str]) -> dict[str, dict[str, float | None]]:
+    """The paper's rows over ``components``; its "Avg" over them where it has every one."""
+    out: dict[str, dict[str, float | None]] = {}
+    for arm, row in PAPER_TABLE_I.items():
+        cells: dict[str, float | None] = {c: row.get(c) for c in components}
+        have = [v for v in cells.values() if v is not None]
+        cells[AVG] = float(np.mean(have)) if have and len(have) == len(components) else None
+        out[arm] = cells
+    return out
 
 
 def _fmt_mm(value: float | None) -> str:
     return "–" if value is None else f"{value * 1e3:.3f}"
 
 
-def table_markdown(trials: list[Trial], timing_model: str) -> str:
+def _fmt_ci(ci: Interval | list[float] | None, fmt: str, scale: float = 1.0) -> str:
+    if ci is None:
+        return ""
+    low, high = ci.as_list() if isinstance(ci, Interval) else ci
+    return f" [{low * scale:{fmt}}, {high * scale:{fmt}}]"
+
+
+def _share(value: float, ci: Interval) -> str:
+    return f"{value:.0%}{_fmt_ci(ci, '.0%')}"
+
+
+def table_markdown(trials: list[Trial], timing_model: str, arms: Sequence[Arm]) -> str:
     """Table I laid out like the paper's, the paper's figures beside ours, and the details."""
-    summaries = summarise_all(trials)
-    components = list(next(iter(summaries.values())).keys())
-    head = "| | " + " | ".join([*components, "Avg"]) + " |"
-    rule = "|---" * (len(components) + 2) + "|"
+    table = table_i(trials, arms)
+    components: list[str] = table["components"]
+    columns = [*components, AVG]
+    ci = stats.describe()
+    specs = {a.name: a.spec() for a in arms}
     lines = [
-        "# Table I (simulation): mean insertion times in seconds with and without visual servoing",
+        "# Table I (simulation): mean insertion times in seconds",
         "",
-        head,
-        rule,
+        "Arms: "
+        + "; ".join(f"`{specs.get(a, a)}`" for a in table["arms"])
+        + f". In brackets: {ci['level']} confidence intervals (means and speed-ups: "
+        f"{ci['means']}; shares: {ci['shares']}).",
+        "",
+        "| | " + " | ".join(columns) + " |",
+        "|---" * (len(columns) + 1) + "|",
     ]
-    for method in METHODS:
-        if method not in summaries:
-            continue
-        times = [summaries[method][c].mean_time for c in components]
-        lines.append(
-            f"| {method} (sim) | " + " | ".join(f"{t:.2f}" for t in [*times, _avg(times)]) + " |"
-        )
-    for method in METHODS:
-        paper = PAPER_TABLE_I[method]
-        cells = [f"{paper[c]:.1f}" if c in paper else "–" for c in [*components, "Avg"]]
-        lines.append(f"| {method} (paper) | " + " | ".join(cells) + " |")
-    if all(m in summaries for m in METHODS):
-        ratios = [
-            summaries["no vs"][c].mean_time / summaries["vs"][c].mean_time for c in components
-        ]
-        avg_ratio = _avg([summaries["no vs"][c].mean_time for c in components]) / _avg(
-            [summaries["vs"][c].mean_time for c in components]
-        )
-        lines.append(
-            "| speed-up (sim) | " + " | ".join(f"{r:.1f}x" for r in [*ratios, avg_ratio]) + " |"
-        )
-    lines += ["", "## Per component", ""]
+    for arm, row in table["mean_time_s"].items():
+        cells = [f"{row[c]['value']:.2f}{_fmt_ci(row[c]['ci'], '.2f')}" for c in columns]
+        lines.append(f"| {arm} (sim) | " + " | ".join(cells) + " |")
+    for arm, row in table["paper"].items():
+        cells = ["–" if row[c] is None else f"{row[c]:.1f}" for c in columns]
+        lines.append(f"| {arm} (paper) | " + " | ".join(cells) + " |")
+    base = table["baseline_arm"]
+    for arm, row in table["speed_up"].items():
+        cells = [f"{row[c]['value']:.1f}x{_fmt_ci(row[c]['ci'], '.1f')}" for c in columns]
+        lines.append(f"| speed-up of {arm} over {base} (sim) | " + " | ".join(cells) + " |")
+    lines += ["", "## Per card and arm", ""]
     lines.append(
-        "| component | method | trials | success | at centre | mean attempts | mean time s"
+        "| card | arm | trials | inserted | at centre | mean attempts | mean time s"
         " | retro. residual mm | true residual mm | "
         + " | ".join(f"{k} s" for k in BREAKDOWN_KEYS)
         + " |"
     )
     lines.append("|---" * (9 + len(BREAKDOWN_KEYS)) + "|")
-    for method, by_component in summaries.items():
+    for arm, by_component in summarise_all(trials).items():
         for c in components:
             s: Summary = by_component[c]
             lines.append(
-                f"| {c} | {method} | {s.trials} | {s.success_rate:.0%} | {s.centre_share:.0%}"
-                f" | {s.mean_attempts:.1f} | {s.mean_time:.2f}"
-                f" | {_fmt_mm(s.mean_retrospective_residual)} | {_fmt_mm(s.mean_true_residual)} | "
+                f"| {c} | {arm} | {s.trials} | {_share(s.success_rate, s.success_ci)}"
+                f" | {_share(s.centre_share, s.centre_ci)}"
+                f" | {s.mean_attempts:.1f} | {s.mean_time:.2f}{_fmt_ci(s.mean_time_ci, '.2f')}"
+                f" | {_fmt_mm(s.mean_retrospective_residual)}"
+                f" | {_fmt_mm(s.mean_true_residual)}"
+                f"{_fmt_ci(s.mean_true_residual_ci, '.3f', 1e3)} | "
                 + " | ".join(f"{s.breakdown[k]:.2f}" for k in BREAKDOWN_KEYS)
                 + " |"
             )
@@ -81,26 +185,28 @@ def table_markdown(trials: list[Trial], timing_model: str) -> str:
     return "\n".join(lines)
 
 
+_MARKERS = ("o", "x", "s", "^", "D", "P", "*")
+
+
 def plot_fig7(trials: list[Trial], path: Path) -> None:
-    """Insertion time vs retrospective initial error, log time axis, both methods (Fig. 7)."""
+    """Insertion time vs retrospective initial error, log time axis, every arm (Fig. 7)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.0, 4.5), dpi=120)
-    markers = {"vs": "o", "no vs": "x"}
-    for method in METHODS:
-        chosen = [t for t in trials if t.method == method]
-        if not chosen:
-            continue
-        ok = [t for t in chosen if t.success]
-        failed = [t for t in chosen if not t.success]
+    for k, arm in enumerate(arms_of(trials)):
+        chosen = [t for t in trials if t.arm == arm]
+        ok = [t for t in chosen if t.success and t.retrospective_initial_error is not None]
+        failed = [
+            t for t in chosen if not (t.success and t.retrospective_initial_error is not None)
+        ]
         ax.scatter(
-            [t.retrospective_initial_error * 1e3 for t in ok],
+            [float(t.retrospective_initial_error or 0.0) * 1e3 for t in ok],
             [t.insertion_time for t in ok],
-            marker=markers[method],
-            label=f"{method} ({len(ok)}/{len(chosen)} inserted)",
+            marker=_MARKERS[k % len(_MARKERS)],
+            label=f"{arm} ({len(ok)}/{len(chosen)} inserted)",
             alpha=0.75,
         )
         if failed:
@@ -109,13 +215,12 @@ def plot_fig7(trials: list[Trial], path: Path) -> None:
                 [t.insertion_time for t in failed],
                 marker="v",
                 color="red",
-                label=f"{method} failed (true error)",
+                label=f"{arm} failed (at the true error)",
             )
     ax.set_yscale("log")
     ax.set_xlabel("retrospective initial error [mm]")
     ax.set_ylabel("insertion time [s] (log scale)")
-    components = ", ".join(dict.fromkeys(t.component for t in trials))
-    ax.set_title(f"Insertion time vs retrospective error ({components})")
+    ax.set_title(f"Insertion time vs retrospective error ({', '.join(components_of(trials))})")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -126,21 +231,34 @@ def plot_fig7(trials: list[Trial], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def write_report(
-    trials: list[Trial], out: Path, timing_model: str, config: dict[str, Any]
-) -> dict[str, Path]:
-    """Write ``table.md``, ``results.json`` and ``fig7.png`` into ``out``; return their paths."""
+def results_record(
+    trials: list[Trial], timing_model: str, config: dict[str, Any], arms: Sequence[Arm]
+) -> dict[str, Any]:
+    """What ``results.json`` holds."""
     summaries = summarise_all(trials)
-    results = {
+    return {
         "config": config,
+        "arms": [{**a.to_dict(), "spec": a.spec()} for a in arms],
         "timing_model": timing_model,
-        "summaries": {m: {c: s.to_dict() for c, s in by.items()} for m, by in summaries.items()},
-        "paper_table_i": PAPER_TABLE_I,
+        "intervals": stats.describe(),
+        "table_i": table_i(trials, arms),
+        "summaries": {a: {c: s.to_dict() for c, s in by.items()} for a, by in summaries.items()},
         "trials": [t.to_dict() for t in trials],
     }
+
+
+def write_report(
+    trials: list[Trial],
+    out: Path,
+    timing_model: str,
+    config: dict[str, Any],
+    arms: Sequence[Arm],
+) -> dict[str, Path]:
+    """Write ``table.md``, ``results.json`` and ``fig7.png`` into ``out``; return their paths."""
+    results = results_record(trials, timing_model, config, arms)
     paths = {"table": out / "table.md", "results": out / "results.json", "fig7": out / "fig7.png"}
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(paths["table"], table_markdown(trials, timing_model).encode())
-    write_atomic(paths["results"], (json.dumps(results, indent=2) + "\n").encode())
+    write_atomic(paths["table"], table_markdown(trials, timing_model, arms).encode())
+    write_atomic(paths["results"], (json.dumps(results, indent=2, allow_nan=False) + "\n").encode())
     plot_fig7(trials, paths["fig7"])
     return paths

@@ -1,112 +1,99 @@
 """Trials of the Table I experiment on the simulated plant.
 
-Per component, ``trials`` insertions on plant variations the model never saw
-(seeds disjoint from collection's), each with an initial error drawn
-uniformly from a disc (1 mm in the paper) on top of the plant's own
-variation.  The same draws run twice: spiral search only ("no vs"), and three
-servo iterations followed by the spiral search ("vs").  Times are simulated
-seconds from the TCP standing above the hole at the sampled error to the
-detected insertion, under one timing model for both methods
-(:func:`timing_model`).
+Per card, ``trials`` draws: trial ``i`` of card ``c`` draws an initial error
+uniformly from a disc (1 mm in the paper) and a plant variation the models
+never saw, from a generator seeded by ``(seed, c, i)`` — the card by a stable
+digest of its name, so each card gets its own draws, the same in every
+process, and the first ``n`` trials of a longer run are those of a run of
+``n``.  Every arm (:mod:`._arms`) inserts on the same draws: the same plant
+variation and the same sampled error per trial index.  Variation seeds are at
+or above :data:`TRIAL_SEED_BASE`, apart from collection's 32-bit seeds.
+
+Times are simulated seconds from the TCP standing above the hole at the
+sampled error to the detected insertion, under one timing model for every
+arm (:func:`timing_model`, written from the controllers the run builds).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import hashlib
+import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from plant.cell.controllers import SpiralSearch
-from plant.cell.controllers.servo import Regressor, ServoThenSpiral, VisualServo
-from plant.cell.loop import DEFAULT_MAX_TIME, Outcome, run_controller
+from plant.cell.loop import run_controller
 from plant.cell.motion import MotionLimits
 from plant.errors import ExperimentError
 from plant.sim.physics import Plant
-from plant.sim.variation import sample_variation
+from plant.sim.variation import Variation, no_variation, sample_variation
+from plant.workflows.experiment._arms import (
+    Arm,
+    ArmModels,
+    Timing,
+    build_chain,
+    check_arms,
+    stage_timing,
+)
 from plant.workflows.experiment._records import Trial
+from plant.workflows.experiment._settings import ExperimentSettings, quantity
 from vsdata.cards import Card
 from vsdata.labels import in_plane_distance
 from vsdata.types import FloatArray
 
-TRIAL_SEED_BASE = 1_000_000
-"""Experiment variations come from seeds at and above this, apart from collection's."""
+TRIAL_SEED_BASE = 2**32
+"""Experiment variations come from seeds at and above this; collection's
+(:func:`plant.workflows.collect.insertion_seed`) are 32-bit."""
+
+_DRAW_KEY = 0x7AB1E1
+
+PlantFactory = Callable[[Card, Variation], Plant]
+
+
+def card_key(name: str) -> int:
+    """A stable 64-bit key of a card name (a digest, the same in every process)."""
+    return int.from_bytes(hashlib.sha256(name.encode()).digest()[:8], "big")
 
 
 @dataclass(frozen=True)
-class ServoGeometry:
-    """The nominal calibration the servo solves with (that of the regressor's training data)."""
+class Draw:
+    """What every arm of one trial index shares."""
 
-    U: FloatArray
-    f: FloatArray
-    z: FloatArray
-    r: int
-
-
-@dataclass(frozen=True)
-class ExperimentSettings:
-    """What every trial of one run shares."""
-
-    trials: int = 20
-    initial_error_radius: float = 1e-3
-    n_iters: int = 3
-    tolerance: float = 0.1e-3
-    seed: int = 0
-    inference_time: float | None = None  # None: charge the measured forward-pass time
-    max_time: float = DEFAULT_MAX_TIME
-    control_period: float = 0.005  # the controllers tick at 200 Hz, a robot interface's rate
+    index: int
+    offset: FloatArray  # initial error, in the plane z = const (l = -z), world, metres
+    variation_seed: int
 
 
-def timing_model(card: Card, settings: ExperimentSettings) -> str:
-    """One paragraph stating the timing model both methods are measured under."""
-    robot = card.robot
-    inference = (
-        "the measured wall time of each forward pass on this CPU"
-        if settings.inference_time is None
-        else f"{settings.inference_time * 1e3:.1f} ms per forward pass"
-    )
-    return (
-        "Simulated time of the MuJoCo plant, the same for both methods: straight TCP moves with "
-        f"trapezoidal profiles at up to {robot.max_speed * 1e3:.0f} mm/s and "
-        f"{robot.max_acceleration * 1e3:.0f} mm/s²; each image capture holds the robot for the "
-        f"exposure of {robot.exposure_time * 1e3:.0f} ms (all cameras together); inference "
-        f"holds it for {inference}; spiral attempts descend at a fifth of the speed limit and "
-        f"stop on {robot.contact_force:.1f} N of contact force. Tolerance of the spiral grid "
-        f"{settings.tolerance * 1e3:.2f} mm, {settings.n_iters} servo iterations, initial "
-        f"errors uniform in a {settings.initial_error_radius * 1e3:.1f} mm disc on top of the "
-        "plant's own variation (grasp offset, board offset, bent pins, lighting, camera "
-        f"calibration error). The controllers tick every {settings.control_period * 1e3:.0f} ms; "
-        "the physics steps every 1 ms."
-    )
-
-
-def _disc(rng: np.random.Generator, radius: float) -> FloatArray:
+def draw_trial(card: Card, settings: ExperimentSettings, index: int) -> Draw:
+    """The draw of trial ``index`` on ``card``: from ``(seed, card name, index)`` only."""
+    ss = np.random.SeedSequence([settings.seed, card_key(card.name), index], spawn_key=(_DRAW_KEY,))
+    rng = np.random.default_rng(ss)
     angle = rng.uniform(0.0, 2.0 * np.pi)
-    rho = radius * np.sqrt(rng.uniform())
-    return np.array([rho * np.cos(angle), rho * np.sin(angle), 0.0])
+    rho = settings.initial_error_radius * np.sqrt(rng.uniform())
+    offset = np.array([rho * np.cos(angle), rho * np.sin(angle), 0.0])
+    return Draw(index, offset, TRIAL_SEED_BASE + int(rng.integers(0, 2**62)))
 
 
 def run_component(
     card: Card,
-    regressor: Regressor | None,
-    geometry: ServoGeometry | None,
+    arms: Sequence[Arm],
+    models: ArmModels,
     settings: ExperimentSettings,
     progress: Callable[[], None] | None = None,
+    plant_factory: PlantFactory = Plant,
 ) -> list[Trial]:
-    """Every trial of one component; without a regressor only the "no vs" half runs."""
-    if settings.trials < 1:
-        raise ExperimentError(f"trials must be >= 1, got {settings.trials}")
-    if (regressor is None) != (geometry is None):
-        raise ExperimentError("a regressor needs its servo geometry and vice versa")
-    rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 0x7AB1E1]))
+    """Every trial of every arm on ``card``; ``models`` from
+    :func:`plant.workflows.experiment._arms.load_models` (per arm, each stage's model)."""
+    check_arms(arms)
     trials: list[Trial] = []
     for i in range(settings.trials):
-        offset = _disc(rng, settings.initial_error_radius)
-        variation = sample_variation(card, TRIAL_SEED_BASE + settings.seed * 10_000 + i)
-        methods = ["no vs"] if regressor is None else ["vs", "no vs"]
-        for method in methods:
-            plant = Plant(card, variation)
-            trials.append(_trial(card, plant, method, i, offset, regressor, geometry, settings))
+        draw = draw_trial(card, settings, i)
+        variation = sample_variation(card, draw.variation_seed)
+        for arm in arms:
+            plant = plant_factory(card, variation)
+            trials.append(_trial(card, plant, arm, draw, models.get(arm.name, {}), settings))
         if progress is not None:
             progress()
     return trials
@@ -115,39 +102,18 @@ def run_component(
 def _trial(
     card: Card,
     plant: Plant,
-    method: str,
-    index: int,
-    offset: FloatArray,
-    regressor: Regressor | None,
-    geometry: ServoGeometry | None,
+    arm: Arm,
+    draw: Draw,
+    models: Mapping[str, Any],
     settings: ExperimentSettings,
 ) -> Trial:
     l = plant.l  # noqa: E741
-    hole = plant.nominal_hole
-    start = hole + offset - l * card.robot.approach_height
+    start = plant.nominal_hole + draw.offset - l * card.robot.approach_height
     plant.reset(start)
-
-    def make_spiral(centre: FloatArray) -> SpiralSearch:
-        return SpiralSearch.from_card(card, centre, l, tolerance=settings.tolerance)
-
-    if method == "vs":
-        assert regressor is not None and geometry is not None
-        servo = VisualServo(
-            regressor,
-            geometry.U,
-            geometry.f,
-            geometry.z,
-            geometry.r,
-            l,
-            hole,
-            MotionLimits.from_card(card),
-            n_iters=settings.n_iters,
-            inference_time=settings.inference_time,
-        )
-        controller: ServoThenSpiral | SpiralSearch = ServoThenSpiral(servo, make_spiral)
-    else:  # the search centred where the cell believes the hole is: off by the sampled error
-        controller = make_spiral(hole + offset)
-    outcome: Outcome = run_controller(
+    # Everything the controller gets is the cell's belief: the nominal hole and direction,
+    # the models' nominal geometry; the search centre is below the start (hole + offset).
+    controller = build_chain(arm, card, plant, settings, models)
+    outcome = run_controller(
         plant,
         controller,
         start=start,
@@ -155,29 +121,129 @@ def _trial(
         record=False,
         control_period=settings.control_period,
     )
-    truth = plant.true_success_tcp
+    truth = plant.true_success_tcp  # evaluation only, after the run
     found = outcome.success_position
-    servo_info = outcome.info.get("servo") if method == "vs" else None
-    servoed = None if servo_info is None else np.asarray(servo_info["servoed_position"])
+    handover = outcome.info.get("handover") if arm.positioning else None
+    handed = None if handover is None else np.asarray(handover, dtype=np.float64)
+    servo_info = outcome.info.get("servo")
     return Trial(
         component=card.name,
-        method=method,
-        index=index,
+        arm=arm.name,
+        index=draw.index,
+        offset=[float(v) for v in draw.offset],
+        variation_seed=draw.variation_seed,
         success=outcome.success,
+        timed_out=outcome.timed_out,
         attempts=outcome.attempts,
         insertion_time=outcome.time.total,
         breakdown={k: v for k, v in outcome.time.as_dict().items() if k != "total"},
         retrospective_initial_error=(
-            in_plane_distance(found - start, l) if found is not None else float("nan")
+            None if found is None else in_plane_distance(found - start, l)
         ),
         true_initial_error=in_plane_distance(truth - start, l),
         retrospective_residual=(
-            None if servoed is None or found is None else in_plane_distance(found - servoed, l)
+            None if handed is None or found is None else in_plane_distance(found - handed, l)
         ),
-        true_residual=None if servoed is None else in_plane_distance(truth - servoed, l),
+        true_residual=None if handed is None else in_plane_distance(truth - handed, l),
         servo_corrections=(
             []
-            if servo_info is None
-            else [float(np.linalg.norm(e)) for e in servo_info["corrections"]]
+            if not isinstance(servo_info, dict)
+            else [float(np.linalg.norm(e)) for e in servo_info.get("corrections", [])]
         ),
     )
+
+
+# --- the timing model ----------------------------------------------------------------
+
+
+def _card_timing(
+    card: Card,
+    arms: Sequence[Arm],
+    models: ArmModels,
+    settings: ExperimentSettings,
+    plant_factory: PlantFactory,
+) -> list[Timing]:
+    """The sentences of ``card``'s timing model, from the controllers the trials build."""
+    plant = plant_factory(card, no_variation(card))
+    motion = MotionLimits.from_card(card)
+    v = card.variation
+    sentences: list[Timing] = [
+        (
+            "Simulated time of the MuJoCo plant, the same for every arm: the physics steps every"
+            " {dt}, the controllers tick every {period}; straight TCP moves follow trapezoidal"
+            " profiles at up to {speed} and {acceleration}; an image capture holds the robot"
+            " for the exposure of {exposure} (all cameras together).",
+            {
+                "dt": quantity(plant.timestep, "ms"),
+                "period": quantity(settings.control_period, "ms"),
+                "speed": quantity(motion.max_speed, "mm/s"),
+                "acceleration": quantity(motion.max_acceleration, "mm/s²"),
+                "exposure": quantity(card.robot.exposure_time, "ms"),
+            },
+        )
+    ]
+    seen: set[str] = set()
+    for arm in arms:
+        chain = build_chain(arm, card, plant, settings, models.get(arm.name, {}))
+        for name, controller in chain.stages:
+            if name not in seen:
+                seen.add(name)
+                sentences.append(stage_timing(name, controller))
+        if arm.search not in seen:
+            seen.add(arm.search)
+            sentences.append(stage_timing(arm.search, chain.make_search(plant.nominal_hole)))
+    sentences.append(
+        (
+            "Initial errors uniform in a {radius} disc on top of the plant's own variation:"
+            " grasp offset up to {grasp}, board offset up to {board}, bent pins up to {bent},"
+            " lighting gain {gain}, camera calibration error up to {cam_pos} and {cam_rot}."
+            " A trial not inserted after {max_time} counts as failed, with that time.",
+            {
+                "radius": quantity(settings.initial_error_radius, "mm"),
+                "grasp": quantity(v.grasp_offset, "mm"),
+                "board": quantity(v.board_offset, "mm"),
+                "bent": quantity(v.bent_pin, "mm"),
+                "gain": f"{v.light_gain[0]:.4g}–{v.light_gain[1]:.4g}",
+                "cam_pos": quantity(v.camera_position_error, "mm"),
+                "cam_rot": quantity(math.degrees(v.camera_rotation_error), "deg"),
+                "max_time": quantity(settings.max_time, "s"),
+            },
+        )
+    )
+    return sentences
+
+
+def _merge(values: dict[str, str]) -> str:
+    """One value where every card has it, else each value with its cards."""
+    groups: dict[str, list[str]] = {}
+    for card, value in values.items():
+        groups.setdefault(value, []).append(card)
+    if len(groups) == 1:
+        return next(iter(groups))
+    return ", ".join(f"{value} ({'/'.join(cards)})" for value, cards in groups.items())
+
+
+def timing_model(
+    cards: Sequence[Card],
+    arms: Sequence[Arm],
+    models: Mapping[str, ArmModels],
+    settings: ExperimentSettings,
+    plant_factory: PlantFactory = Plant,
+) -> str:
+    """One paragraph stating the timing model of the run, every figure read off the cards,
+    the settings and the controllers as the trials build them (``models``: per card name, as
+    :func:`run_component` gets them)."""
+    if not cards:
+        raise ExperimentError("no card to state a timing model for")
+    per_card = {
+        c.name: _card_timing(c, arms, models.get(c.name, {}), settings, plant_factory)
+        for c in cards
+    }
+    first = next(iter(per_card.values()))
+    text = []
+    for k, (template, fields) in enumerate(first):
+        merged = {
+            key: _merge({card: s[k][1][key] for card, s in per_card.items()}) for key in fields
+        }
+        text.append(template.format(**merged))
+    return " ".join(text)
