@@ -37,7 +37,7 @@ def sparkline(counts: list[int]) -> str:
     return "".join(_BARS[0 if c == 0 else max(1, round(8 * c / top))] for c in counts)
 
 
-def summarize(dataset: Dataset) -> dict[str, Any]:
+def summarise(dataset: Dataset) -> dict[str, Any]:
     """Everything ``vsdata inspect`` shows, as plain JSON types."""
     info = dataset.info
     per = dataset.samples_per_insertion()

@@ -146,9 +146,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
-    from vsdata._summary import render, summarize
+    from vsdata._summary import render, summarise
 
-    summary = summarize(_open(args.dir))
+    summary = summarise(_open(args.dir))
     if args.json:
         print_json(summary)
     else:
