@@ -105,10 +105,12 @@ def build_dataset(
     progress: bool = False,
     val_fraction: float | None = None,
     split_seed: int | None = None,
+    test_fraction: float | None = None,
 ) -> dict[str, Any]:
     """Write the dataset of ``bag`` at ``out`` (absent or an empty directory); returns a summary.
 
-    Splits by insertion with the card's ``val_fraction`` unless given, seeded as
+    Splits by insertion with the card's ``val_fraction`` and ``test_fraction``
+    unless given (too few insertions for both: no split), seeded as
     the recording was (its session event), else with the card's training seed.
     Bag problems raise :class:`~plant.errors.BagError`, dataset ones
     :class:`~vsdata.errors.VsdataError`; either way nothing is left at ``out``.
@@ -160,11 +162,12 @@ def build_dataset(
                 )
             ids = [i.insertion_id for i in ready]
             fraction = card.training.val_fraction if val_fraction is None else val_fraction
+            test = card.training.test_fraction if test_fraction is None else test_fraction
             if len(ids) >= 2 and fraction > 0:
                 with contextlib.suppress(SplitError):  # too few insertions: no splits
                     writer.set_splits(
                         split_by_insertion(
-                            ids, val=fraction, seed=_split_seed(log, card, split_seed)
+                            ids, val=fraction, test=test, seed=_split_seed(log, card, split_seed)
                         )
                     )
         os.replace(tmp / "dataset", target)

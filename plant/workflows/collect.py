@@ -380,6 +380,7 @@ def collect(
     samples: int,
     seed: int = 0,
     val: float | None = None,
+    test: float | None = None,
     progress: bool = True,
     append: bool = False,
 ) -> dict[str, Any]:
@@ -387,18 +388,22 @@ def collect(
 
     A failed search is logged in the summary and another insertion is drawn in
     its place (at most :data:`MAX_TRIES_FACTOR` times the asked number).  The
-    splits are set by insertion at the end (``val``: the validation fraction,
-    default the card's; 0 for none).  ``append=True`` continues an existing sim
-    dataset of the same card and resolution (e.g. after an interruption, or to
-    grow it while a trainer reads it): insertions already there count, and
-    since every insertion is drawn from its own seed the result equals one
-    uninterrupted build.  Returns a JSON-ready summary.
+    splits are set by insertion at the end (``val`` and ``test``: the validation
+    and test fractions, default the card's; 0 for none; the test insertions
+    are held out of training and selection and decide the deploy gate).
+    ``append=True`` continues an existing sim dataset of the same card and
+    resolution (e.g. after an interruption, or to grow it while a trainer reads
+    it): insertions already there count, and since every insertion is drawn
+    from its own seed the result equals one uninterrupted build.  Returns a JSON-ready summary.
     """
     if insertions < 1 or samples < 1:
         raise SourceError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
     val_fraction = card.training.val_fraction if val is None else float(val)
     if not (0.0 <= val_fraction < 1.0):
         raise SourceError(f"--val must lie in [0, 1), got {val_fraction}")
+    test_fraction = card.training.test_fraction if test is None else float(test)
+    if not (0.0 <= test_fraction < 1.0):
+        raise SourceError(f"--test must lie in [0, 1), got {test_fraction}")
     info_plant = Plant(card, seed=0)
     info = info_plant.dataset_info(
         source="sim",
@@ -458,7 +463,7 @@ def collect(
         raise
     finally:
         close_shared_renderers()
-        splits = _set_splits(writer, written, val_fraction, seed)
+        splits = _set_splits(writer, written, val_fraction, test_fraction, seed)
         writer.close()
         if interrupted and progress:
             print(
@@ -506,13 +511,17 @@ def _open_for_append(out: Path, card: Card) -> DatasetWriter:
 
 
 def _set_splits(
-    writer: DatasetWriter, ids: list[str], val: float, seed: int
+    writer: DatasetWriter, ids: list[str], val: float, test: float, seed: int
 ) -> dict[str, list[str]]:
-    """Split the written insertions by insertion, when there are enough of them."""
+    """Split the written insertions by insertion (train / val / test), when there are enough.
+
+    Too few for every split asked for (e.g. 2 insertions with val and test): none
+    is stored, and a trainer reports the shortfall.
+    """
     if val <= 0 or len(ids) < 2:
         return {}
     try:
-        splits = split_by_insertion(ids, val=val, seed=seed)
+        splits = split_by_insertion(ids, val=val, test=test, seed=seed)
     except SplitError:
         return {}
     writer.set_splits(splits)
@@ -530,7 +539,7 @@ class SimSource:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         """``--card`` (required), ``--insertions``, ``--samples``, ``--seed``, ``--resolution``,
-        ``--val``."""
+        ``--val``, ``--test``."""
         parser.add_argument("--card", required=True, metavar="CARD", help="card name or .toml")
         parser.add_argument(
             "--insertions", type=int, default=None, help="insertions (default: the card's)"
@@ -547,6 +556,13 @@ class SimSource:
             type=float,
             default=None,
             help="validation fraction of the insertion split (default: the card's; 0: none)",
+        )
+        parser.add_argument(
+            "--test",
+            type=float,
+            default=None,
+            help="test fraction of the insertion split, held out of training and selection;"
+            " the deploy gate is measured on it (default: the card's; 0: none)",
         )
 
     def build(self, args: argparse.Namespace, out: Path, progress: bool) -> dict[str, Any]:
@@ -567,5 +583,6 @@ class SimSource:
             samples=samples,
             seed=args.seed,
             val=args.val,
+            test=args.test,
             progress=progress,
         )

@@ -66,8 +66,9 @@ def test_build_reproduces_the_logged_run(
     assert summary["insertions"] == 3 and summary["samples"] == 12 and summary["images"] == 24
     ds = Dataset.open(tmp_path / "ds")
     check_dataset(ds, run)
-    assert set(ds.splits) == {"train", "val"}
-    assert sorted(ds.splits["train"] + ds.splits["val"]) == sorted(run.ids)
+    # the card's val 0.2 and test 0.1 of 3 insertions: one each
+    assert {k: len(v) for k, v in ds.splits.items()} == {"train": 1, "val": 1, "test": 1}
+    assert sorted(ds.splits["train"] + ds.splits["val"] + ds.splits["test"]) == sorted(run.ids)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 

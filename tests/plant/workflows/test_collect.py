@@ -54,8 +54,9 @@ def test_a_small_collection_passes_verify(built: dict[str, Path]) -> None:
     assert dataset.num_samples() == 18
     assert dataset.info.source == "sim"
     assert dataset.info.resolution == 64 and dataset.info.n_cameras == 2
-    # Split by insertion with the card's validation fraction (0.2 of 3 -> 1).
-    assert len(dataset.splits["val"]) == 1 and len(dataset.splits["train"]) == 2
+    # Split by insertion with the card's fractions: val 0.2 and test 0.1 of 3 -> 1 each.
+    assert len(dataset.splits["val"]) == 1 and len(dataset.splits["test"]) == 1
+    assert len(dataset.splits["train"]) == 1
 
 
 @pytest.mark.slow
