@@ -326,6 +326,19 @@ def main(argv: list[str] | None = None) -> int:
             "steps_per_s": gauges,
             "this_run": ours_gauge,
             "their_run": their_gauge,
+            # how far the machine's speed moved between the gauge's readings: the
+            # normalised speed-ups are uncertain by about this factor
+            "spread": max(gauges) / min(gauges),
+        }
+        # Each revision's bare steps/s of its own MJCF over the gauge of its run: the
+        # cost of the physics itself, which the old normalisation mistook for load.
+        ours_bare = float(
+            np.mean([e["bare"]["steps_per_s_free"] for e in results["cards"].values()])
+        )
+        their_bare = float(np.mean(list(against["bare_steps_per_s_free"].values())))
+        against["own_mjcf_bare_vs_gauge"] = {
+            "this_tree": ours_bare / ours_gauge,
+            "that_revision": their_bare / their_gauge,
         }
         ratio = {k: summary[k] / theirs[k] for k in summary if k in theirs}
         against["speedup"] = ratio
@@ -339,13 +352,16 @@ def main(argv: list[str] | None = None) -> int:
             + ", ".join(f"{k}: {v:.1f}" for k, v in theirs.items())
             + "; this tree / that: "
             + ", ".join(f"{k}: x{v:.2f}" for k, v in ratio.items())
-            + f" (gauge, the same MJCF: {ours_gauge:.0f} vs {their_gauge:.0f} steps/s;"
+            + f" (gauge, the same MJCF: {ours_gauge:.0f} vs {their_gauge:.0f} steps/s,"
+            + f" readings {' / '.join(f'{g:.0f}' for g in gauges)};"
             + " normalised "
             + ", ".join(f"{k}: x{v:.2f}" for k, v in against["speedup_normalised_by_gauge"].items())
             + "); the revisions' MJCFs "
             + (f"differ for {', '.join(differ)}" if differ else "are the same")
             + (f" (unknown for {', '.join(unknown)})" if unknown else "")
-            + " (sha256 in bench/physics.json)"
+            + " (sha256 in bench/physics.json); each one's own MJCF bare over the gauge:"
+            + f" this tree {ours_bare / ours_gauge:.2f}, that revision"
+            + f" {their_bare / their_gauge:.2f}"
         )
     out = Path(__file__).with_suffix(".json")
     tmp = out.with_suffix(".json.tmp")
