@@ -10,9 +10,10 @@ path the cell deploys: a compact model trained (one epoch) and published into a
 fresh registry, promoted to ``LED@deployed``, and loaded in a fresh process by
 ``Registry.load(ref)`` with its default form — whatever runtime that is (the
 bench reports it: TorchScript or ONNX Runtime) — uint8 crops in, ``y`` out,
-with one intra-op thread (the regressor's default) against two, on a quiet
-machine and beside a running ``vszoo train`` (the trainer that ``vsplant
-configure`` runs beside the servo).  Its baseline, in the same fresh process,
+with one intra-op thread (the regressor's default) against two, with no
+trainer of ours and beside a running ``vszoo train`` (the trainer that ``vsplant
+configure`` runs beside the servo); the machine is shared, so "no trainer" is
+not a quiet machine: the load average is recorded.  Its baseline, in the same fresh process,
 is the same version loaded eager (``form="eager"``, the network rebuilt from
 its weights), timed in alternation with it.  Prints a table and writes
 ``bench/inference.json`` (with the load average).
@@ -214,7 +215,7 @@ def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, 
                     )
                     print(
                         f"deployed {ref} via {deployed['runtime']} threads {threads}"
-                        f" {'beside a trainer' if contended else 'quiet':<16}"
+                        f" {'beside a trainer' if contended else 'no trainer':<16}"
                         f" median {deployed['median_ms']:7.2f} ms"
                         f"  p90 {deployed['p90_ms']:7.2f} ms"
                         f"  ({deployed['median_ms'] / eager['median_ms']:.2f}x eager"
