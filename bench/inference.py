@@ -320,7 +320,7 @@ def main() -> None:
         "judged_on": (
             f"the deployed path: Registry.load({worst['ref']!r}) default form,"
             f" {default_threads} thread(s) (the regressor's default), the worse median of"
-            " quiet and beside a trainer"
+            " no trainer and beside a trainer"
         ),
         "deployed_median_ms": worst["median_ms"],
         "deployed_vs_eager": worst["vs_eager"],
