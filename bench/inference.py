@@ -186,7 +186,7 @@ def _child() -> None:
 
 def _deployed_path(args: argparse.Namespace, budget_s: float) -> list[dict[str, Any]]:
     """The deployed regressor in a fresh process (as the cell loads it) against the same
-    version eager, 1 vs 2 threads, quiet and beside a trainer."""
+    version eager, 1 vs 2 threads, with no trainer and beside one."""
     rows = []
     with tempfile.TemporaryDirectory(prefix="pegvs-bench-") as scratch:
         folder = Path(scratch)
