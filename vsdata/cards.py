@@ -76,8 +76,9 @@ class Hole:
 
 
 @dataclass(frozen=True)
-class Variation:
-    """Ranges of the per-insertion variation of the plant."""
+class VariationRanges:
+    """Ranges of the per-insertion variation of the plant (the drawn values are
+    :class:`plant.sim.variation.Variation`)."""
 
     grasp_offset: float  # radius of the in-plane grasp offset (uniform in a disc)
     board_offset: float  # radius of the in-plane board placement error
@@ -172,7 +173,7 @@ class Card:
     pins: Pins
     body: Body
     hole: Hole
-    variation: Variation
+    variation: VariationRanges
     cameras: Cameras
     robot: Robot
     collection: Collection
@@ -438,7 +439,7 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         pins=Pins(**s["pins"]),
         body=Body(**s["body"]),
         hole=Hole(**s["hole"]),
-        variation=Variation(**s["variation"]),
+        variation=VariationRanges(**s["variation"]),
         cameras=Cameras(**s["cameras"]),
         robot=Robot(**s["robot"]),
         collection=Collection(**s["collection"]),

@@ -61,7 +61,8 @@ Vec3 = tuple[float, float, float]
 
 @dataclass(frozen=True)
 class Variation:
-    """The variation values of one insertion (metres, radians)."""
+    """The variation values of one insertion (metres, radians), drawn from the card's
+    :class:`vsdata.cards.VariationRanges`."""
 
     grasp_offset: Vec2
     board_offset: Vec2
