@@ -63,21 +63,22 @@ def test_disjoint_and_covering(
 @pytest.mark.parametrize(
     ("card", "sizes"),
     [
-        ("LED", (7, 2, 1)),
-        ("C1", (7, 2, 1)),
-        ("C2", (7, 2, 1)),
+        ("LED", (8, 2, 2)),
+        ("C1", (8, 2, 2)),
+        ("C2", (8, 2, 2)),
         ("PH", (14, 4, 2)),
         ("DSUB", (35, 10, 5)),
     ],
 )
-def test_the_cards_default_collections_hold_out_a_test_insertion(
+def test_the_cards_default_collections_hold_out_two_test_insertions(
     card: str, sizes: tuple[int, int, int]
 ) -> None:
-    """val 0.2 and test 0.1 of each card's default insertions (10, 20 or 50)."""
+    """Each card's default collection splits as its comment says, with >= 2 test insertions
+    (one insertion's samples share one plant variation: one test insertion is one draw)."""
     c = load_card(card)
-    assert (c.training.val_fraction, c.training.test_fraction) == (0.2, 0.1)
     n = c.collection.insertions
-    assert split_sizes(n, val=c.training.val_fraction, test=c.training.test_fraction) == sizes
+    got = split_sizes(n, val=c.training.val_fraction, test=c.training.test_fraction)
+    assert got == sizes and got[2] >= 2
 
 
 def test_appending_moves_few_insertions() -> None:
