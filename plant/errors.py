@@ -41,3 +41,7 @@ class ExperimentError(PlantError):
 class ServoModelError(PlantError):
     """A servo's model could not be loaded (registry, integrity, reference) or does not fit
     the cell (no camera geometry, another component, other cameras or resolution)."""
+
+
+class TrainerOutputError(ExperimentError):
+    """The configure loop's trainer (``vszoo train --json``) reported something it cannot read."""

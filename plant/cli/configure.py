@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from plant.errors import ExperimentError
-from plant.workflows.configure import ConfigureSettings, configure
+from plant.workflows.configure import ConfigureSettings, DriftEvent, configure
 from vsdata.cards import load_card
 
 
@@ -43,10 +43,51 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="collect at most this many insertions, then wait for the training",
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--drift-at", type=int, default=None, help="change the cell at this insertion")
-    p.add_argument("--drift-kind", choices=("camera", "lighting"), default="camera")
-    p.add_argument("--drift-window", type=int, default=5)
-    p.add_argument("--drift-factor", type=float, default=2.0)
+    d = p.add_argument_group(
+        "drift",
+        "A one-sided CUSUM of the servoed insertions' retrospective residual r (where the"
+        " spiral inserted minus where the servo put the part): S = max(0, S + r - k), drift"
+        " when S > h; servoing then stops and collection resumes.  With the defaults (k ="
+        " clearance/4, h = clearance/2) two insertions beyond clearance/2, or one beyond"
+        " 3/4 of it, or a failed one, raise it.",
+    )
+    d.add_argument(
+        "--drift-at",
+        type=int,
+        default=None,
+        metavar="N",
+        help="simulate a change of the cell from this run's N-th insertion on (0: the first;"
+        " counted in this run, whatever the dataset holds already)",
+    )
+    d.add_argument(
+        "--drift-kind",
+        choices=("camera", "lighting"),
+        default="camera",
+        help="camera: camera 0 knocked 3 mm sideways and 1 mm down; lighting: light gain x 0.3",
+    )
+    d.add_argument(
+        "--drift-allowance",
+        type=float,
+        default=0.25,
+        metavar="K",
+        help="CUSUM allowance k as a fraction of the clearance (default 0.25)",
+    )
+    d.add_argument(
+        "--drift-level",
+        type=float,
+        default=0.5,
+        metavar="H",
+        help="CUSUM alarm level h as a fraction of the clearance (default 0.5)",
+    )
+    d.add_argument(
+        "--trust-radius",
+        type=float,
+        default=0.5,
+        metavar="F",
+        help="after the servo, search this fraction of the clearance around the servoed"
+        " position, then from the nominal estimate like a spiral-only insertion (default 0.5;"
+        " 0: the whole search around the servoed position)",
+    )
     p.add_argument(
         "--train-arg",
         action="append",
@@ -61,9 +102,16 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run(args: argparse.Namespace) -> int:
     """Run the loop; exit 0 when servoing is on at the end, 1 when it never passed the gate."""
     card = load_card(args.card)
-    for name in ("max_insertions", "min_insertions", "retrain_every", "drift_window"):
+    for name in ("max_insertions", "min_insertions", "retrain_every"):
         if getattr(args, name) < 1:
             raise ExperimentError(f"--{name.replace('_', '-')} must be >= 1")
+    for name in ("drift_allowance", "drift_level"):
+        if not getattr(args, name) > 0:
+            raise ExperimentError(f"--{name.replace('_', '-')} must be > 0")
+    if args.drift_at is not None and args.drift_at < 0:
+        raise ExperimentError("--drift-at must be >= 0")
+    if not args.trust_radius >= 0:
+        raise ExperimentError("--trust-radius must be >= 0")
     settings = ConfigureSettings(
         max_insertions=args.max_insertions,
         min_insertions=args.min_insertions,
@@ -72,8 +120,9 @@ def run(args: argparse.Namespace) -> int:
         samples=args.samples,
         max_collected=args.max_collected,
         seed=args.seed,
-        drift_window=args.drift_window,
-        drift_factor=args.drift_factor,
+        drift_allowance=args.drift_allowance,
+        drift_level=args.drift_level,
+        trust_radius=args.trust_radius or None,
         drift_at=args.drift_at,
         drift_kind=args.drift_kind,
         train_args=tuple(args.train_arg),
@@ -92,5 +141,25 @@ def run(args: argparse.Namespace) -> int:
                 mean_t = sum(r["time"]["total"] for r in rows) / len(rows)
                 ok = sum(r["success"] for r in rows)
                 print(f"{label}: {len(rows)} insertions, {ok} inserted, mean {mean_t:.2f} s")
+        run = {r["index"]: r["run_insertion"] for r in report.insertions}
+        for e in report.drift_events:
+            print(_drift_line(e, run))
         print(f"deployed: {report.deployed or 'none'}")
     return 0 if report.deployed else 1
+
+
+def _drift_line(e: DriftEvent, run: dict[int, int]) -> str:
+    """One drift event of the summary: delay and the cell time it cost, at the run's
+    insertion numbers (those of --drift-at) with the dataset's indices beside them."""
+    line = (
+        f"drift detected at insertion {run[e.detected_at]} (index {e.detected_at}), onset"
+        f" {run[e.onset]} ({e.onset_source}): {e.servoed} servoed insertion(s) to detect,"
+        f" {e.time_s:.1f} s of cell time"
+    )
+    if e.time_lost_s is not None and e.reference_s is not None:
+        line += f", {e.time_lost_s:.1f} s lost against {e.reference_s:.2f} s per normal servoed one"
+    else:
+        line += ", time lost unknown (no normal servoed insertion in this run)"
+    if e.over_spiral_s is not None and e.spiral_reference_s is not None:
+        line += f", {e.over_spiral_s:+.1f} s against {e.spiral_reference_s:.2f} s spiral-only"
+    return line
