@@ -36,7 +36,8 @@ class IntegrityError(RegistryError):
 
 
 class GateError(RegistryError):
-    """A version fails the deploy gate (its val error is not below the card's threshold)."""
+    """A version fails the deploy gate (its test error is not below the card's threshold, or it
+    has no test figure)."""
 
 
 class ExportError(ModelsError):

@@ -18,7 +18,7 @@ from vsdata import Dataset
 REPO = Path(__file__).resolve().parents[2]
 LED_CARD = REPO / "cards" / "LED.toml"
 
-SIM_INSERTIONS = 10
+SIM_INSERTIONS = 12  # the LED card's default collection: 8 train / 2 val / 2 test
 SIM_SAMPLES = 100
 
 
@@ -89,7 +89,7 @@ def _build_sim_with_source(out: Path) -> None:
 
 @pytest.fixture(scope="session")
 def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The LED card's rendered dataset (10 x 100, built once per session by the sim source)."""
+    """The LED card's rendered dataset (12 x 100, built once per session by the sim source)."""
     out = tmp_path_factory.mktemp("sim") / "LED"
     _build_sim_with_source(out)
     ds = Dataset.open(out)

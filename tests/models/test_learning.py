@@ -28,8 +28,8 @@ def test_compact_model_learns_the_in_plane_error(sim_root: Path, tmp_path: Path)
     result = train(sim_root, card="LED", max_epochs=40, progress=False)
     m = result.metrics
     # against the self-supervised labels, on insertions never trained on: the build holds
-    # out 2 val and 1 test insertion of 10 (the card's fractions 0.2 and 0.1)
-    assert len(result.dataset["val"]) == 2 and len(result.dataset["test"]) == 1
+    # out 2 val and 2 test insertions of 12 (the card's fractions 0.2 and 0.15)
+    assert len(result.dataset["val"]) == 2 and len(result.dataset["test"]) == 2
     assert m["val_rmse_mm"] < 0.25 * CLEARANCE_MM, m
     assert m["val_rmse_mm"] < 0.35 * m["val_zero_rmse_mm"], m
     # the deploy figure: the test insertion, which neither training nor selection saw

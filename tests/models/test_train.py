@@ -138,8 +138,9 @@ def test_no_stored_split_derives_one(tmp_path: Path) -> None:
     root = write_dataset(tmp_path / "LED", insertions=5, samples=12, splits=False)
     result = train(root, card="LED", **FAST)
     assert result.dataset["split_source"].startswith("derived")
-    assert "test_fraction=0.1" in result.dataset["split_source"]
-    # the card's fractions of 5: val max(1, round(1.0)) = 1, test max(1, round(0.5)) = 1
+    fractions = load_card("LED").training
+    assert f"test_fraction={fractions.test_fraction}" in result.dataset["split_source"]
+    # the card's fractions (0.2, 0.15) of 5: val round(1.0) = 1, test max(1, round(0.75)) = 1
     assert len(result.dataset["val"]) == 1 and len(result.dataset["test"]) == 1
     assert len(result.dataset["train"]) == 3
     parts = [set(result.dataset[k]) for k in ("train", "val", "test")]
