@@ -15,6 +15,7 @@ from vsdata.errors import (
     CardError,
     DatasetError,
     InsertionExistsError,
+    PerturbError,
     SchemaError,
     SourceError,
     SplitError,
@@ -28,6 +29,7 @@ from vsdata.labels import (
     project_to_plane,
     scalar_errors_from_labels,
 )
+from vsdata.perturb import Perturber, PerturbSettings, load_photos, parse_perturb
 from vsdata.splits import split_by_ids, split_by_insertion
 
 __all__ = [
@@ -45,6 +47,9 @@ __all__ = [
     "DatasetWriter",
     "Insertion",
     "InsertionExistsError",
+    "PerturbError",
+    "PerturbSettings",
+    "Perturber",
     "SampleIndex",
     "SchemaError",
     "SourceError",
@@ -60,7 +65,9 @@ __all__ = [
     "fit_card_cameras",
     "labels_from_error",
     "load_card",
+    "load_photos",
     "look_at",
+    "parse_perturb",
     "project_to_plane",
     "scalar_errors_from_labels",
     "split_by_ids",

@@ -21,7 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsdata import _camera_fit, _units
-from vsdata.errors import CardError
+from vsdata.errors import CardError, PerturbError
+from vsdata.perturb import DEFAULT_SHARE, PerturbSettings
 
 CARDS_ENV = "PEGVS_CARDS"
 """Environment variable naming a directory of cards searched before the built-in ones."""
@@ -154,6 +155,9 @@ class Training:
     test_fraction: float  # held out from training and selection; decides the deploy gate
     seed: int
     augment: Augment
+    # [training.perturb], optional: the paper's image perturbations (vsdata.perturb) applied
+    # on the fly to training crops; None (no section): none
+    perturb: PerturbSettings | None = None
 
 
 @dataclass(frozen=True)
@@ -367,6 +371,35 @@ _AUGMENT: dict[str, Parser] = {
 }
 
 
+def _perturb(source: str, raw: Any) -> PerturbSettings:
+    """``[training.perturb]``: ``spec`` (required), ``share`` and ``photos`` (optional)."""
+    name = "training.perturb"
+    if not isinstance(raw, dict):
+        raise CardError(source, name, "expected a table")
+    known = ("spec", "share", "photos")
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise CardError(source, f"{name}.{unknown[0]}", f"unknown key (known: {', '.join(known)})")
+    if "spec" not in raw:
+        raise CardError(source, f"{name}.spec", "missing")
+    values = {"spec": raw["spec"], "share": raw.get("share", DEFAULT_SHARE)}
+    values["photos"] = raw.get("photos", "train")
+    for key in ("spec", "photos"):
+        try:
+            _text(values[key])
+        except ValueError as exc:
+            raise CardError(source, f"{name}.{key}", str(exc)) from None
+    try:
+        share = _number(0.0, 1.0)(values["share"])
+    except ValueError as exc:
+        raise CardError(source, f"{name}.share", str(exc)) from None
+    try:
+        return PerturbSettings.parse(values["spec"], share, values["photos"])
+    except PerturbError as exc:
+        field = "share" if "share" in str(exc) else "spec"
+        raise CardError(source, f"{name}.{field}", str(exc)) from None
+
+
 def _section(source: str, name: str, raw: Any, schema: dict[str, Parser]) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise CardError(source, name, "expected a table")
@@ -429,8 +462,11 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
     unknown = sorted(set(raw) - set(_SCHEMA))
     if unknown:
         raise CardError(source, unknown[0], f"unknown section (known: {', '.join(_SCHEMA)})")
+    training_raw = raw.get("training")
+    perturb_raw = training_raw.pop("perturb", None) if isinstance(training_raw, dict) else None
     s = {name: _section(source, name, raw.get(name), schema) for name, schema in _SCHEMA.items()}
     augment = _section(source, "training.augment", s["training"].pop("augment"), _AUGMENT)
+    perturb = _perturb(source, perturb_raw) if perturb_raw is not None else None
     s["cameras"]["image_size"] = tuple(s["cameras"]["image_size"])
     card = Card(
         name=s["component"]["name"],
@@ -443,7 +479,7 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         cameras=Cameras(**s["cameras"]),
         robot=Robot(**s["robot"]),
         collection=Collection(**s["collection"]),
-        training=Training(**s["training"], augment=Augment(**augment)),
+        training=Training(**s["training"], augment=Augment(**augment), perturb=perturb),
         deploy=Deploy(**s["deploy"]),
     )
     _check_consistency(source, card)

@@ -108,6 +108,19 @@ def build_parser(
     montage.add_argument("--samples", type=int, default=6, help="rows (default 6)")
     montage.add_argument("--seed", type=int, default=0, help="sample choice seed (default 0)")
     montage.add_argument("--tile", type=int, default=224, help="tile size in px (default 224)")
+    montage.add_argument(
+        "--perturb",
+        action="append",
+        metavar="SPEC",
+        help="draw the crops clean and under each item of SPEC instead (the paper's Fig. 3),"
+        " e.g. glow,patch:0.1,glow+patch:0.1+noise:5 (repeatable; see vsdata.perturb)",
+    )
+    montage.add_argument(
+        "--photos",
+        default="train",
+        metavar="SET|DIR",
+        help="photographs patch cuts from: train (default), eval or a folder of your own",
+    )
     montage.add_argument("--json", action="store_true", help="JSON on stdout")
     montage.set_defaults(func=_cmd_montage)
     return parser
@@ -227,6 +240,8 @@ def _cmd_montage(args: argparse.Namespace) -> int:
         raise VsdataError(f"montage: --out must end in .png, got {args.out}")
     if not args.out.parent.is_dir():
         raise VsdataError(f"montage: {args.out.parent}: no such directory")
+    if args.perturb:
+        return _montage_perturbed(args)
     result = draw_montage(
         _open(args.dir),
         args.out,
@@ -240,6 +255,30 @@ def _cmd_montage(args: argparse.Namespace) -> int:
     else:
         rows, cols = len(result["samples"]), len(result["cameras"])
         print(f"wrote {args.out} ({rows} samples x {cols} cameras)")
+    return 0
+
+
+def _montage_perturbed(args: argparse.Namespace) -> int:
+    from vsdata._perturb_montage import draw_perturb_montage
+    from vsdata.perturb import load_photos, parse_perturb
+
+    chains = parse_perturb(args.perturb)  # a bad spec or folder fails before anything is drawn
+    photos = load_photos(args.photos) if any(c.uses_photos for c in chains) else None
+    result = draw_perturb_montage(
+        _open(args.dir),
+        args.out,
+        chains,
+        photos,
+        insertion_ids=args.insertion,
+        samples=args.samples,
+        seed=args.seed,
+        tile=args.tile,
+    )
+    if args.json:
+        print_json(result)
+    else:
+        rows, cols = len(result["samples"]), len(result["perturbations"]) + 1
+        print(f"wrote {args.out} ({rows} samples x clean + {cols - 1} perturbations)")
     return 0
 
 

@@ -40,3 +40,8 @@ class SplitError(DatasetError):
 
 class SourceError(VsdataError):
     """A dataset source is unknown or its input is unusable."""
+
+
+class PerturbError(VsdataError):
+    """A perturbation spec is malformed (unknown name, strength out of range) or its
+    photographs are unusable (a folder with no readable image)."""
