@@ -165,6 +165,7 @@ def render_model_card(meta: dict[str, Any]) -> str:
         f"{m.get('train_seconds', 0):.0f} s",
         f"- augmentation: translate {t['augment']['translate'] * 1e3:.2f} mm, "
         f"mirror {t['augment']['mirror']}, colour gain {t['augment']['colour_gain']}",
+        _perturb_line(t.get("perturb")),
         f"- seed {t['seed']}; pretrained: {t.get('pretrained') or 'none (from scratch)'}",
         "",
         "## Limits",
@@ -183,6 +184,16 @@ def render_model_card(meta: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _perturb_line(perturb: dict[str, Any] | None) -> str:
+    """The training perturbations (vsdata.perturb) as the model card states them."""
+    if not perturb:
+        return "- perturbations: none"
+    return (
+        f"- perturbations: `{perturb['spec']}`, each on a training crop with probability"
+        f" {perturb['share']:g}; photographs: {perturb['photos']}"
+    )
 
 
 def parse_header(text: str) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""The ``vszoo`` command line: train, list, show, promote, verify and export regressors.
+"""The ``vszoo`` command line: train, list, show, promote, verify, export and evaluate regressors.
 
 Exit codes: 0 ok, 1 a problem found (``verify`` found damage; ``train
 --deploy`` trained a model that fails the gate), 2 bad usage or input (one line
@@ -78,6 +78,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--no-augment", action="store_true", help="turn the card's augmentation off")
     t.add_argument(
+        "--perturb",
+        action="append",
+        metavar="SPEC",
+        help="image perturbations on the training crops, e.g. glow,patch:0.1,noise:5: each item"
+        " perturbs a crop with probability --perturb-share (repeatable; replaces the card's"
+        " [training.perturb]; see vsdata.perturb)",
+    )
+    t.add_argument(
+        "--perturb-share",
+        type=float,
+        default=None,
+        metavar="P",
+        help="probability that an item perturbs a training crop (default 0.5)",
+    )
+    t.add_argument(
+        "--photos",
+        default=None,
+        metavar="SET|DIR",
+        help="photographs patch cuts from: train (default), eval or a folder",
+    )
+    t.add_argument(
+        "--no-perturb", action="store_true", help="turn the card's [training.perturb] off"
+    )
+    t.add_argument(
         "--no-leaky-contrast",
         action="store_true",
         help="skip the contrast run on a random (leaky) split",
@@ -132,6 +156,38 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", required=True, metavar="FILE", help="output file")
     _registry_arg(ex)
 
+    ev = sub.add_parser(
+        "eval",
+        help="a version's error on held-out crops, clean and perturbed",
+        description="Evaluate a version (loaded as the registry deploys it) on the dataset's"
+        " held-out insertions (its test split if stored, else val), clean and once per item"
+        " of the perturbation specs: in-plane RMSE and p95 (mm, least squares over the"
+        " cameras) and the share of samples beyond clearance/2.",
+    )
+    ev.add_argument("ref", help="the version: LED, LED@candidate, LED/3")
+    ev.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
+    ev.add_argument(
+        "--perturb",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="items to evaluate, comma-separated; + joins perturbations that act together:"
+        " glow,patch:0.1,glow+patch:0.1+noise:5 (repeatable)",
+    )
+    ev.add_argument(
+        "--photos",
+        default="eval",
+        metavar="SET|DIR",
+        help="photographs patch cuts from: eval (default; never used in training), train or"
+        " a folder",
+    )
+    ev.add_argument(
+        "--split", choices=("test", "val"), default=None, help="default: test, else val"
+    )
+    ev.add_argument("--seed", type=int, default=0, help="perturbation seed (default 0)")
+    _registry_arg(ev)
+    ev.add_argument("--json", action="store_true", help="JSON on stdout")
+
     ar = sub.add_parser("archs", help="list the architectures")
     ar.add_argument("--json", action="store_true", help="JSON on stdout")
     for name, command in COMMANDS.items():
@@ -179,6 +235,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "refresh": True if args.refresh else None,
         "augment": AugmentConfig() if args.no_augment else None,
     }
+    overrides["perturb"] = _perturb_setting(args)
     registry = Registry(args.registry)
     Registry.check_alias(args.alias)
     result = train(args.data, card=args.card, progress=not args.quiet, **overrides)
@@ -210,6 +267,45 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if code:
         print(f"vszoo: {row.ref} fails the deploy gate; not deployed", file=sys.stderr)
     return code
+
+
+def _perturb_setting(args: argparse.Namespace) -> Any:
+    """``perturb=`` of training: None (the card's), False (off) or the command line's."""
+    from vsdata.perturb import DEFAULT_SHARE, PerturbSettings, load_photos
+
+    if args.no_perturb:
+        if args.perturb or args.perturb_share is not None or args.photos is not None:
+            raise ModelsError("--no-perturb takes no --perturb, --perturb-share or --photos")
+        return False
+    if not args.perturb:
+        if args.perturb_share is not None or args.photos is not None:
+            raise ModelsError("--perturb-share and --photos need --perturb SPEC")
+        return None
+    share = DEFAULT_SHARE if args.perturb_share is None else args.perturb_share
+    settings = PerturbSettings.parse(args.perturb, share, args.photos or "train")
+    if settings.uses_photos:
+        load_photos(settings.photos)  # a bad folder fails here, before any training
+    return settings
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+    from models.robustness import evaluate_perturbed, render
+    from vsdata import Dataset
+    from vsdata.perturb import load_photos, parse_perturb
+
+    chains = parse_perturb(args.perturb) if args.perturb else ()
+    photos = load_photos(args.photos) if any(c.uses_photos for c in chains) else args.photos
+    dataset = Dataset.open(args.data)
+    regressor = Registry(args.registry).load(args.ref)
+    report = evaluate_perturbed(
+        regressor, dataset, chains, photos=photos, seed=args.seed, split=args.split
+    )
+    if args.json:
+        print_json(report)
+    else:
+        print(render(report))
+    return 0
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -332,6 +428,7 @@ COMMANDS = {
     "promote": _cmd_promote,
     "verify": _cmd_verify,
     "export": _cmd_export,
+    "eval": _cmd_eval,
     "archs": _cmd_archs,
 }
 

@@ -20,6 +20,11 @@ steers a run, and its figure is the one the deploy gate compares with the
 card's threshold (:mod:`models._gate`); the val figure, biased low by the
 choice it made, is reported beside it.
 
+Image perturbations (:mod:`vsdata.perturb`: the card's ``[training.perturb]`` or
+``perturb=PerturbSettings.parse("glow,patch:0.1,noise:5")``) act on the fly on the
+training crops only, before the augmentation, from a generator seeded by the run's seed;
+validation and test crops are never perturbed.
+
 Metrics: val and test RMSE of ``y``; val and test RMSE (mm) of the in-plane
 error reconstructed from all cameras (the test one is the deploy figure); the
 predict-zero baseline; and, as a contrast, the same figure for a model trained
@@ -60,6 +65,7 @@ from models.errors import TrainingError
 from models.preprocess import IMAGENET_MEAN, IMAGENET_STD, Preprocessing
 from vsdata import Card, Dataset, DatasetInfo, load_card
 from vsdata.errors import VsdataError
+from vsdata.perturb import Perturber, PerturbSettings
 from vsdata.progress import Progress
 
 OPTIMIZERS = ("adamw", "adam")
@@ -83,6 +89,8 @@ class TrainConfig:
     test_fraction: float = 0.1  # likewise; the test insertions decide the deploy gate
     seed: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    # the paper's image perturbations (vsdata.perturb) on training crops only; None: none
+    perturb: PerturbSettings | None = None
     pretrained: str | None = None  # local torchvision-format checkpoint (ResNet archs)
     max_seconds: float | None = None  # wall-clock budget of the main run
     leaky_contrast: bool = True
@@ -117,6 +125,8 @@ class TrainConfig:
             )
         if self.max_seconds is not None and not (self.max_seconds > 0):
             problems.append(f"max_seconds must be positive, got {self.max_seconds!r}")
+        if self.perturb is not None and not isinstance(self.perturb, PerturbSettings):
+            problems.append(f"perturb must be PerturbSettings or None, got {self.perturb!r}")
         if not (0.0 <= self.ema_decay < 1.0):
             problems.append(f"ema_decay must lie in [0, 1), got {self.ema_decay!r}")
         if self.weight_decay < 0:
@@ -126,7 +136,8 @@ class TrainConfig:
 
     @classmethod
     def from_card(cls, card: Card, **overrides: Any) -> TrainConfig:
-        """The card's ``[training]`` settings with ``overrides`` (None values are ignored)."""
+        """The card's ``[training]`` settings with ``overrides`` (None values are ignored;
+        ``perturb=False`` turns the card's ``[training.perturb]`` off)."""
         t = card.training
         values: dict[str, Any] = {
             "arch": t.arch,
@@ -142,18 +153,22 @@ class TrainConfig:
                 mirror=t.augment.mirror,
                 colour_gain=t.augment.colour_gain,
             ),
+            "perturb": t.perturb,
         }
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - names)
         if unknown:
             raise TrainingError(f"unknown training setting {unknown[0]!r}")
         values.update({k: v for k, v in overrides.items() if v is not None})
+        if values["perturb"] is False:
+            values["perturb"] = None
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
         out = dataclasses.asdict(self)
         out["augment"] = self.augment.to_dict()
+        out["perturb"] = self.perturb.to_dict() if self.perturb is not None else None
         return out
 
 
@@ -238,6 +253,10 @@ class _Run:
         self.augmenter = (
             Augmenter(cfg.augment, info.crop_side, self.gen) if cfg.augment.enabled else None
         )
+        # perturbations draw from their own seeded generator (photographs segmented here,
+        # so a bad folder fails before the first epoch)
+        self.perturber = Perturber(cfg.perturb) if cfg.perturb is not None else None
+        self.perturb_rng = np.random.default_rng([cfg.seed, 0x9E7])
 
     def _images(self, samples: SampleSet) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-crop uint8 images ``[S*cams, 3, r, r]`` and labels ``[S*cams]``."""
@@ -293,7 +312,11 @@ class _Run:
                     idx = order[begin : begin + cfg.batch_size]
                     if len(idx) < 2:  # BatchNorm needs two examples
                         continue
-                    x = self.images[idx].float().div_(255.0)
+                    x = self.images[idx]
+                    if self.perturber is not None:  # uint8 [B, r, r, 3] in and out
+                        crops = self.perturber(x.permute(0, 2, 3, 1).numpy(), self.perturb_rng)
+                        x = torch.from_numpy(crops).permute(0, 3, 1, 2)
+                    x = x.float().div_(255.0)
                     y = self.labels[idx]
                     if self.augmenter is not None:
                         x, y = self.augmenter(x, y)
