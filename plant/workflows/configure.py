@@ -3,8 +3,9 @@
 Spiral-only insertions feed the collector (each success labels the card's
 samples around it, exactly as the ``sim`` source does); a trainer runs
 concurrently in another process (``vszoo train --deploy``) on a snapshot of
-the growing dataset; when its validation in-plane error passes the card's
-deploy gate the registry promotes it to ``deployed`` and from the next
+the growing dataset; when its in-plane error on the test insertions (held out of
+training and of the choice of epoch) passes the card's deploy gate the registry
+promotes it to ``deployed`` and from the next
 insertion on the cell servos with ``COMPONENT@deployed`` before the spiral
 search.
 
@@ -421,7 +422,7 @@ def configure(
 ) -> LoopReport:
     """Run the loop until enough servoed insertions (or ``max_insertions``) are done."""
     if settings.min_insertions < 3:
-        raise ExperimentError("min_insertions must be >= 3 (the split needs train and val)")
+        raise ExperimentError("min_insertions must be >= 3 (the split needs train, val and test)")
     writer = DatasetWriter.open(data) if (data / "info.json").exists() else None
     trainer = _Trainer(card, data, registry, settings.train_args)
     report = LoopReport()
@@ -579,24 +580,23 @@ def _after_training(
     ref, err, code = finished.ref, finished.stderr_tail, finished.exit_code
     test = finished.test_rmse_mm
     shown = f"{finished.val_rmse_mm:.4f} mm" if finished.val_rmse_mm is not None else "?"
-    if test is not None:
-        shown += f", test {test:.4f} mm"
+    shown += f", test {test:.4f} mm" if test is not None else ", test n/a (no test split)"
     gate = card.gate_threshold * 1e3
     if finished.kind == "deployed":
         loaded = load_servo(f"{card.name}@deployed", registry)
         event(
             i,
             "servo-on",
-            f"{loaded.ref} passed the gate (val in-plane RMSE {shown} < {gate:.4f} mm):"
-            " servoing switched on",
+            f"{loaded.ref} passed the gate (val in-plane RMSE {shown}; the test figure is"
+            f" below {gate:.4f} mm): servoing switched on",
         )
         return loaded
     if finished.kind == "gate-failed":
         event(
             i,
             "gate-failed",
-            f"{ref or 'the new model'} failed the gate (val {shown}, gate {gate:.4f} mm):"
-            " collecting more",
+            f"{ref or 'the new model'} failed the gate (val {shown}; the test figure must be"
+            f" below {gate:.4f} mm): collecting more",
         )
         return servo
     event(i, "train-error", f"training failed (exit {code}): {err}")

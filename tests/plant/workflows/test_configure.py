@@ -88,8 +88,8 @@ def test_servo_stays_off_when_the_model_fails_the_gate(tmp_path: Path) -> None:
     assert "deployed" not in entry.get("aliases", {})
     assert entry["versions"]["1"]["passes_gate"] is False
     assert "failed the gate" in stderr
-    # the trainer's summary was read: its val figure is in the message, not "?"
-    assert re.search(r"failed the gate \(val \d+\.\d{4} mm", stderr), stderr
+    # the trainer's summary was read: its val and test figures are in the message, not "?"
+    assert re.search(r"failed the gate \(val \d+\.\d{4} mm, test \d+\.\d{4} mm;", stderr), stderr
 
 
 @pytest.mark.slow
@@ -114,7 +114,9 @@ def test_servo_switches_on_after_the_gate(tmp_path: Path) -> None:
     served = [r for r in rows if r["servo"]]
     assert all(r["true_residual_mm"] is not None for r in served)
     assert "passed the gate" in stderr and "servoing switched on" in stderr
-    assert re.search(r"passed the gate \(val in-plane RMSE \d+\.\d{4} mm", stderr), stderr
+    assert re.search(
+        r"passed the gate \(val in-plane RMSE \d+\.\d{4} mm, test \d+\.\d{4} mm;", stderr
+    ), stderr
 
 
 # --- the drift statistic --------------------------------------------------------------------
