@@ -23,7 +23,7 @@ name           what                                                        defau
                pasted at a random position (turned/flipped at random)
 ``blur``       Gaussian blur, sigma S pixels (``cv2.GaussianBlur``)          1        (0, 8]
 ``noise``      additive Gaussian noise, sigma S grey levels per pixel and   5        (0, 64]
-               channel
+               channel (windows of a bank of normals: :data:`NOISE_BANK`)
 =============  ==========================================================  =======  ========
 
 Eq. 10 multiplies the image by the sum of the lights alone, which blacks out whatever
@@ -168,7 +168,9 @@ class Chain:
                 covered = _patch(flat, step.strength, rng, photos or load_photos("train"))
             else:
                 _APPLY[step.name](flat, step.strength, rng)
-        out = np.clip(np.rint(flat), 0, 255).astype(np.uint8).reshape(arr.shape)
+        np.clip(flat, 0, 255, out=flat)
+        flat += 0.5  # to the nearest grey level (the cast truncates)
+        out = flat.astype(np.uint8).reshape(arr.shape)
         return Perturbed(out, covered.reshape(lead))
 
 
@@ -370,8 +372,10 @@ def glow_field(n: int, r: int, s: float, rng: np.random.Generator) -> NDArray[np
     # exp(-(x-x0)^2/2sx^2 - (y-y0)^2/2sy^2) = gy(y) gx(x): separable, an outer product
     gx = np.exp(-((grid - centres[:, :, 0, None]) ** 2) / (2 * spreads[:, :, 0, None] ** 2))
     gy = np.exp(-((grid - centres[:, :, 1, None]) ** 2) / (2 * spreads[:, :, 1, None] ** 2))
-    field = np.einsum("nly,nlx->nyx", gy * gains[:, :, None], gx) + ambient[:, None, None]
-    return field.astype(np.float32)
+    lit = (gy * gains[:, :, None]).astype(np.float32).transpose(0, 2, 1)  # [n, y, lights]
+    field = np.matmul(lit, gx.astype(np.float32))  # sum over the lights: [n, y, x]
+    field += ambient[:, None, None].astype(np.float32)
+    return field
 
 
 def _glow(x: NDArray[np.float32], s: float, rng: np.random.Generator) -> None:
@@ -383,8 +387,32 @@ def _blur(x: NDArray[np.float32], s: float, rng: np.random.Generator) -> None:
         x[k] = cv2.GaussianBlur(x[k], (0, 0), sigmaX=s, sigmaY=s)
 
 
+NOISE_BANK = 1 << 22
+"""Standard normal values (16 MB, drawn once per process from a fixed seed) that ``noise``
+reads each crop's noise from: a window at a random offset, with a random sign.  Within a
+crop the values are independent standard normals, as drawing them would give; drawing
+them costs ~10 ms per 64 crops of 64 px here, as long as the rest of a training step's
+perturbations together, and a window costs nothing."""
+
+
+@functools.cache
+def _noise_bank() -> NDArray[np.float32]:
+    bank: NDArray[np.float32] = np.random.default_rng(0x5EED).standard_normal(
+        NOISE_BANK, dtype=np.float32
+    )
+    return bank
+
+
 def _noise(x: NDArray[np.float32], s: float, rng: np.random.Generator) -> None:
-    x += rng.standard_normal(x.shape, dtype=np.float32) * np.float32(s)
+    size = x[0].size
+    if size > NOISE_BANK // 4:  # a crop too large for the bank's windows: draw it
+        x += rng.standard_normal(x.shape, dtype=np.float32) * np.float32(s)
+        return
+    bank = _noise_bank()
+    starts = rng.integers(0, NOISE_BANK - size + 1, len(x))
+    signs = np.where(rng.random(len(x)) < 0.5, -s, s).astype(np.float32)
+    for k in range(len(x)):
+        x[k] += bank[starts[k] : starts[k] + size].reshape(x[k].shape) * signs[k]
 
 
 _APPLY = {"intensity": _intensity, "glow": _glow, "blur": _blur, "noise": _noise}

@@ -101,7 +101,10 @@ def test_patch_covers_its_strength(r: int, fraction: float, eval_photos: object)
 def test_noise_blur_intensity_and_glow_follow_their_definitions() -> None:
     grey = np.full((16, 64, 64, 3), 128, np.uint8)
     noisy = parse_chain("noise:8").apply(grey, np.random.default_rng(0)).images
-    assert abs(float(np.std(noisy.astype(float) - 128)) - 8.0) < 0.2
+    noise = noisy.astype(float) - 128
+    assert abs(float(np.std(noise)) - 8.0) < 0.2
+    pairs = np.corrcoef(noise.reshape(len(noise), -1))[np.triu_indices(len(noise), 1)]
+    assert np.abs(pairs).max() < 0.05  # every crop its own noise
     scene = _scene(n=2)
     blurred = parse_chain("blur:2").apply(scene, np.random.default_rng(0)).images
     direct = cv2.GaussianBlur(scene[0].astype(np.float32), (0, 0), 2.0)
