@@ -45,3 +45,8 @@ class ServoModelError(PlantError):
 
 class TrainerOutputError(ExperimentError):
     """The configure loop's trainer (``vszoo train --json``) reported something it cannot read."""
+
+
+class ConditionsError(PlantError):
+    """A world of conditions is malformed: an unknown condition or world name, a strength
+    that is not a number in [0, 1], a condition given twice."""

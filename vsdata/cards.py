@@ -168,6 +168,40 @@ class Deploy:
 
 
 @dataclass(frozen=True)
+class NoiseRanges:
+    """``[conditions.noise]``: the camera's sensor noise at full strength (grey levels of 8 bits).
+
+    Applied by :mod:`plant.sim.conditions` to every rendered image before it is cropped."""
+
+    read: float = 0.0  # read-noise sigma, grey levels
+    shot: float = 0.0  # shot-noise variance per grey level of signal (sigma^2 = shot * I)
+    gain: float = 0.0  # gain jitter per capture and camera, relative (+-)
+    defocus: float = 0.0  # largest blend towards a 3x3 binomial blur (0..1) per capture
+
+
+@dataclass(frozen=True)
+class ConditionRanges:
+    """``[conditions]``: the ranges of the plant's disturbances (:mod:`plant.sim.conditions`).
+
+    Optional in a card: absent, every range is zero and the plant is the clean world of the
+    first Table I.  A world's strength of a condition is a fraction of its range here."""
+
+    yaw: float = 0.0  # radians: the part turns in the gripper about l, within +-yaw
+    tilt: float = 0.0  # radians: and tilts about an in-plane axis by up to this
+    height: float = 0.0  # metres: board height error along l, within +-height
+    lights: float = 0.0  # peak diffuse intensity of each extra local light (key light: 0.65)
+    shadows: float = 0.0  # diffuse intensity of the shadow-casting key light
+    noise: NoiseRanges = NoiseRanges()
+    occluders: float = 0.0  # the largest fraction of a crop an occluder covers
+    clutter: int = 0  # components placed around the hole (with traces and silkscreen text)
+
+    @property
+    def any(self) -> bool:
+        """Whether any range is non-zero."""
+        return self != ConditionRanges()
+
+
+@dataclass(frozen=True)
 class Card:
     """A validated component card."""
 
@@ -183,6 +217,8 @@ class Card:
     collection: Collection
     training: Training
     deploy: Deploy
+    # [conditions], optional: the plant's disturbances (plant.sim.conditions); absent: zero
+    conditions: ConditionRanges = ConditionRanges()
 
     @property
     def clearance(self) -> float:
@@ -400,6 +436,69 @@ def _perturb(source: str, raw: Any) -> PerturbSettings:
         raise CardError(source, f"{name}.{field}", str(exc)) from None
 
 
+MAX_CLUTTER = 12
+"""The most components a card's ``[conditions] clutter`` may place around the hole."""
+
+_CONDITIONS: dict[str, Parser] = {
+    "yaw": _quantity(_units.ANGLE, allow_zero=True),
+    "tilt": _quantity(_units.ANGLE, allow_zero=True),
+    "height": _LENGTH0,
+    "lights": _number(0.0, 2.0),
+    "shadows": _number(0.0, 2.0),
+    "occluders": _number(0.0, 0.5),
+    "clutter": _integer(0),
+}
+_NOISE: dict[str, Parser] = {
+    "read": _number(0.0, 50.0),
+    "shot": _number(0.0, 4.0),
+    "gain": _number(0.0, 0.5),
+    "defocus": _number(0.0, 1.0),
+}
+_CONDITION_LIMITS = {
+    "yaw": (math.radians(10.0), "10 deg"),
+    "tilt": (math.radians(5.0), "5 deg"),
+    "height": (1e-3, "1 mm"),
+}
+
+
+def _optional_section(
+    source: str, name: str, raw: Any, schema: dict[str, Parser]
+) -> dict[str, Any]:
+    """A section whose keys are all optional (absent: the dataclass default)."""
+    if not isinstance(raw, dict):
+        raise CardError(source, name, "expected a table")
+    unknown = sorted(set(raw) - set(schema))
+    if unknown:
+        raise CardError(
+            source, f"{name}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(schema))})"
+        )
+    values: dict[str, Any] = {}
+    for key, value in raw.items():
+        try:
+            values[key] = schema[key](value)
+        except (ValueError, _units.UnitError) as exc:
+            raise CardError(source, f"{name}.{key}", str(exc)) from None
+    return values
+
+
+def _conditions(source: str, raw: Any) -> ConditionRanges:
+    """``[conditions]`` (optional, every key optional) with its ``[conditions.noise]``."""
+    if raw is None:
+        return ConditionRanges()
+    if not isinstance(raw, dict):
+        raise CardError(source, "conditions", "expected a table")
+    raw = dict(raw)
+    noise_raw = raw.pop("noise", {})
+    values = _optional_section(source, "conditions", raw, _CONDITIONS)
+    noise = NoiseRanges(**_optional_section(source, "conditions.noise", noise_raw, _NOISE))
+    for key, (limit, text) in _CONDITION_LIMITS.items():
+        if values.get(key, 0.0) > limit:
+            raise CardError(source, f"conditions.{key}", f"must be at most {text}")
+    if values.get("clutter", 0) > MAX_CLUTTER:
+        raise CardError(source, "conditions.clutter", f"must be at most {MAX_CLUTTER}")
+    return ConditionRanges(**values, noise=noise)
+
+
 def _section(source: str, name: str, raw: Any, schema: dict[str, Parser]) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise CardError(source, name, "expected a table")
@@ -459,9 +558,11 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         raise CardError(source, "", f"not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CardError(source, "", f"cannot read: {exc}") from None
-    unknown = sorted(set(raw) - set(_SCHEMA))
+    unknown = sorted(set(raw) - set(_SCHEMA) - {"conditions"})
     if unknown:
-        raise CardError(source, unknown[0], f"unknown section (known: {', '.join(_SCHEMA)})")
+        known = ", ".join([*_SCHEMA, "conditions"])
+        raise CardError(source, unknown[0], f"unknown section (known: {known})")
+    conditions = _conditions(source, raw.get("conditions"))
     training_raw = raw.get("training")
     perturb_raw = training_raw.pop("perturb", None) if isinstance(training_raw, dict) else None
     s = {name: _section(source, name, raw.get(name), schema) for name, schema in _SCHEMA.items()}
@@ -481,11 +582,39 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         collection=Collection(**s["collection"]),
         training=Training(**s["training"], augment=Augment(**augment), perturb=perturb),
         deploy=Deploy(**s["deploy"]),
+        conditions=conditions,
     )
     _check_consistency(source, card)
+    _check_conditions(source, card)
     if check_cameras:
         _camera_fit.check_camera_fit(source, card)
     return card
+
+
+YAW_SHARE = 0.5
+"""At its largest yaw a part's outermost pin may move by at most this share of clearance/2:
+the rest is left to the grasp, the bent pins and the search grid."""
+
+
+def _check_conditions(source: str, card: Card) -> None:
+    """Condition ranges the plant cannot honour: a yaw that turns the outermost pin out of
+    its hole, a board height error the approach cannot clear."""
+    c = card.conditions
+    if c.yaw > 0 and card.pins.count > 1:
+        radius = float(np.max(np.hypot(*card.pins.positions().T)))
+        shift = radius * math.sin(c.yaw)
+        if shift > YAW_SHARE * card.clearance / 2:
+            raise CardError(
+                source,
+                "conditions.yaw",
+                f"{math.degrees(c.yaw):.3g} deg moves the outermost pin by {shift * 1e3:.3f} mm,"
+                f" more than {YAW_SHARE} x clearance/2 ({YAW_SHARE * card.clearance / 2 * 1e3:.3f}"
+                " mm): the part could not insert",
+            )
+    if c.height > 0 and 2 * c.height >= card.robot.approach_height:
+        raise CardError(
+            source, "conditions.height", "must be below half the robot's approach height"
+        )
 
 
 def _check_consistency(source: str, card: Card) -> None:
