@@ -249,6 +249,8 @@ def spiral_insert(
     ``spiral_options`` override :class:`SpiralSearch` arguments.
     """
     centre = plant.nominal_hole if hole_estimate is None else np.asarray(hole_estimate)
+    if "height_range" not in spiral_options:  # the stand-off of the plant's world, if known
+        spiral_options["height_range"] = getattr(plant, "board_height_range", None)
     search = SpiralSearch.from_card(card, centre, plant.l, **spiral_options)
     return run_controller(
         plant,

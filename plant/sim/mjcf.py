@@ -69,6 +69,23 @@ Cameras ``cam0 .. cam{n-1}`` from the card's azimuths / elevation / distance
 pictures only.  Lights ``key`` and ``fill`` (their ``light_diffuse`` carries
 the lighting-gain variation) and a dim headlight; no shadows unless the card
 asks; no multisampling.
+
+Conditions (:mod:`plant.sim.conditions`) add elements only for the *features* a world
+asks for (``build_mjcf(card, features)``; none: the MJCF above, unchanged):
+
+* ``lights``: spot lights ``local0 ..`` (off until a capture places them); the copper and
+  the pins more specular; and a grid overlay ``mask_fine`` of the solder mask round the
+  hole, 0.5 um above it, of squares of :func:`fine_cell` (MuJoCo lights per vertex: a
+  local light on a face with no vertex near it shows nothing), leaving out the pads.
+* ``shadows``: the spot light ``shadow`` (``castshadow``) and a shadow map of
+  :data:`plant.sim.conditions.SHADOW_MAP` texels.
+* ``occluders``: per camera ``j`` four static bodies ``occ{j}_0 .. occ{j}_3`` (cable,
+  finger, two tweezer prongs), each one box geom of the same name (group 2,
+  ``contype = conaffinity = 0``), turned so that its axes are the crop's ``u``, ``v`` and
+  the view ray, waiting beyond the far plane until a capture moves them into view.
+* ``clutter``: the body ``clutter`` (child of ``board``) with one body ``clutter{k}`` per
+  component of :func:`plant.sim.clutter.card_layout` (a visual geom, group 1, and a hidden
+  collision box of class ``board``) and the meshes ``clutter_traces`` and ``clutter_silk``.
 """
 
 from __future__ import annotations
@@ -79,9 +96,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant.sim import conditions as cond
 from plant.sim._meshes import Mesh, dome_mesh, mask_mesh
 from vsdata.camera import look_at
 from vsdata.cards import Card
+from vsdata.labels import error_directions, unit
 from vsdata.types import FloatArray
 
 TIMESTEP = 0.001
@@ -337,8 +356,48 @@ def _rgba(c: tuple[float, ...]) -> str:
     return _v(c)
 
 
-def build_mjcf(card: Card) -> str:
-    """The MJCF text of the plant for ``card`` (see the module docstring for its conventions)."""
+def occluder_frames(card: Card) -> list[cond.OccluderFrame]:
+    """Per camera, the frame its occluders are placed in (nominal camera, nominal hole)."""
+    out = []
+    h = np.zeros(3)
+    l_dir = np.array([0.0, 0.0, -1.0])
+    for _, pos, _ in camera_poses(card):
+        u = error_directions(l_dir, h, pos[None, :])[0]
+        view = unit(h - pos)
+        down = unit(np.cross(view, u))
+        out.append(
+            cond.OccluderFrame(
+                c=_t3(pos),
+                h=_t3(h),
+                u=_t3(u),
+                v=_t3(down),
+                w=_t3(view),
+                side=card.cameras.crop_side,
+            )
+        )
+    return out
+
+
+def _t3(v: Iterable[float]) -> tuple[float, float, float]:
+    a, b, c = (float(x) for x in v)
+    return (a, b, c)
+
+
+def fine_cell(card: Card) -> float:
+    """Side of the squares of the ``lights`` condition's mask overlay (m): a 24th of the crop."""
+    return card.cameras.crop_side / 24.0
+
+
+def build_mjcf(card: Card, features: Iterable[str] = ()) -> str:
+    """The MJCF text of the plant for ``card`` (see the module docstring for its conventions),
+    with the elements of the condition ``features`` (see
+    :meth:`plant.sim.conditions.World.features`)."""
+    feats = frozenset(features)
+    unknown = feats - set(cond.MJCF_FEATURES)
+    if unknown:
+        from plant.errors import ModelBuildError
+
+        raise ModelBuildError(f"unknown MJCF features {sorted(unknown)}")
     x = _Xml()
     cams = card.cameras
     force_limit = FORCE_LIMIT_FACTOR * card.robot.contact_force
@@ -366,7 +425,9 @@ def build_mjcf(card: Card) -> str:
     x.leaf(
         "quality",
         offsamples="0",
-        shadowsize="4096" if cams.shadows else "0",
+        shadowsize="4096"
+        if cams.shadows
+        else (str(cond.SHADOW_MAP) if "shadows" in feats else "0"),
         numquads="1",
         numstacks="2",
     )
@@ -415,12 +476,39 @@ def build_mjcf(card: Card) -> str:
     x.open("asset")
     x.leaf("material", name="mask", rgba=_rgba(MASK_GREEN), specular="0.35", shininess="0.6")
     x.leaf("material", name="trace", rgba=_rgba(TRACE_GREEN), specular="0.35", shininess="0.6")
-    x.leaf("material", name="copper", rgba=_rgba(COPPER), specular="0.7", shininess="0.8")
+    glare = "lights" in feats  # pads and pins specular, so that glare moves with the lights
+    copper_spec, pin_spec = ("1", "1") if glare else ("0.7", "0.8")
+    x.leaf(
+        "material",
+        name="copper",
+        rgba=_rgba(COPPER),
+        specular=copper_spec,
+        shininess="0.9" if glare else "0.8",
+    )
     x.leaf("material", name="silk", rgba=_rgba(SILK), specular="0.1", shininess="0.1")
-    x.leaf("material", name="pin", rgba=_rgba(card.pins.colour), specular="0.8", shininess="0.9")
+    x.leaf(
+        "material",
+        name="pin",
+        rgba=_rgba(card.pins.colour),
+        specular=pin_spec,
+        shininess="0.95" if glare else "0.9",
+    )
+    if "occluders" in feats:
+        for kind, rgba in zip(cond.OCCLUDER_KINDS, cond.OCCLUDER_RGBA, strict=True):
+            spec = "0.9" if kind == "tweezer" else "0.2"
+            x.leaf("material", name=f"occ_{kind}", rgba=_rgba(rgba), specular=spec)
+    extra_meshes: dict[str, Mesh] = {}
+    if "lights" in feats:
+        extra_meshes["mask_fine"] = _fine_mask(card)
+    if "clutter" in feats:
+        extra_meshes.update(_clutter_meshes(card))
     x.leaf("material", name="body", rgba=_rgba(card.body.colour), specular="0.3", shininess="0.5")
     x.leaf("material", name="gripper", rgba="0.25 0.26 0.28 1", specular="0.2", shininess="0.3")
-    for name, mesh in (*_board_meshes(card).items(), *_part_meshes(card).items()):
+    for name, mesh in (
+        *_board_meshes(card).items(),
+        *_part_meshes(card).items(),
+        *extra_meshes.items(),
+    ):
         x.leaf("mesh", name=name, **mesh.attributes(), inertia="shell")
     x.close("asset")
 
@@ -436,6 +524,39 @@ def build_mjcf(card: Card) -> str:
             specular=_v(specular),
             ambient=_v(ambient),
             castshadow="true" if cams.shadows else "false",
+        )
+    if "lights" in feats:
+        for i in range(cond.LOCAL_LIGHTS):
+            x.leaf(
+                "light",
+                name=f"local{i}",
+                pos="0 0 0.1",
+                dir="0 0 -1",
+                directional="false",
+                active="false",
+                cutoff=_f(cond.LOCAL_LIGHT_CUTOFF),
+                exponent="2",
+                attenuation="1 0 0",
+                diffuse="0 0 0",
+                specular="0 0 0",
+                ambient="0 0 0",
+                castshadow="false",
+            )
+    if "shadows" in feats:
+        x.leaf(
+            "light",
+            name="shadow",
+            pos=_v((0.0, 0.0, cond.SHADOW_DISTANCE)),
+            dir="0 0 -1",
+            directional="false",
+            active="false",
+            cutoff=_f(cond.SHADOW_CUTOFF),
+            exponent="0",
+            attenuation="1 0 0",
+            diffuse="0 0 0",
+            specular="0 0 0",
+            ambient="0 0 0",
+            castshadow="true",
         )
     w, h = cams.image_size
     for cam_name, cam_pos, rot in camera_poses(card):
@@ -456,8 +577,10 @@ def build_mjcf(card: Card) -> str:
         xyaxes=_v(list(rot[:, 0]) + list(rot[:, 1])),
         fovy=_f(math.degrees(fovy)),
     )
-    _board(x, card)
+    _board(x, card, feats)
     _tcp(x, card, force_limit)
+    if "occluders" in feats:
+        _occluders(x, card)
     x.close("worldbody")
 
     x.open("actuator")
@@ -522,7 +645,7 @@ def _board_meshes(card: Card) -> dict[str, Mesh]:
     return {"mask": mask, "copper": copper, "traces": trace, "silk": silk}
 
 
-def _board(x: _Xml, card: Card) -> None:
+def _board(x: _Xml, card: Card, feats: frozenset[str] = frozenset()) -> None:
     x.open("body", name="board", pos="0 0 0")
     x.leaf("site", name="board_top", pos="0 0 0", quat=_Q_FLIP_X, size="0.0005", group="5")
     for i, b in enumerate(board_boxes(card)):
@@ -544,7 +667,132 @@ def _board(x: _Xml, card: Card) -> None:
     )
     for name, material in (("copper", "copper"), ("traces", "trace"), ("silk", "silk")):
         x.leaf("geom", name=name, type="mesh", mesh=name, class_="visual", material=material)
+    if "lights" in feats:
+        x.leaf(
+            "geom",
+            name="mask_fine",
+            type="mesh",
+            mesh="mask_fine",
+            class_="visual",
+            material="mask",
+            group="0",
+        )
+    if "clutter" in feats:
+        _clutter(x, card)
     x.close("body")
+
+
+FINE_LIFT = 0.5e-6
+"""Height of the ``lights`` condition's mask overlay above the mask (below the traces)."""
+
+
+def _fine_mask(card: Card) -> Mesh:
+    """The solder mask round the hole as a grid of squares of :func:`fine_cell`, without the
+    squares that come within a pad's radius plus a square of a hole (the coarse mask under
+    it shows there)."""
+    cell = fine_cell(card)
+    holes = board_layout(card).holes
+    reach = 0.75 * card.cameras.crop_side + float(np.max(np.abs(holes))) + cell
+    n = math.ceil(reach / cell)
+    keep = card.hole.pad_diameter / 2.0 + cell
+    mesh = Mesh()
+    index: dict[tuple[int, int], int] = {}
+
+    def vertex(i: int, j: int) -> int:
+        if (i, j) not in index:
+            index[(i, j)] = len(mesh.vertices)
+            mesh.vertices.append((i * cell, j * cell, FINE_LIFT))
+            mesh.normals.append((0.0, 0.0, 1.0))
+        return index[(i, j)]
+
+    for i in range(-n, n):
+        for j in range(-n, n):
+            cx, cy = (i + 0.5) * cell, (j + 0.5) * cell
+            d = np.hypot(holes[:, 0] - cx, holes[:, 1] - cy)
+            if float(d.min()) < keep:
+                continue
+            a, b, c, e = vertex(i, j), vertex(i + 1, j), vertex(i + 1, j + 1), vertex(i, j + 1)
+            mesh.faces += [(a, b, c), (a, c, e)]
+    return mesh
+
+
+def _clutter_meshes(card: Card) -> dict[str, Mesh]:
+    """The clutter's traces and silkscreen text (top faces), and a dome mesh per dome part."""
+    from plant.sim.clutter import card_layout
+
+    lay = card_layout(card)
+    traces, silk = Mesh(), Mesh()
+    for s in lay.traces:
+        traces.top((s.x, s.y, TRACE_HEIGHT - 1e-6), (s.hx, s.hy, 1e-6), s.yaw)
+    for s in lay.silk:
+        silk.top((s.x, s.y, SILK_HEIGHT - 1e-6), (s.hx, s.hy, 1e-6), s.yaw)
+    out = {"clutter_traces": traces, "clutter_silk": silk}
+    for k, comp in enumerate(lay.components):
+        if comp.part.shape == "dome":
+            r = comp.part.size[0] / 2
+            cyl_h = max(comp.part.size[2] - r, 1e-4)
+            out[f"clutter_dome{k}"] = dome_mesh(r, 0.0, cyl_h, 1.16 * r, 1.0e-3, DOME_SLICES)
+    return out
+
+
+def _clutter(x: _Xml, card: Card) -> None:
+    """The ``clutter`` body: the components of :func:`plant.sim.clutter.card_layout`."""
+    from plant.sim.clutter import card_layout
+
+    lay = card_layout(card)
+    x.open("body", name="clutter", pos="0 0 0")
+    for name, material in (("clutter_traces", "trace"), ("clutter_silk", "silk")):
+        x.leaf("geom", name=name, type="mesh", mesh=name, class_="visual", material=material)
+    for k, comp in enumerate(lay.components):
+        sx, sy, sz = comp.part.size
+        x.open("body", name=f"clutter{k}", pos=_v((comp.x, comp.y, 0.0)), quat=_quat_z(comp.yaw))
+        rgba = _rgba(comp.part.colour)
+        vis = {"class_": "visual", "rgba": rgba}
+        if comp.part.shape == "box":
+            x.box(_aabox(-sx / 2, sx / 2, -sy / 2, sy / 2, 0.0, sz), name=f"clutter{k}_body", **vis)
+        elif comp.part.shape == "cylinder":
+            x.leaf(
+                "geom",
+                name=f"clutter{k}_body",
+                type="cylinder",
+                size=_v((sx / 2, sz / 2)),
+                pos=_v((0.0, 0.0, sz / 2)),
+                **vis,
+            )
+        else:
+            x.leaf("geom", name=f"clutter{k}_body", type="mesh", mesh=f"clutter_dome{k}", **vis)
+        x.box(
+            _aabox(-sx / 2, sx / 2, -sy / 2, sy / 2, 0.0, sz),
+            name=f"clutter{k}_hit",
+            class_="board",
+            rgba="0 0 0 0",
+        )
+        x.close("body")
+    x.close("body")
+
+
+def _occluders(x: _Xml, card: Card) -> None:
+    """Per camera the four occluder boxes, turned to the crop's axes, waiting out of view."""
+    import mujoco
+
+    for j, frame in enumerate(occluder_frames(card)):
+        mat = np.array([frame.u, frame.v, frame.w]).T.reshape(9)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, mat)
+        for s in range(cond.OCCLUDER_SLOTS):
+            kind = cond.OCCLUDER_KINDS[min(s, 2)]
+            x.open("body", name=f"occ{j}_{s}", pos=_v(cond.OCCLUDER_AWAY), quat=_v(quat))
+            x.leaf(
+                "geom",
+                name=f"occ{j}_{s}",
+                type="box",
+                size="0.001 0.001 0.0005",
+                contype="0",
+                conaffinity="0",
+                group="2",
+                material=f"occ_{kind}",
+            )
+            x.close("body")
 
 
 def _silkscreen(card: Card) -> list[_Box]:

@@ -12,6 +12,18 @@ stepping, the first query runs ``mj_forward`` once (``mj_step`` leaves the
 derived quantities one step behind the integrated state).  ``mj_forward``
 does not change the state, so this keeps runs bit-identical to a glue that
 never queries.
+
+Captures.  A render of a state not rendered before is a new *capture*: its index counts
+the states rendered since :meth:`Plant.reset` (0, 1, ...; rendering the same state again
+is the same capture).  A world with per-capture conditions (:mod:`plant.sim.conditions`)
+then writes the capture's local lights (``light_pos``, ``light_dir``, ``light_diffuse``,
+``light_specular``, ``light_active`` of ``local{i}``) and occluders (``body_pos`` of
+``occ{j}_{s}``, ``geom_size`` of the boxes in view) into the model, runs
+``mj_kinematics`` and ``mj_camlight`` (the state and the sensors are untouched), renders,
+and puts each camera's image through :func:`plant.sim.conditions.apply_noise` before it is
+cropped.  The FMU does the same when a crop of a new state is first read.  The fraction
+of each crop an occluder covers is measured from a segmentation render of the cameras
+with an occluder in view (:attr:`Plant.occlusion`).
 """
 
 from __future__ import annotations
@@ -19,6 +31,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import mujoco
@@ -26,7 +39,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plant.errors import SimulationError
-from plant.sim.mjcf import build_mjcf, sensor_layout
+from plant.sim import conditions as cond
+from plant.sim.mjcf import build_mjcf, occluder_frames, sensor_layout
 from plant.sim.render import (
     CropSet,
     SceneRenderer,
@@ -34,11 +48,11 @@ from plant.sim.render import (
     close_shared_renderers,
     shared_renderer,
 )
-from plant.sim.variation import Variation, apply_variation, sample_variation
+from plant.sim.variation import Variation, apply_variation, part_quaternion, sample_variation
 from vsdata import DatasetInfo
 from vsdata.camera import Camera
 from vsdata.cards import Card
-from vsdata.crop import CropGeometry
+from vsdata.crop import CropGeometry, extract_crop
 from vsdata.types import FloatArray
 
 INSERTED_FRACTION = 0.5
@@ -55,6 +69,15 @@ STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 _PRISTINE: dict[str, tuple[str, mujoco.MjModel, tuple[Camera, ...]]] = {}
 
 
+@dataclass(frozen=True)
+class Capture:
+    """One capture (see the module docstring): its index and what it drew (None: the world
+    has no per-capture conditions)."""
+
+    index: int
+    draw: cond.CaptureDraw | None
+
+
 class Readings(NamedTuple):
     """What the cell reads off the plant at one instant (see :meth:`Plant.readings`)."""
 
@@ -65,14 +88,19 @@ class Readings(NamedTuple):
     inserted: bool
 
 
-def _pristine(card: Card) -> tuple[str, str, mujoco.MjModel, tuple[Camera, ...]]:
+def _pristine(
+    card: Card, features: frozenset[str] = frozenset()
+) -> tuple[str, str, mujoco.MjModel, tuple[Camera, ...]]:
     """The card's MJCF, its cache key, the compiled model without variation and its cameras.
 
-    Compiled once per card file content; every plant gets a copy (``mj_copyModel``).
+    Compiled once per card file content and set of condition features; every plant gets a
+    copy (``mj_copyModel``).
     """
     key = f"{card.path}:{card.fingerprint()}"
+    if features:
+        key += ":" + "+".join(sorted(features))
     if key not in _PRISTINE:
-        xml = build_mjcf(card)
+        xml = build_mjcf(card, features)
         model = mujoco.MjModel.from_xml_string(xml)
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
@@ -88,11 +116,26 @@ def _pristine(card: Card) -> tuple[str, str, mujoco.MjModel, tuple[Camera, ...]]
 class Plant:
     """The simulated insertion cell for one component and one insertion's variation."""
 
-    def __init__(self, card: Card, variation: Variation | None = None, seed: int = 0):
+    def __init__(
+        self,
+        card: Card,
+        variation: Variation | None = None,
+        seed: int = 0,
+        world: cond.World | str | None = None,
+    ):
         self.card = card
-        self.variation = variation if variation is not None else sample_variation(card, seed)
+        if variation is None:
+            variation = sample_variation(card, seed, cond.NONE if world is None else world)
+        elif world is not None and cond.parse_world(world) != variation.world:
+            raise SimulationError(
+                f"the variation was drawn in world {variation.world.name!r}, not"
+                f" {cond.parse_world(world).name!r}: give the world to sample_variation"
+            )
+        self.variation = variation
         self.seed = seed
-        self._key, self.mjcf, pristine, self._nominal_cameras = _pristine(card)
+        self.world = variation.world
+        self.features = self.world.features(card)
+        self._key, self.mjcf, pristine, self._nominal_cameras = _pristine(card, self.features)
         self.model = copy.copy(pristine)
         self._names = tuple(f"cam{j}" for j in range(card.cameras.count))
         apply_variation(self.model, card, self.variation)
@@ -121,6 +164,17 @@ class Plant:
             card.cameras.resolution,
             card.cameras.oversample,
         )
+        self._generation = 0  # bumped whenever the state changes
+        self._capture_generation = -1  # the generation of the last capture
+        self._next_capture = 0
+        self._capture = Capture(-1, None)
+        self._occlusion: NDArray[np.float32] | None = None
+        self._per_capture = bool(self.features & {"lights", "occluders"}) or any(
+            self.world.strength(c) > 0 for c in cond.PER_CAPTURE
+        )
+        self._frames = tuple(occluder_frames(card)) if "occluders" in self.features else ()
+        self._capture_ids = self._find_capture_ids()
+        self._poses, self._occluder_quats = self._true_poses(pristine)
         self.reset()
 
     # --- control and stepping -------------------------------------------------
@@ -139,6 +193,8 @@ class Plant:
         self.data.ctrl[:3] = p
         self._bad_seen = sum(w.number for w in self._warnings)
         self._dirty = True
+        self._generation += 1
+        self._next_capture = 0
 
     def set_target(self, p: ArrayLike) -> None:
         """Set the TCP target position (world, metres): the position actuators' setpoints."""
@@ -157,6 +213,7 @@ class Plant:
         self.data.qpos[:3] = self.data.ctrl[:3]
         self.data.qvel[:] = 0.0
         self._dirty = True
+        self._generation += 1
 
     @property
     def target(self) -> FloatArray:
@@ -181,6 +238,7 @@ class Plant:
         if n:
             mujoco.mj_step(self.model, self.data, nstep=n)
         self._dirty = True
+        self._generation += 1
         w0, w1, w2 = self._warnings
         bad = w0.number + w1.number + w2.number
         if bad != self._bad_seen:
@@ -265,22 +323,35 @@ class Plant:
 
     @property
     def true_hole(self) -> FloatArray:
-        """Simulator truth: the hole-pattern centre on the board top (evaluation only)."""
+        """Simulator truth: the hole-pattern centre on the board top (evaluation only),
+        with the board's height error along ``-l``."""
         b = self.variation.board_offset
-        return NOMINAL_HOLE + np.array([b[0], b[1], 0.0])
+        return NOMINAL_HOLE + np.array([b[0], b[1], self.variation.board_height])
 
     @property
     def true_success_tcp(self) -> FloatArray:
         """Simulator truth: the TCP position over ``true_hole`` at which the pins are centred.
 
         The true hole minus the grasp offset minus the mean bent-pin tip
-        deflection, at the board top surface (evaluation only).
+        deflection (turned with the part's yaw and tilt), at the board top surface
+        (evaluation only).
         """
         g = np.asarray(self.variation.grasp_offset)
         tips = self.variation.mean_tip_deflection
+        v = self.variation
+        if v.part_yaw or v.part_tilt != (0.0, 0.0):
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, part_quaternion(v.part_yaw, v.part_tilt))
+            tips = (rot.reshape(3, 3) @ np.array([tips[0], tips[1], 0.0]))[:2]
         off = np.array([g[0] + tips[0], g[1] + tips[1], 0.0])
         out: FloatArray = self.true_hole - off
         return out
+
+    @property
+    def board_height_range(self) -> float:
+        """How far the board may sit off its nominal height in this plant's world (the
+        stand-off a spiral search adds, :meth:`SpiralSearch.from_card`)."""
+        return cond.height_range(self.card, self.world)
 
     @property
     def nominal_hole(self) -> FloatArray:
@@ -301,20 +372,153 @@ class Plant:
 
     # --- images ---------------------------------------------------------------
 
-    def _renderer_for(self, width: int, height: int) -> SceneRenderer:
-        shadows = self.card.cameras.shadows
-        return shared_renderer(self.model, self._key, width, height, shadows)
+    def _renderer_for(self, width: int, height: int, segment: bool = False) -> SceneRenderer:
+        shadows = self.card.cameras.shadows or "shadows" in self.features
+        return shared_renderer(self.model, self._key, width, height, shadows, segment)
+
+    # --- captures -------------------------------------------------------------
+
+    @property
+    def capture_seed(self) -> int:
+        """The seed of the per-capture draws: the variation's, else the plant's."""
+        return int(self.variation.seed if self.variation.seed is not None else self.seed)
+
+    @property
+    def capture(self) -> Capture:
+        """The last capture (index -1 before the first render)."""
+        return self._capture
+
+    @property
+    def occlusion(self) -> NDArray[np.float32]:
+        """Per camera, the fraction of its crop an occluder covers at the last capture
+        (measured by a segmentation render; zeros without occluders in view)."""
+        self._sync()
+        self._ensure_capture()
+        if self._occlusion is None:
+            self._occlusion = self._measure_occlusion()
+        return self._occlusion.copy()
+
+    def _find_capture_ids(self) -> dict[str, list[int]]:
+        m = self.model
+        ids: dict[str, list[int]] = {"lights": [], "bodies": [], "geoms": []}
+        if "lights" in self.features:
+            ids["lights"] = [
+                int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_LIGHT, f"local{i}"))
+                for i in range(cond.LOCAL_LIGHTS)
+            ]
+        for j in range(len(self._frames)):
+            for s in range(cond.OCCLUDER_SLOTS):
+                name = f"occ{j}_{s}"
+                ids["bodies"].append(int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)))
+                ids["geoms"].append(int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)))
+        return ids
+
+    def _true_poses(
+        self, pristine: mujoco.MjModel
+    ) -> tuple[tuple[cond.CameraPose, ...], list[NDArray[np.float64]]]:
+        """The true cameras the occluders are placed for, and each occluder body's quaternion
+        turned with its camera (``q * body_quat`` of the pristine model)."""
+        poses, quats = [], []
+        for j in range(len(self._frames)):
+            cam = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, f"cam{j}"))
+            conj, q = np.zeros(4), np.zeros(4)
+            mujoco.mju_negQuat(conj, np.array(pristine.cam_quat[cam]))
+            mujoco.mju_mulQuat(q, np.array(self.model.cam_quat[cam]), conj)
+            c = self.model.cam_pos[cam]
+            poses.append(
+                cond.CameraPose(
+                    (float(c[0]), float(c[1]), float(c[2])),
+                    (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                )
+            )
+            for s in range(cond.OCCLUDER_SLOTS):
+                b = self._capture_ids["bodies"][j * cond.OCCLUDER_SLOTS + s]
+                turned = np.zeros(4)
+                mujoco.mju_mulQuat(turned, q, np.array(pristine.body_quat[b]))
+                quats.append(turned)
+        return tuple(poses), quats
+
+    def _ensure_capture(self) -> None:
+        """Make the current state a capture (draw and write it) unless it is one already."""
+        if self._capture_generation == self._generation:
+            return
+        index = self._next_capture
+        self._next_capture += 1
+        self._capture_generation = self._generation
+        self._occlusion = None
+        if not self._per_capture:
+            self._capture = Capture(index, None)
+            return
+        draw = cond.draw_capture(
+            self.card,
+            self.world,
+            self.capture_seed,
+            index,
+            self._frames,
+            self.features,
+            self._poses,
+        )
+        m, ids = self.model, self._capture_ids
+        for i, light in zip(ids["lights"], draw.lights, strict=True):
+            m.light_pos[i] = light.pos
+            m.light_dir[i] = light.dir
+            m.light_diffuse[i] = (light.intensity,) * 3
+            m.light_specular[i] = (light.intensity,) * 3
+            m.light_active[i] = 1 if light.intensity > 0 else 0
+        slots = [box for occ in draw.occluders for box in occ.boxes]
+        for b, g, box, quat in zip(
+            ids["bodies"], ids["geoms"], slots, self._occluder_quats, strict=True
+        ):
+            if box is None:
+                m.body_pos[b] = cond.OCCLUDER_AWAY
+            else:
+                m.body_pos[b] = box.centre
+                m.body_quat[b] = quat
+                m.geom_size[g] = box.half
+        if draw.lights or draw.occluders:
+            mujoco.mj_kinematics(m, self.data)
+            mujoco.mj_camlight(m, self.data)
+        self._capture = Capture(index, draw)
+
+    def _measure_occlusion(self) -> NDArray[np.float32]:
+        out = np.zeros(self.card.cameras.count, dtype=np.float32)
+        draw = self._capture.draw
+        if draw is None or not any(draw.occluded):
+            return out
+        renderer = self._renderer_for(*self.card.cameras.image_size, segment=True)
+        renderer.set_groups(VISIBLE_GROUPS)
+        geoms = set(self._capture_ids["geoms"])
+        r, s = self.card.cameras.resolution, self.card.cameras.oversample
+        for j, name in enumerate(self._names):
+            if not draw.occluded[j]:
+                continue
+            objid = renderer.segment(self.model, self.data, name)
+            mask = np.isin(objid, list(geoms)).astype(np.uint8) * 255
+            crop = extract_crop(
+                np.repeat(mask[:, :, None], 3, axis=2), self.crop_geometries[j], r, s
+            )
+            out[j] = float(crop[:, :, 0].astype(np.float64).mean() / 255.0)
+        return out
 
     def render(self, groups: Sequence[int] | None = None) -> list[NDArray[np.uint8]]:
-        """Every camera's full image ``uint8 [H, W, 3]`` (true cameras).
+        """Every camera's full image ``uint8 [H, W, 3]`` (true cameras): one capture, with
+        its conditions (lights, occluders, noise) when the world has them.
 
         ``groups`` shows only those geom groups (see :mod:`plant.sim.mjcf`), e.g.
         ``(0, 1)`` the board alone; default: everything visible.
         """
         self._sync()
+        self._ensure_capture()
         renderer = self._renderer_for(*self.card.cameras.image_size)
         renderer.set_groups(VISIBLE_GROUPS if groups is None else groups)
-        return [renderer.render(self.model, self.data, n) for n in self._names]
+        images = [renderer.render(self.model, self.data, n) for n in self._names]
+        draw = self._capture.draw
+        if draw is not None and draw.noise:
+            seed, index = self.capture_seed, self._capture.index
+            images = [
+                cond.apply_noise(img, draw.noise[j], seed, index, j) for j, img in enumerate(images)
+            ]
+        return images
 
     def crops(self, groups: Sequence[int] | None = None) -> NDArray[np.uint8]:
         """Crops ``uint8 [cams, r, r, 3]`` around the nominal ``h`` with the nominal calibration."""
@@ -330,8 +534,10 @@ class Plant:
         return self._crops.geometries
 
     def render_camera(self, camera: str, width: int, height: int) -> NDArray[np.uint8]:
-        """An image of any model camera (e.g. ``overview``) at another size (pictures only)."""
+        """An image of any model camera (e.g. ``overview``) at another size (pictures only;
+        the current capture's lights and occluders, no sensor noise)."""
         self._sync()
+        self._ensure_capture()
         renderer = self._renderer_for(width, height)
         renderer.set_groups(VISIBLE_GROUPS)
         return renderer.render(self.model, self.data, camera)
@@ -357,6 +563,7 @@ class Plant:
             raise SimulationError(f"state has {values.size} values, this plant's state has {size}")
         mujoco.mj_setState(self.model, self.data, values.copy(), STATE_SPEC)
         self._dirty = True
+        self._generation += 1
 
     # --- metadata -------------------------------------------------------------
 

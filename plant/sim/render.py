@@ -86,7 +86,14 @@ class SceneRenderer:
     per thread, MJCF and size, and a new plant does not pay for a new context.
     """
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, shadows: bool = False):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int,
+        height: int,
+        shadows: bool = False,
+        segment: bool = False,
+    ):
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
             from plant.errors import ModelBuildError
 
@@ -105,6 +112,10 @@ class SceneRenderer:
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+        # segmentation: every geom drawn flat in the colour of its scene index + 1
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = bool(segment)
+        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = bool(segment)
+        self.segmenting = bool(segment)
         self._rect = mujoco.MjrRect(0, 0, width, height)
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
@@ -137,6 +148,25 @@ class SceneRenderer:
         mujoco.mjr_readPixels(self._buffer, None, self._rect, self._con)
         return np.ascontiguousarray(self._buffer[::-1])
 
+    def segment(
+        self, model: mujoco.MjModel, data: mujoco.MjData, camera: str | int
+    ) -> NDArray[np.int32]:
+        """The geom id seen at every pixel ``int32 [H, W]`` (-1: none), from a renderer made
+        with ``segment=True`` (as ``mujoco.Renderer`` decodes it)."""
+        if not self.segmenting:
+            raise ValueError("this renderer was not made for segmentation")
+        rgb = self.render(model, data, camera).astype(np.int64)
+        seg = rgb[:, :, 0] + rgb[:, :, 1] * 256 + rgb[:, :, 2] * 65536
+        n = self._scene.ngeom
+        lookup = np.full(n + 1, -1, dtype=np.int32)
+        for i in range(n):
+            g = self._scene.geoms[i]
+            if g.segid >= 0 and g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM):
+                lookup[g.segid + 1] = g.objid
+        seg[(seg < 0) | (seg > n)] = 0
+        out: NDArray[np.int32] = lookup[seg]
+        return out
+
     def close(self) -> None:
         """Free the GL context (the renderer is unusable afterwards)."""
         if self._con is not None:
@@ -146,18 +176,23 @@ class SceneRenderer:
             self._gl.free()
 
 
-_SHARED: dict[tuple[int, int, str, int, int, bool], SceneRenderer] = {}
+_SHARED: dict[tuple[int, int, str, int, int, bool, bool], SceneRenderer] = {}
 
 
 def shared_renderer(
-    model: mujoco.MjModel, mjcf_key: str, width: int, height: int, shadows: bool = False
+    model: mujoco.MjModel,
+    mjcf_key: str,
+    width: int,
+    height: int,
+    shadows: bool = False,
+    segment: bool = False,
 ) -> SceneRenderer:
     """This thread's renderer for models of the MJCF named by ``mjcf_key`` at this size."""
     # Keyed by process too: a forked child must not reuse its parent's GL context.
-    key = (os.getpid(), threading.get_ident(), mjcf_key, width, height, bool(shadows))
+    key = (os.getpid(), threading.get_ident(), mjcf_key, width, height, bool(shadows), segment)
     renderer = _SHARED.get(key)
     if renderer is None:
-        renderer = _SHARED[key] = SceneRenderer(model, width, height, shadows)
+        renderer = _SHARED[key] = SceneRenderer(model, width, height, shadows, segment)
     return renderer
 
 

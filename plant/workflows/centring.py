@@ -69,14 +69,24 @@ def probe_steps(card: Card) -> int:
 
 
 def centre_success(
-    plant: Plant, card: Card, success: FloatArray, *, hop_height: float, guard_height: float
+    plant: Plant,
+    card: Card,
+    success: FloatArray,
+    *,
+    hop_height: float,
+    guard_height: float,
+    height_range: float | None = None,
 ) -> Centring:
     """Probe around ``success`` (a position that inserted) and return the region's centre.
 
     The plant may hold the pins inserted at ``success``; it is left retracted by
     ``hop_height`` above the last probe.  A boundary not found within the clearance, or
-    a probe that jams, is a :class:`PlantError`.
+    a probe that jams, is a :class:`PlantError`.  ``height_range``: the board's height
+    range the probes stand off by (:meth:`SpiralSearch.from_card`; default the plant's
+    world's).
     """
+    if height_range is None:
+        height_range = getattr(plant, "board_height_range", None)
     l_vec = plant.l
     basis = plane_basis(l_vec)
     span = card.clearance
@@ -96,6 +106,7 @@ def centre_success(
             approach_height=hop_height,
             hop_height=hop_height,
             guard_height=guard_height,
+            height_range=height_range,
         )
         outcome = run_controller(plant, search, control_period=DEFAULT_CONTROL_PERIOD, record=False)
         if outcome.info.get("jammed"):

@@ -47,7 +47,12 @@ Tuned on the plant: at 3 mm/s the first contact peaks near 6 N and the
 force-triggered stop brakes within 10 um; at 10 mm/s the impact reaches 20 N.
 """
 GUARD_HEIGHT = 0.2e-3
-"""Default height above the contact plane where the fast descent hands over to the guarded one."""
+"""Default height above the contact plane where the fast descent hands over to the guarded one.
+
+The contact plane is the *nominal* board; where the board may sit higher (the ``height``
+condition, :mod:`plant.sim.conditions`), :meth:`SpiralSearch.from_card` raises the guard,
+the hop and the descent by the board's height range, so that the part never reaches the
+board at the fast descent's speed."""
 
 
 @dataclass(frozen=True)
@@ -152,13 +157,25 @@ class SpiralSearch:
         card: Card,
         hole_estimate: ArrayLike,
         l: ArrayLike = (0.0, 0.0, -1.0),  # noqa: E741
+        *,
+        height_range: float | None = None,
         **overrides: Any,
     ) -> SpiralSearch:
         """A search with the card's tolerance, radius, motion limits, heights and contact force.
 
         It descends the board thickness past the contact plane, beyond the depth
         at which the plant reports the pins inserted (half the board thickness).
+
+        ``height_range`` is how far the board may sit off the nominal contact plane along
+        ``l`` (default: the card's ``[conditions] height``; the cell's world may know a
+        smaller one, 0 in the clean world): the guard height (given or
+        :data:`GUARD_HEIGHT`), the hop height (given or the approach height) and the
+        descent depth grow by it, so the fast descent stops short of the highest board
+        and the guarded one reaches past the lowest.
         """
+        stand_off = card.conditions.height if height_range is None else float(height_range)
+        if not (math.isfinite(stand_off) and stand_off >= 0):
+            raise ControllerError(f"height_range must be >= 0, got {height_range!r}")
         kwargs: dict[str, Any] = {
             "tolerance": card.collection.search_tolerance,
             "search_radius": card.collection.search_radius,
@@ -168,6 +185,16 @@ class SpiralSearch:
             "descent_depth": card.hole.board_thickness,
         }
         kwargs.update(overrides)
+        if stand_off > 0:
+            approach = kwargs["approach_height"]
+            guard = kwargs.get("guard_height")
+            kwargs["guard_height"] = (
+                min(GUARD_HEIGHT, approach) if guard is None else guard
+            ) + stand_off
+            hop = kwargs.get("hop_height")
+            kwargs["hop_height"] = (approach if hop is None else hop) + stand_off
+            kwargs["approach_height"] = max(approach, kwargs["guard_height"])
+            kwargs["descent_depth"] = kwargs["descent_depth"] + stand_off
         return cls(hole_estimate, l, **kwargs)
 
     # --- the state machine ---------------------------------------------------
