@@ -21,7 +21,7 @@ from plant.errors import FmuBuildError
 
 C_DIR = Path(__file__).resolve().parent / "c"
 """The C sources of the FMU (also copied into the FMU's ``sources/``)."""
-CORE_SOURCES = ("pegvs_fmu.c", "pegvs_config.c", "pegvs_render.c")
+CORE_SOURCES = ("pegvs_fmu.c", "pegvs_config.c", "pegvs_render.c", "pegvs_conditions.c")
 HEADERS = ("pegvs_fmu.h", "pegvs_internal.h")
 WRAPPERS = {2: "pegvs_fmi2.c", 3: "pegvs_fmi3.c"}
 MODEL_IDENTIFIER = "pegvs_plant"

@@ -4,15 +4,21 @@ The value references are fixed by the C core (``plant/fmu/c/pegvs_fmu.h``); the
 model description, the exported configuration and the co-simulation master
 all read this table.  The variation parameters follow the C core's layout:
 grasp offset, board offset, each pin's tip deflection, the lighting gain,
-each camera's position error, each camera's rotation error.
+each camera's position error, each camera's rotation error; then (FMUs exported since
+the conditions, :mod:`plant.sim.conditions`; the names and value references before them
+are unchanged) the conditions of the insertion: the part's yaw and tilt, the board's
+height, the shadow light, the clutter's turn, the per-capture strengths of ``lights``,
+``occluders`` and ``noise``, whether the world is ``all`` (``extreme``), the seed of the
+per-capture draws, and whether each clutter component is there.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from plant.sim.conditions import CONDITIONS, TAU, World
 from plant.sim.variation import Variation
 from vsdata.cards import Card
 
@@ -57,8 +63,9 @@ class Var:
     fmi3_only: bool = False
 
 
-def variation_names(card: Card) -> list[tuple[str, str, float, float]]:
-    """``(name, unit, min, max)`` of every variation parameter, in the C core's order."""
+def variation_names(card: Card, clutter: int = 0) -> list[tuple[str, str, float, float]]:
+    """``(name, unit, min, max)`` of every variation parameter, in the C core's order
+    (``clutter``: the clutter components of the FMU's MJCF)."""
     v = card.variation
     out: list[tuple[str, str, float, float]] = []
     for axis in "xy":
@@ -77,11 +84,37 @@ def variation_names(card: Card) -> list[tuple[str, str, float, float]]:
     for j in range(n):
         for axis in AXES:
             out.append((f"variation.cam{j}.rotation_error.{axis}", "rad", -rr, rr))
+    c = card.conditions
+    out += [
+        ("variation.part_yaw", "rad", -c.yaw, c.yaw),
+        ("variation.part_tilt.x", "rad", -c.tilt, c.tilt),
+        ("variation.part_tilt.y", "rad", -c.tilt, c.tilt),
+        ("variation.board_height", "m", -c.height, c.height),
+        ("variation.shadow_light.intensity", "1", 0.0, c.shadows),
+        *((f"variation.shadow_light.dir.{axis}", "1", -1.0, 1.0) for axis in AXES),
+        ("variation.clutter.yaw", "rad", 0.0, TAU),
+        *((f"conditions.{name}", "1", 0.0, 1.0) for name in PER_CAPTURE_ORDER),
+        ("conditions.extreme", "1", 0.0, 1.0),
+        ("conditions.seed", "1", 0.0, float(2**64)),
+        *((f"variation.clutter{k}", "1", 0.0, 1.0) for k in range(clutter)),
+    ]
     return out
 
 
-def variation_vector(variation: Variation) -> list[float]:
-    """The variation as the C core's parameter vector (same order as :func:`variation_names`)."""
+PER_CAPTURE_ORDER = ("lights", "occluders", "noise")
+"""The per-capture strengths in the parameter vector, in this order."""
+CONDITION_PARAMETERS = 14
+"""Condition parameters before the clutter components' (``PV_C_FIXED`` in the C core)."""
+
+
+def base_parameters(card: Card) -> int:
+    """Variation parameters of an FMU made before the conditions."""
+    return 5 + 2 * card.pins.count + 6 * card.cameras.count
+
+
+def variation_vector(variation: Variation, clutter: int = 0, capture_seed: int = 0) -> list[float]:
+    """The variation as the C core's parameter vector (same order as :func:`variation_names`);
+    ``capture_seed`` stands in for a variation without a seed."""
     values = [*variation.grasp_offset, *variation.board_offset]
     for tip in variation.pin_tips:
         values += list(tip)
@@ -90,11 +123,23 @@ def variation_vector(variation: Variation) -> list[float]:
         values += list(p)
     for r in variation.camera_rotation_errors:
         values += list(r)
+    w = variation.world
+    values += [variation.part_yaw, *variation.part_tilt, variation.board_height]
+    values += [*variation.shadow_light, variation.clutter_yaw]
+    values += [w.strength(name) for name in PER_CAPTURE_ORDER]
+    values.append(1.0 if w.extreme else 0.0)
+    values.append(float(variation.seed if variation.seed is not None else capture_seed))
+    slots = list(variation.clutter_slots[:clutter])
+    values += slots + [0.0] * (clutter - len(slots))
     return [float(x) for x in values]
 
 
-def variation_from_vector(card: Card, values: list[float], seed: int | None = None) -> Variation:
-    """Inverse of :func:`variation_vector` for ``card``."""
+def variation_from_vector(
+    card: Card, values: list[float], seed: int | None = None, world: World | None = None
+) -> Variation:
+    """Inverse of :func:`variation_vector` for ``card`` (a vector of an FMU made before the
+    conditions: the clean world); ``world`` names the world (default: one made of the
+    vector's per-capture strengths)."""
     it = iter(float(x) for x in values)
 
     def take(n: int) -> tuple[float, ...]:
@@ -107,7 +152,27 @@ def variation_from_vector(card: Card, values: list[float], seed: int | None = No
     n = card.cameras.count
     pos = tuple(take(3) for _ in range(n))
     rot = tuple(take(3) for _ in range(n))
-    return Variation(grasp, board, tips, gain, pos, rot, seed=seed)  # type: ignore[arg-type]
+    base = Variation(grasp, board, tips, gain, pos, rot, seed=seed)  # type: ignore[arg-type]
+    rest = list(it)
+    if not rest:
+        return base
+    yaw, tx, ty, height, i, dx, dy, dz, turn, s_l, s_o, s_n, extreme, cseed = rest[:14]
+    if world is None:
+        strengths = {"lights": s_l, "occluders": s_o, "noise": s_n}
+        world = World(
+            "fmu", tuple(strengths.get(c, 0.0) for c in CONDITIONS), extreme=extreme > 0.5
+        )
+    return replace(
+        base,
+        seed=int(cseed) if seed is None else seed,
+        part_yaw=yaw,
+        part_tilt=(tx, ty),
+        board_height=height,
+        shadow_light=(i, dx, dy, dz),
+        clutter_yaw=turn,
+        clutter_slots=tuple(rest[14:]),
+        world=world,
+    )
 
 
 def fmu_variables(
@@ -118,6 +183,7 @@ def fmu_variables(
     fmi_version: int,
     *,
     cameras: bool = True,
+    clutter: int = 0,
 ) -> list[Var]:
     """Every variable of the FMU for ``card``, with the start values of ``variation``.
 
@@ -251,8 +317,8 @@ def fmu_variables(
             max=2147483647,
         )
     )
-    values = variation_vector(variation)
-    for i, (name, unit, lo, hi) in enumerate(variation_names(card)):
+    values = variation_vector(variation, clutter, seed)
+    for i, (name, unit, lo, hi) in enumerate(variation_names(card, clutter)):
         out.append(
             Var(
                 name,
@@ -260,7 +326,16 @@ def fmu_variables(
                 "Real",
                 "parameter",
                 "fixed",
-                "Per-insertion variation value (used when seed = -1)",
+                "Per-insertion variation value (used when seed = -1)"
+                if name.startswith("variation.")
+                else "The world's strength of this per-capture condition, 0..1 (used when"
+                " seed = -1)"
+                if name in ("conditions.lights", "conditions.occluders", "conditions.noise")
+                else "1: the world 'all' (every condition at its card maximum); 0: within"
+                " the ranges (used when seed = -1)"
+                if name == "conditions.extreme"
+                else "Seed of the per-capture draws of lights, occluders and noise"
+                " (used when seed = -1)",
                 start=values[i],
                 min=lo,
                 max=hi,

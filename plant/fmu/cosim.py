@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from plant.cell.loop import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_insert
 from plant.errors import FmuError
 from plant.fmu._variables import (
+    CONDITION_PARAMETERS,
     VR_CROP0,
     VR_CROP_BINARY0,
     VR_DEPTH,
@@ -39,12 +40,26 @@ from plant.fmu._variables import (
     VR_TCP,
     VR_TRUE_HOLE,
     VR_VARIATION0,
+    base_parameters,
     variation_vector,
 )
+from plant.sim.conditions import NONE, World, height_range
 from plant.sim.physics import L_DIRECTION, NOMINAL_HOLE
 from plant.sim.variation import Variation
 from vsdata.cards import Card, load_card
 from vsdata.types import FloatArray
+
+
+def _fmu_world(unpacked: Path) -> World:
+    """The world an FMU was exported in (``resources/variations.json``; before the conditions:
+    the clean world)."""
+    import json
+
+    try:
+        table = json.loads((unpacked / "resources" / "variations.json").read_text())
+    except (OSError, ValueError):
+        return NONE
+    return World.from_dict(table.get("world")) if isinstance(table, dict) else NONE
 
 
 class FmuPlant:
@@ -79,7 +94,11 @@ class FmuPlant:
         self._fmu: Any = None
         try:
             self.card: Card = load_card(self._dir / "resources" / "card.toml")
+            self.world = _fmu_world(self._dir)
             self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+            self.n_variation = sum(
+                1 for v in self.md.modelVariables if VR_VARIATION0 <= v.valueReference < VR_CROP0
+            )
             # FMI 3.0 FMUs exported with cameras=False (--no-cameras) have no crop outputs
             self.has_cameras = any(name.endswith(".crop_bytes") for name in self.vr)
             self.timestep = float(self.md.defaultExperiment.stepSize)
@@ -123,7 +142,9 @@ class FmuPlant:
             set_int = f.setInteger if self.fmi_version == 2 else f.setInt32
             if variation is not None:
                 set_int([VR_SEED], [-1])
-                values = variation_vector(variation)
+                base = base_parameters(self.card)
+                clutter = max(self.n_variation - base - CONDITION_PARAMETERS, 0)
+                values = variation_vector(variation, clutter)[: self.n_variation]
                 self._set_real([VR_VARIATION0 + i for i in range(len(values))], values)
             elif seed is not None:
                 set_int([VR_SEED], [int(seed)])
@@ -193,6 +214,11 @@ class FmuPlant:
     def nominal_hole(self) -> FloatArray:
         """The hole position ``h`` the cell believes."""
         return NOMINAL_HOLE.copy()
+
+    @property
+    def board_height_range(self) -> float:
+        """How far the board may sit off its nominal height in the FMU's world."""
+        return height_range(self.card, self.world)
 
     @property
     def l(self) -> FloatArray:  # noqa: E743 - the paper's name

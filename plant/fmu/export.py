@@ -8,8 +8,9 @@ The FMU holds:
   very text the Python plant compiles; ``resources/pegvs.cfg`` — names,
   ranges, the variation parameters and the seed table (seed ``s`` ->
   :func:`plant.sim.variation.sample_variation` of the card and ``s``), the camera
-  crop homographies; ``resources/card.toml`` — the card itself;
-  ``resources/variations.json`` — the seed table, readable;
+  crop homographies, the conditions' geometry (:mod:`plant.sim.conditions`);
+  ``resources/card.toml`` — the card itself; ``resources/variations.json`` — the
+  seed table and the world it was drawn in, readable;
 * ``sources/`` — the C sources (and FMI 3.0's ``buildDescription.xml``).
 
 Step-size rule (also in ``pegvs_fmu.h``): MuJoCo advances in whole steps;
@@ -57,7 +58,8 @@ from plant.fmu._variables import (
     variation_names,
     variation_vector,
 )
-from plant.sim.mjcf import LIGHTS, build_mjcf, sensor_layout
+from plant.sim import conditions as cond
+from plant.sim.mjcf import LIGHTS, build_mjcf, occluder_frames, sensor_layout
 from plant.sim.physics import INSERTED_FRACTION, NOMINAL_HOLE, Plant
 from plant.sim.variation import sample_variation
 from vsdata.cards import Card
@@ -127,24 +129,69 @@ def config_text(
         f"variation_pins {card.pins.count}",
         "variation_lights " + " ".join(LIGHTS),
         f"crop {card.cameras.resolution} {card.cameras.oversample}",
-        f"render_shadows {int(bool(card.cameras.shadows))}",
+        f"render_shadows {int(bool(card.cameras.shadows) or 'shadows' in plant.features)}",
         f"render {int(cameras)}",
     ]
+    lines += condition_lines(card, plant)
     w, h = card.cameras.image_size
     for j, inv in enumerate(crop_inverse_maps(plant)):
         lines.append(f"camera cam{j} {w} {h} " + " ".join(_g(v) for v in inv.ravel()))
-    names = variation_names(card)
-    start_values = variation_vector(plant.variation)
+    k = clutter_count(plant)
+    names = variation_names(card, k)
+    start_values = variation_vector(plant.variation, k, plant.capture_seed)
     for (name, _unit, lo, hi), value in zip(names, start_values, strict=True):
         lines.append(f"param {name} {_g(value)} {_g(lo)} {_g(hi)}")
     lines.append(f"seed_start {int(seed)}")
     lines.append(f"seed_table {len(seeds)}")
     for s in seeds:
-        row = variation_vector(sample_variation(card, s))
+        row = variation_vector(sample_variation(card, s, plant.world), k, s)
         lines.append(f"seed {s} " + " ".join(_g(v) for v in row))
     if not np.isclose(model.opt.timestep, plant.timestep):
         raise FmuBuildError("inconsistent timestep")  # pragma: no cover
     return "\n".join(lines) + "\n"
+
+
+def clutter_count(plant: Plant) -> int:
+    """The clutter components of the plant's MJCF (0 without the clutter feature)."""
+    return plant.card.conditions.clutter if "clutter" in plant.features else 0
+
+
+def condition_lines(card: Card, plant: Plant) -> list[str]:
+    """The conditions' part of ``pegvs.cfg``: the card's per-capture ranges and the geometry
+    of the elements the plant's MJCF has (see ``pegvs_config.c``)."""
+    r = card.conditions
+    n = r.noise
+    out = [
+        "conditions 1",
+        "condition_ranges "
+        + " ".join(_g(v) for v in (r.lights, r.occluders, n.read, n.shot, n.gain, n.defocus)),
+    ]
+    if "lights" in plant.features:
+        el, dist = cond.LOCAL_LIGHT_ELEVATION, cond.LOCAL_LIGHT_DISTANCE
+        out.append(f"local_lights {cond.LOCAL_LIGHTS} " + " ".join(_g(v) for v in (*el, *dist)))
+    if "shadows" in plant.features:
+        out.append(f"shadow_light {_g(cond.SHADOW_DISTANCE)}")
+    if "occluders" in plant.features:
+        out.append(
+            "occluder_geometry "
+            + " ".join(
+                _g(v)
+                for v in (
+                    cond.OCCLUDER_PRESENT,
+                    *cond.OCCLUDER_PLANE,
+                    *cond.OCCLUDER_DEPTH,
+                    cond.OCCLUDER_THICKNESS,
+                    *cond.OCCLUDER_AWAY,
+                )
+            )
+        )
+        for f in occluder_frames(card):
+            out.append(
+                "occluder_frame " + " ".join(_g(v) for v in (*f.c, *f.h, *f.u, *f.v, *f.w, f.side))
+            )
+    if "clutter" in plant.features:
+        out.append(f"clutter {clutter_count(plant)} {_g(cond.CLUTTER_HIDE)}")
+    return out
 
 
 def _guid(*parts: bytes) -> str:
@@ -174,8 +221,14 @@ def export_fmu(
     n_seeds: int = DEFAULT_SEEDS,
     toolchain: Toolchain | None = None,
     cameras: bool = True,
+    world: cond.World | str = cond.NONE,
 ) -> Path:
     """Write the FMU of ``card`` for FMI ``fmi_version`` (2 or 3) to ``out``; return its path.
+
+    ``world`` (default the clean one; ``vsplant export-fmu`` defaults to ``default``) is
+    the world the FMU simulates: its MJCF has that world's condition elements, its seed
+    table holds variations drawn in it, and the master may lower the per-capture
+    strengths (``conditions.*``) with ``seed = -1``.
 
     ``seed`` is the default of the FMU's ``seed`` parameter (its variation
     values are the start values of the ``variation.*`` parameters); the seed
@@ -195,11 +248,12 @@ def export_fmu(
     if not out_path.parent.is_dir():
         raise FmuBuildError(f"directory {out_path.parent} does not exist")
     seeds = _check_seed(seed, n_seeds)
+    w = cond.parse_world(world)
     tc = toolchain or find_toolchain()
     binary = build_binary(fmi_version, tc)
 
-    xml = build_mjcf(card)
-    variation = sample_variation(card, seed if seed >= 0 else 0)
+    xml = build_mjcf(card, w.features(card))
+    variation = sample_variation(card, seed if seed >= 0 else 0, w)
     plant = Plant(card, variation=variation, seed=max(seed, 0))
     try:
         if plant.mjcf != xml:
@@ -215,11 +269,19 @@ def export_fmu(
             str(seed).encode(),
             str(n_seeds).encode(),
             b"" if cameras else b"no-cameras",
+            json.dumps(w.to_dict(), sort_keys=True).encode(),
         )
         cfg = config_text(card, guid, seed, seeds, plant, cameras=cameras)
         variables = fmu_variables(
-            card, variation, seed, plant.start_position, fmi_version, cameras=cameras
+            card,
+            variation,
+            seed,
+            plant.start_position,
+            fmi_version,
+            cameras=cameras,
+            clutter=clutter_count(plant),
         )
+        k = clutter_count(plant)
         timestep = plant.timestep
     finally:
         plant.close()
@@ -250,9 +312,10 @@ def export_fmu(
         )
     table = {
         "card": card.name,
+        "world": w.to_dict(),
         "seed_start": seed,
-        "parameters": [n for n, *_ in variation_names(card)],
-        "seeds": {str(s): variation_vector(sample_variation(card, s)) for s in seeds},
+        "parameters": [n for n, *_ in variation_names(card, k)],
+        "seeds": {str(s): variation_vector(sample_variation(card, s, w), k, s) for s in seeds},
     }
     platform = PLATFORM_DIRS[fmi_version]
     files: list[tuple[str, bytes]] = [

@@ -7,7 +7,7 @@
 
 #include "pegvs_internal.h"
 
-#define MAX_TOKENS 64
+#define MAX_TOKENS 300
 
 static int tokenize(char* line, char** tok) {
   int n = 0;
@@ -74,7 +74,7 @@ int pv_config_load(pv_instance* inst, const char* path) {
     pv_log(inst, PV_ERROR, "logError", "cannot open %s: %s", path, strerror(errno));
     return PV_ERROR;
   }
-  char line[8192];
+  static __thread char line[32768];
   char* tok[MAX_TOKENS];
   int lineno = 0, have_version = 0, seed_rows = 0;
   while (fgets(line, sizeof(line), f)) {
@@ -193,6 +193,61 @@ int pv_config_load(pv_instance* inst, const char* path) {
       c->height = (int)h;
       for (int k = 0; k < 9; k++) DOUBLE(4 + k, c->homography[k]);
       cfg->ncam++;
+    } else if (strcmp(key, "conditions") == 0) {
+      /* conditions 1: the condition parameters follow the variation's (pegvs_internal.h) */
+      NEED(2);
+      cfg->conditions = strcmp(tok[1], "0") != 0;
+    } else if (strcmp(key, "condition_ranges") == 0) {
+      /* condition_ranges LIGHTS OCCLUDERS READ SHOT GAIN DEFOCUS (the card's) */
+      NEED(7);
+      DOUBLE(1, cfg->range_lights);
+      DOUBLE(2, cfg->range_occluders);
+      DOUBLE(3, cfg->range_read);
+      DOUBLE(4, cfg->range_shot);
+      DOUBLE(5, cfg->range_gain);
+      DOUBLE(6, cfg->range_defocus);
+    } else if (strcmp(key, "local_lights") == 0) {
+      /* local_lights N EL0 EL1 DIST0 DIST1 */
+      NEED(6);
+      int64_t nl;
+      if (!parse_int(tok[1], &nl) || nl < 0 || nl > PV_MAX_LOCAL) FAIL("bad local light count");
+      cfg->nlocal = (int)nl;
+      DOUBLE(2, cfg->local_el[0]);
+      DOUBLE(3, cfg->local_el[1]);
+      DOUBLE(4, cfg->local_dist[0]);
+      DOUBLE(5, cfg->local_dist[1]);
+    } else if (strcmp(key, "shadow_light") == 0) {
+      /* shadow_light DISTANCE: the model has the light "shadow" */
+      NEED(2);
+      cfg->shadow = 1;
+      DOUBLE(1, cfg->shadow_distance);
+    } else if (strcmp(key, "occluder_geometry") == 0) {
+      /* occluder_geometry PRESENT PLANE0 PLANE1 DEPTH0 DEPTH1 THICKNESS AWAY_X AWAY_Y AWAY_Z */
+      NEED(10);
+      DOUBLE(1, cfg->occ_present);
+      DOUBLE(2, cfg->occ_plane[0]);
+      DOUBLE(3, cfg->occ_plane[1]);
+      DOUBLE(4, cfg->occ_depth[0]);
+      DOUBLE(5, cfg->occ_depth[1]);
+      DOUBLE(6, cfg->occ_thickness);
+      for (int k = 0; k < 3; k++) DOUBLE(7 + k, cfg->occ_away[k]);
+    } else if (strcmp(key, "occluder_frame") == 0) {
+      /* occluder_frame C3 H3 U3 V3 W3 SIDE, one per camera in order */
+      NEED(17);
+      if (cfg->nocc >= PV_MAX_CAMERAS) FAIL("too many occluder frames");
+      pv_occ_frame* fr = &cfg->occ[cfg->nocc];
+      double* dst[5] = {fr->c, fr->h, fr->u, fr->v, fr->w};
+      for (int v = 0; v < 5; v++)
+        for (int k = 0; k < 3; k++) DOUBLE(1 + 3 * v + k, dst[v][k]);
+      DOUBLE(16, fr->side);
+      cfg->nocc++;
+    } else if (strcmp(key, "clutter") == 0) {
+      /* clutter K HIDE: bodies clutter and clutter0 .. clutter{K-1} */
+      NEED(3);
+      int64_t k;
+      if (!parse_int(tok[1], &k) || k < 0 || k > PV_MAX_CLUTTER) FAIL("bad clutter count");
+      cfg->nclutter = (int)k;
+      DOUBLE(2, cfg->clutter_hide);
     } else if (strcmp(key, "crop") == 0) {
       /* crop RESOLUTION OVERSAMPLE */
       NEED(3);
@@ -214,9 +269,16 @@ int pv_config_load(pv_instance* inst, const char* path) {
       !cfg->sensor_force[0] || !cfg->sensor_depth[0] || !cfg->hole_site[0] || !cfg->guid[0] ||
       !cfg->part_body[0])
     FAIL("incomplete: guid, model, actuators, sensors, hole_site, variation_bodies are required");
-  if (cfg->nparam != 4 + 2 * cfg->npins + 1 + 6 * cfg->ncam)
-    FAIL("%d variation parameters given; %d pins and %d cameras need %d", cfg->nparam, cfg->npins,
-         cfg->ncam, 4 + 2 * cfg->npins + 1 + 6 * cfg->ncam);
+  {
+    int need = 4 + 2 * cfg->npins + 1 + 6 * cfg->ncam;
+    if (cfg->conditions) need += PV_C_FIXED + cfg->nclutter;
+    if (cfg->nparam != need)
+      FAIL("%d variation parameters given; %d pins, %d cameras and %d clutter components need %d",
+           cfg->nparam, cfg->npins, cfg->ncam, cfg->nclutter, need);
+  }
+  if (!cfg->conditions && (cfg->nlocal || cfg->shadow || cfg->nocc || cfg->nclutter))
+    FAIL("condition elements given without 'conditions 1'");
+  if (cfg->nocc != 0 && cfg->nocc != cfg->ncam) FAIL("one occluder frame per camera, or none");
   if (seed_rows != cfg->nseed) FAIL("seed table has %d rows, announced %d", seed_rows, cfg->nseed);
   if (cfg->ncam > 0 && cfg->crop_r <= 0) FAIL("cameras given without 'crop'");
   for (int k = 0; k < 3; k++) {

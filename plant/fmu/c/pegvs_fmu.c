@@ -259,6 +259,7 @@ static int pv_apply_variation(pv_instance* inst, const double* var) {
     double nq = pv_norm(q, 4);
     for (int c = 0; c < 4; c++) m->cam_quat[4 * id + c] = q[c] / nq;
   }
+  pv_apply_conditions(inst, var); /* pegvs_conditions.c: writes 6 to 9 */
   memcpy(inst->applied_var, var, sizeof(double) * (size_t)cfg->nparam);
   return PV_OK;
 }
@@ -280,6 +281,7 @@ static int pv_reset_physics(pv_instance* inst) {
   inst->steps_done = 0;
   inst->warned_bits = 0;
   inst->generation++;
+  inst->captures = 0; /* a reset starts the capture count again (plant/sim/physics.py) */
   return PV_OK;
 }
 
@@ -428,7 +430,7 @@ static int pv_find_ids(pv_instance* inst) {
     pv_log(inst, PV_ERROR, "logError", "model has no site '%s'", cfg->hole_site);
     return PV_ERROR;
   }
-  return PV_OK;
+  return pv_find_condition_ids(inst);
 }
 
 typedef struct {
@@ -747,12 +749,15 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
  * Layout (native byte order, this machine only):
  *   magic "PVST" | u32 version | u32 nparam | u32 nstate | u64 state signature
  *   f64 t_start | f64 t_master | i64 steps_done | i64 seed | u64 warned_bits
- *   i64 target_set | f64 target[3] | f64 start[3] | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
+ *   i64 target_set | f64 target[3] | f64 start[3] | i64 captures (version 2)
+ *   | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
+ * The capture count travels with the state: after a restore the next new state rendered
+ * is capture number `captures`, as it would have been.
  * The sensor values are kept so that the outputs after a restore are exactly those seen
  * when the state was taken (MuJoCo computes them before the last integration). */
 
 #define PV_STATE_SIG mjSTATE_INTEGRATION
-#define PV_STATE_VERSION 1u
+#define PV_STATE_VERSION 2u
 
 typedef struct {
   char magic[4];
@@ -763,6 +768,7 @@ typedef struct {
   uint64_t warned_bits;
   int64_t target_set;
   double target[3], start[3];
+  int64_t captures;
 } pv_state_header;
 
 size_t pv_state_size(const pv_instance* inst) {
@@ -792,6 +798,7 @@ int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
   h.target_set = inst->target_set;
   memcpy(h.target, inst->target, sizeof(h.target));
   memcpy(h.start, inst->start, sizeof(h.start));
+  h.captures = inst->captures;
   memcpy(buffer, &h, sizeof(h));
   double* p = (double*)(void*)(buffer + sizeof(h));
   memcpy(p, inst->applied_var, sizeof(double) * h.nparam);
@@ -826,6 +833,7 @@ static int pv_state_set_impl(pv_instance* inst, void* arg) {
   inst->target_set = (int)a->h->target_set;
   memcpy(inst->target, a->h->target, sizeof(inst->target));
   memcpy(inst->start, a->h->start, sizeof(inst->start));
+  inst->captures = a->h->captures;
   inst->generation++;
   return PV_OK;
 }

@@ -41,7 +41,7 @@ enum {
   PV_VR_CROP_BINARY0 = 2000    /* same bytes as one Binary value at 2000 + j (FMI 3.0) */
 };
 
-#define PV_MAX_VARIATION 64
+#define PV_MAX_VARIATION 256
 #define PV_MAX_CAMERAS 8
 
 /* Log sink: status is one of PV_*, category e.g. "logError", "logWarning", "logInfo". */

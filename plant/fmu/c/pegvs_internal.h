@@ -14,6 +14,23 @@
 #define PV_MAX_PINS 32
 #define PV_MAX_LIGHTS 8
 #define PV_MAX_SEEDS 4096
+#define PV_MAX_LOCAL 4     /* local lights of the lights condition */
+#define PV_MAX_CLUTTER 16  /* clutter components */
+#define PV_OCC_SLOTS 4     /* occluder boxes per camera */
+
+/* The condition parameters follow the variation's (plant/fmu/_variables.py), from
+ * 5 + 2 npins + 6 ncam on: */
+enum {
+  PV_C_YAW = 0, PV_C_TILT_X = 1, PV_C_TILT_Y = 2, PV_C_HEIGHT = 3,
+  PV_C_SHADOW_I = 4, PV_C_SHADOW_D = 5, /* .. 7 */
+  PV_C_CLUTTER_YAW = 8, PV_C_S_LIGHTS = 9, PV_C_S_OCCLUDERS = 10, PV_C_S_NOISE = 11,
+  PV_C_EXTREME = 12, PV_C_SEED = 13, PV_C_SLOTS = 14, /* .. 14 + nclutter - 1 */
+  PV_C_FIXED = 14
+};
+
+typedef struct {
+  double c[3], h[3], u[3], v[3], w[3], side; /* plant/sim/conditions.py OccluderFrame */
+} pv_occ_frame;
 
 typedef struct {
   char name[PV_NAME];
@@ -53,6 +70,18 @@ typedef struct {
   int crop_r, crop_oversample;
   int render_shadows;
   int render;                 /* 0: exported without camera outputs, never renders */
+  /* conditions (plant/sim/conditions.py); 0 in the pegvs.cfg of an FMU made before them */
+  int conditions;
+  double range_lights, range_occluders, range_read, range_shot, range_gain, range_defocus;
+  int nlocal;                 /* local lights local0 .. */
+  double local_el[2], local_dist[2];
+  int shadow;                 /* the light "shadow" */
+  double shadow_distance;
+  int nocc;                   /* cameras with occluders occ{j}_{s} */
+  pv_occ_frame occ[PV_MAX_CAMERAS];
+  double occ_present, occ_plane[2], occ_depth[2], occ_thickness, occ_away[3];
+  int nclutter;               /* bodies clutter, clutter0 .. */
+  double clutter_hide;
 } pv_config;
 
 typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINATED,
@@ -84,6 +113,8 @@ struct pv_instance {
   int part_id, board_id, pin_body[PV_MAX_PINS], pin_geom[PV_MAX_PINS];
   int light_id[PV_MAX_LIGHTS], cam_id[PV_MAX_CAMERAS];
   int tcp_adr, force_adr, depth_adr, hole_site;
+  int local_id[PV_MAX_LOCAL], shadow_id, clutter_id, clutter_body[PV_MAX_CLUTTER];
+  int occ_body[PV_MAX_CAMERAS][PV_OCC_SLOTS], occ_geom[PV_MAX_CAMERAS][PV_OCC_SLOTS];
 
   /* variables */
   double target[3];
@@ -97,6 +128,11 @@ struct pv_instance {
   double t_start, t_master;
   int64_t steps_done;
   uint64_t generation;      /* bumped whenever the physics state changes */
+
+  /* captures (plant/sim/physics.py): the states rendered since the reset */
+  int64_t captures;         /* captures made; the next one gets this index */
+  int64_t capture_index;    /* the index of the capture at capture_gen */
+  uint64_t capture_gen;     /* the generation last captured (0: none) */
 
   pv_mode mode;
   uint64_t warned_bits;     /* MuJoCo warnings already logged once */
@@ -117,6 +153,15 @@ void pv_config_free(pv_config* cfg);
 /* pegvs_render.c */
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n);
 void pv_render_free(pv_instance* inst);
+
+/* pegvs_conditions.c: the per-insertion condition writes (after the variation's), the
+ * capture of the current state (its lights and occluders written into inst->m, then
+ * mj_kinematics and mj_camlight) and camera cam's sensor noise on its image (bottom-up
+ * rows, as read back; scratch: w * h * 3 bytes). */
+int pv_find_condition_ids(pv_instance* inst);
+void pv_apply_conditions(pv_instance* inst, const double* var);
+void pv_capture(pv_instance* inst);
+void pv_noise(const pv_instance* inst, int cam, uint8_t* rgb, int w, int h, uint8_t* scratch);
 
 /* pegvs_fmu.c: run fn(inst, arg) with MuJoCo errors turned into PV_ERROR. */
 int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg);

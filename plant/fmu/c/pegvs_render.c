@@ -304,6 +304,7 @@ typedef struct pv_render {
   uint64_t crop_gen[PV_MAX_CAMERAS]; /* generation each crop was rendered at, 0 = never */
   uint8_t* crop[PV_MAX_CAMERAS];
   uint8_t* rgb;   /* raw read-back, bottom-up rows */
+  uint8_t* scratch; /* the read-back before the sensor noise (pegvs_conditions.c) */
   uint8_t* big;   /* oversampled crop */
   int max_w, max_h;
   int ready;      /* pv_render_create finished */
@@ -417,12 +418,13 @@ static int pv_render_create(pv_instance* inst) {
   }
   size_t big = (size_t)cfg->crop_r * (size_t)cfg->crop_oversample;
   r->rgb = malloc((size_t)r->max_w * (size_t)r->max_h * 3);
+  r->scratch = malloc((size_t)r->max_w * (size_t)r->max_h * 3);
   r->big = malloc(big * big * 3);
   for (int j = 0; j < cfg->ncam; j++) {
     r->crop[j] = malloc((size_t)cfg->crop_r * (size_t)cfg->crop_r * 3);
     if (!r->crop[j]) return PV_ERROR;
   }
-  if (!r->rgb || !r->big) return PV_ERROR;
+  if (!r->rgb || !r->big || !r->scratch) return PV_ERROR;
   r->ready = 1;
   pv_log(inst, PV_OK, "logInfo", "rendering with %s", r->backend == 1 ? "EGL" : "OSMesa");
   return PV_OK;
@@ -447,6 +449,7 @@ void pv_render_free(pv_instance* inst) {
   }
   free(r->osm_buffer);
   free(r->rgb);
+  free(r->scratch);
   free(r->big);
   for (int j = 0; j < PV_MAX_CAMERAS; j++) free(r->crop[j]);
   free(r);
@@ -554,6 +557,7 @@ static int pv_render_impl(pv_instance* inst, void* arg) {
     pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
     return PV_ERROR;
   }
+  pv_capture(inst); /* a new state: its lights and occluders (pegvs_conditions.c) */
   r->cam.type = mjCAMERA_FIXED;
   r->cam.fixedcamid = r->cam_id[j];
   mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
@@ -561,6 +565,7 @@ static int pv_render_impl(pv_instance* inst, void* arg) {
   mjr_render(rect, &r->scn, &r->con);
   mjr_readPixels(r->rgb, NULL, rect, &r->con);
   pv_restore_current(r);
+  pv_noise(inst, j, r->rgb, c->width, c->height, r->scratch); /* before the crop */
   int s = cfg->crop_oversample, big = cfg->crop_r * s;
   if (s == 1) {
     pv_warp(r->rgb, c->width, c->height, c->homography, big, r->crop[j]);

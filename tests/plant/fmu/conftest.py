@@ -31,12 +31,32 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def fmu2(card: Card, fmu_dir: Path) -> Path:
-    return export_fmu(card, 2, fmu_dir / "LED2.fmu", n_seeds=20)
+    """The clean world's FMI 2.0 FMU."""
+    return export_fmu(card, 2, fmu_dir / "LED2.fmu", n_seeds=20, world="none")
 
 
 @pytest.fixture(scope="session")
 def fmu3(card: Card, fmu_dir: Path) -> Path:
-    return export_fmu(card, 3, fmu_dir / "LED3.fmu", n_seeds=20)
+    """The clean world's FMI 3.0 FMU."""
+    return export_fmu(card, 3, fmu_dir / "LED3.fmu", n_seeds=20, world="none")
+
+
+@pytest.fixture(scope="session")
+def fmu2_all(card: Card, fmu_dir: Path) -> Path:
+    """FMI 2.0, the world 'all' (every condition at the card's maximum)."""
+    return export_fmu(card, 2, fmu_dir / "LED2-all.fmu", n_seeds=8, world="all")
+
+
+@pytest.fixture(scope="session")
+def fmu3_all(card: Card, fmu_dir: Path) -> Path:
+    """FMI 3.0, the world 'all'."""
+    return export_fmu(card, 3, fmu_dir / "LED3-all.fmu", n_seeds=8, world="all")
+
+
+@pytest.fixture(scope="session")
+def fmu3_default(card: Card, fmu_dir: Path) -> Path:
+    """FMI 3.0, the world 'default' (drawn within the card's ranges)."""
+    return export_fmu(card, 3, fmu_dir / "LED3-default.fmu", n_seeds=8, world="default")
 
 
 def run_host(

@@ -28,9 +28,10 @@ print(",".join(result.dtype.names), len(result))
 
 @pytest.fixture(scope="module")
 def fmu3_nc(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The LED card's FMI 3.0 FMU exported by the CLI with --no-cameras."""
+    """The LED card's FMI 3.0 FMU exported by the CLI with --no-cameras (world none)."""
     out = tmp_path_factory.mktemp("nocam") / "LED3nc.fmu"
     args = ["export-fmu", "--card", "LED", "--fmi", "3", "--seeds", "20", "--no-cameras"]
+    args += ["--conditions", "none"]  # the clean world, as the fixture fmu3 it is held to
     res = subprocess.run(
         [sys.executable, "-c", VSPLANT, *args, "--out", str(out), "--json"],
         capture_output=True,

@@ -1,7 +1,12 @@
-"""Same seed, same commands: the FMU and the Python plant give the same trajectories."""
+"""Same seed, same commands: the FMU and the Python plant give the same trajectories, and
+under the conditions of a world (plant.sim.conditions) the same crops.
+
+Every test names its world: ``none`` (the clean world of the fixtures ``fmu2``/``fmu3``),
+``all`` (every condition at the card's maximum) or ``default``."""
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +14,9 @@ import pytest
 
 from plant import Plant
 from plant.cell.loop import spiral_insert
+from plant.fmu._build import C_DIR, find_toolchain
 from plant.fmu.cosim import FmuPlant, run_cosim
+from plant.sim import conditions as cond
 from plant.sim.variation import sample_variation
 from vsdata.cards import Card
 
@@ -52,7 +59,7 @@ def _run(
 def test_scripted_trajectories_match(
     card: Card, fmu2: Path, fmu3: Path, version: int, seed: int
 ) -> None:
-    plant = Plant(card, sample_variation(card, seed))
+    plant = Plant(card, sample_variation(card, seed, "none"))
     script = _script(plant.true_success_tcp)
     ref = _run(plant, script)
     with FmuPlant(fmu2 if version == 2 else fmu3, seed=seed) as fmu:
@@ -66,7 +73,7 @@ def test_scripted_trajectories_match(
 
 
 def test_explicit_variation_parameters_match(card: Card, fmu2: Path) -> None:
-    variation = sample_variation(card, 12345)  # not in the seed table: set value by value
+    variation = sample_variation(card, 12345, "none")  # not in the seed table: value by value
     plant = Plant(card, variation)
     script = _script(plant.true_success_tcp)
     ref = _run(plant, script, chunk=5)
@@ -80,7 +87,7 @@ def test_explicit_variation_parameters_match(card: Card, fmu2: Path) -> None:
 def test_spiral_cosimulation_matches_python_plant(card: Card, fmu2: Path) -> None:
     offset = (3e-4, 2e-4)
     result = run_cosim(fmu2, "spiral", seed=3, offset=offset)
-    plant = Plant(card, sample_variation(card, 3))
+    plant = Plant(card, sample_variation(card, 3, "none"))
     start = result.start
     plant.reset(start)
     ref = spiral_insert(plant, card, start, record=True)
@@ -107,7 +114,7 @@ def test_step_size_not_a_multiple_of_the_timestep(card: Card, fmu2: Path) -> Non
     f.enterInitializationMode()
     f.exitInitializationMode()
     f.setReal([1, 2, 3], [2e-4, 0.0, 5e-4])
-    plant = Plant(card, sample_variation(card, 0))
+    plant = Plant(card, sample_variation(card, 0, "none"))
     plant.set_target(np.array([2e-4, 0.0, 5e-4]))
     dt = plant.timestep
     h = 2.6e-3  # 2.6 timesteps
@@ -126,3 +133,133 @@ def test_step_size_not_a_multiple_of_the_timestep(card: Card, fmu2: Path) -> Non
         np.testing.assert_array_equal(got[:3], plant.tcp_position)
     f.terminate()
     f.freeInstance()
+
+
+# --- under conditions -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("world", ["all", "default"])
+def test_trajectories_match_under_conditions(
+    card: Card, fmu2_all: Path, fmu3_default: Path, world: str
+) -> None:
+    """The part's yaw and tilt, the board's height, the clutter: the same physics."""
+    fmu_path = fmu2_all if world == "all" else fmu3_default
+    for seed in (1, 6):
+        variation = sample_variation(card, seed, world)
+        assert variation.part_yaw != 0 and variation.board_height != 0
+        plant = Plant(card, variation, seed=seed)
+        script = _script(plant.true_success_tcp)
+        ref = _run(plant, script)
+        with FmuPlant(fmu_path, seed=seed) as fmu:
+            got = _run(fmu, script)
+            hole = fmu.true_hole
+        assert np.abs(got[:, 1:4] - ref[:, 1:4]).max() <= TOL
+        assert (got[:, 6] == ref[:, 6]).all() and ref[-1, 6] == 1.0
+        np.testing.assert_array_equal(hole, plant.true_hole)  # the board's height included
+
+
+def _crops_match(plant: Plant, fmu: FmuPlant) -> list[float]:
+    """Crops of both at a few poses (one capture each); the shares of differing pixels."""
+    shares = []
+    for k, (target, n) in enumerate(
+        [((0.0, 0.0, 1.5e-3), 1), ((4e-4, -3e-4, 6e-4), 120), ((2e-4, 1e-4, 2e-4), 150)]
+    ):
+        plant.set_target(np.array(target))
+        fmu.set_target(np.array(target))
+        plant.step(n)
+        fmu.step(n)
+        ref, got = plant.crops(), fmu.crops()
+        assert plant.capture.index == k
+        diff = np.abs(got.astype(int) - ref.astype(int))
+        # the renders of two GL contexts differ in a few pixels by a grey level (the clean
+        # world's test_crops allows 2 on 1 %); everything drawn after them is exact
+        assert diff.max() <= 2, f"max abs pixel difference {diff.max()} at capture {k}"
+        shares.append(float((diff > 0).mean()))
+    return shares
+
+
+@pytest.mark.parametrize("seed", [2, 5])
+def test_crops_match_under_every_condition(card: Card, fmu3_all: Path, seed: int) -> None:
+    """World 'all': local lights, the shadow light, noise, an occluder in every view,
+    clutter, yaw, tilt and height, drawn per capture from (seed, capture) in both glues."""
+    variation = sample_variation(card, seed, "all")
+    plant = Plant(card, variation, seed=seed)
+    assert plant.features == {"lights", "shadows", "occluders", "clutter"}
+    with FmuPlant(fmu3_all, seed=seed) as fmu:
+        shares = _crops_match(plant, fmu)
+    assert max(shares) < 0.01
+    plant.close()
+
+
+def test_explicit_condition_parameters_match(card: Card, fmu3_all: Path) -> None:
+    """A variation not in the seed table, set parameter by parameter (seed = -1), with a
+    lower per-capture strength than the FMU's world: the master may set conditions.*."""
+    world = cond.parse_world("all,lights:0.5,occluders:0.4,noise:0.7")
+    variation = sample_variation(card, 4242, world)
+    plant = Plant(card, variation, seed=4242)
+    with FmuPlant(fmu3_all, variation=variation) as fmu:
+        shares = _crops_match(plant, fmu)
+        got = _run(fmu, _script(plant.true_success_tcp)[:2], chunk=10)
+    ref = _run(plant, _script(plant.true_success_tcp)[:2], chunk=10)
+    assert np.abs(got[:, 1:4] - ref[:, 1:4]).max() <= TOL
+    assert max(shares) < 0.01
+    plant.close()
+
+
+@pytest.fixture(scope="module")
+def noise_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """tests/plant/fmu/noise_host.c: the FMU core's pv_noise on an image from stdin."""
+    tc = find_toolchain()
+    out = tmp_path_factory.mktemp("noise") / "noise_host"
+    here = Path(__file__).resolve().parent
+    subprocess.run(
+        [
+            tc.compiler,
+            "-std=gnu11",
+            "-O2",
+            "-ffp-contract=off",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            f"-I{C_DIR}",
+            f"-I{tc.mujoco_include}",
+            str(here / "noise_host.c"),
+            str(C_DIR / "pegvs_conditions.c"),
+            str(tc.mujoco_library),
+            f"-Wl,-rpath,{tc.mujoco_library.parent}",
+            "-lm",
+            "-o",
+            str(out),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return out
+
+
+@pytest.mark.parametrize("world", ["noise", "all", "noise:0.3", "default"])
+def test_image_noise_is_the_c_cores_bit_for_bit(card: Card, noise_host: Path, world: str) -> None:
+    """apply_noise (numpy) and pv_noise (C) on the same images: equal bytes, on images
+    with saturated and dark bands; the noise does change most pixels."""
+    rng = np.random.default_rng(abs(hash(world)) % 2**32)
+    n = card.conditions.noise
+    w = cond.parse_world(world)
+    for cam in (0, 1):
+        img = rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8)
+        img[:10] = 254
+        img[10:16] = 2
+        seed, capture = int(rng.integers(2**32)), int(rng.integers(1000))
+        draw = cond.draw_capture(card, w, seed, capture, (), frozenset())
+        ref = cond.apply_noise(img, draw.noise[cam], seed, capture, cam)
+        head = (
+            f"64 48 {n.read!r} {n.shot!r} {n.gain!r} {n.defocus!r} {w.strength('noise')!r}"
+            f" {int(w.extreme)} {seed} {capture} {cam}\n"
+        )
+        res = subprocess.run(
+            [str(noise_host)], input=head.encode() + img.tobytes(), capture_output=True
+        )
+        assert res.returncode == 0, res.stderr
+        got = np.frombuffer(res.stdout, np.uint8).reshape(img.shape)
+        np.testing.assert_array_equal(got, ref)
+        assert (ref != img).mean() > 0.5
