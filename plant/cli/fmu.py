@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 from plant.errors import FmuError
+from plant.sim.conditions import add_conditions_argument, parse_world
 from vsdata.cards import load_card
 
 
@@ -38,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="no camera outputs: the FMU declares no image variables and renders nothing (for "
         "masters without FMI 3.0 Binary or array outputs, e.g. OMSimulator)",
     )
+    add_conditions_argument(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run_export)
 
@@ -75,8 +77,15 @@ def run_export(args: argparse.Namespace) -> int:
     from plant.fmu import export_fmu
 
     card = load_card(args.card)
+    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
     path = export_fmu(
-        card, args.fmi, args.out, seed=args.seed, n_seeds=args.seeds, cameras=not args.no_cameras
+        card,
+        args.fmi,
+        args.out,
+        seed=args.seed,
+        n_seeds=args.seeds,
+        cameras=not args.no_cameras,
+        world=world,
     )
     summary = {
         "fmu": str(path),
@@ -86,6 +95,7 @@ def run_export(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "seeds": args.seeds,
         "cameras": not args.no_cameras and args.fmi == 3,
+        "world": world.name,
     }
     if args.json:
         json.dump(summary, sys.stdout)
