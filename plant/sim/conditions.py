@@ -96,10 +96,12 @@ LOCAL_LIGHT_CUTOFF = 35.0
 SHADOW_ELEVATION = (math.radians(40.0), math.radians(70.0))
 SHADOW_DISTANCE = 0.15
 """The shadow light: azimuth uniform, elevation uniform here, this far from the hole (m)."""
-SHADOW_CUTOFF = 20.0
-SHADOW_MAP = 2048
-"""Shadow-map size (texels) when shadows are drawn: a spot of 20 deg at 0.15 m puts
-~0.05 mm on a texel at the hole."""
+SHADOW_CUTOFF = 12.0
+SHADOW_MAP = 1024
+"""Shadow-map size (texels) when shadows are drawn: the spot's cone of 12 deg at 0.15 m
+puts ~0.06 mm on a texel at the hole.  MuJoCo renders the map again for every camera image
+and llvmpipe pays per texel: 2048 texels and 20 deg cost 44 ms per capture of two 160 px
+cameras, 1024 and 12 deg ~16 ms, the clean world's render ~2 ms (bench/conditions.py)."""
 OCCLUDER_PRESENT = 0.5
 """Probability that an occluder is in a camera's view at a capture (``all``: 1)."""
 OCCLUDER_KINDS = ("cable", "finger", "tweezer")
@@ -426,7 +428,7 @@ class OccluderDraw:
 @dataclass(frozen=True)
 class NoiseDraw:
     """Camera ``j``'s sensor at one capture: integer gain (4096 = 1), defocus blend (of 256),
-    the sigma table (grey levels x 1024) indexed by the signal."""
+    the sigma table (grey levels x :data:`SIGMA_SCALE`) indexed by the signal."""
 
     gain: int
     defocus: int
@@ -535,14 +537,21 @@ def _occluder(
     return OccluderDraw(OCCLUDER_KINDS[kind], f, tuple(boxes))
 
 
+NOISE_SHIFT = 26
+SIGMA_SCALE = 67108864.0 / 37837.0
+"""2^26 over the standard deviation of the sum of four 16-bit uniforms,
+sqrt((2^32 - 1) / 3) = 37837.2: ``sigma x SIGMA_SCALE x (S - mean) >> 26`` is
+``sigma x Z`` with ``Z`` of unit variance."""
+
+
 def sigma_table(read: float, shot: float) -> NDArray[np.int64] | None:
-    """``floor(sqrt(read^2 + shot I) x 1024 + 0.5)`` for ``I = 0 .. 255`` (None when zero)."""
+    """``floor(sqrt(read^2 + shot I) x SIGMA_SCALE + 0.5)`` for ``I = 0 .. 255`` (None when
+    zero)."""
     if read <= 0.0 and shot <= 0.0:
         return None
     levels = np.arange(256, dtype=np.float64)
-    out: NDArray[np.int64] = np.floor(np.sqrt(read * read + shot * levels) * 1024.0 + 0.5).astype(
-        np.int64
-    )
+    sigma = np.sqrt(read * read + shot * levels)
+    out: NDArray[np.int64] = np.floor(sigma * SIGMA_SCALE + 0.5).astype(np.int64)
     return out
 
 
@@ -605,10 +614,26 @@ def draw_capture(
 
 # --- image noise -----------------------------------------------------------------------------
 
+
+def _pixel_draws(key: int, count: int) -> NDArray[np.uint64]:
+    """:func:`draws64` of ``key`` for ``count`` pixels, in place on a cached ``k G`` ramp."""
+    steps = _PIXEL_STEPS.get(count)
+    if steps is None:
+        with np.errstate(over="ignore"):
+            steps = np.arange(1, count + 1, dtype=np.uint64) * np.uint64(GOLDEN)
+        _PIXEL_STEPS[count] = steps
+    with np.errstate(over="ignore"):
+        z = steps + np.uint64(key)
+        z ^= z >> np.uint64(30)
+        z *= np.uint64(_M1)
+        z ^= z >> np.uint64(27)
+        z *= np.uint64(_M2)
+        z ^= z >> np.uint64(31)
+    return z
+
+
 IRWIN_HALL_MEAN = 131070  # 4 x 65535 / 2
-NOISE_DIVISOR = 37837 * 1024
-"""The sum of four 16-bit uniforms has standard deviation sqrt((2^32 - 1) / 3) = 37837.2;
-times the sigma table's 1024."""
+_PIXEL_STEPS: dict[int, NDArray[np.uint64]] = {}
 
 
 def apply_noise(
@@ -620,10 +645,11 @@ def apply_noise(
     1 2 1 / 2 4 2 / 1 2 1, edges replicated) and ``T`` the defocus blend,
     ``I1 = ((256 - T) 16 I + T B + 2048) >> 12``; ``I2 = min((I1 gain + 2048) >> 12, 255)``;
     with ``S`` the sum of the four 16-bit fields of draw ``(y W + x) 3 + channel`` of
-    stream ``PIXEL_STREAM0 + camera``, ``n = floor((2 sigma[I2] (S - 131070) + D) / 2D)``,
-    ``D = 37837 x 1024``; the result ``clip(I2 + n, 0, 255)``.
+    stream ``PIXEL_STREAM0 + camera`` (Irwin-Hall: nearly Gaussian),
+    ``n = (sigma[I2] (S - 131070) + 2^25) >> 26`` (a floor); the result
+    ``clip(I2 + n, 0, 255)``.
     """
-    img = image.astype(np.int64)
+    img = image.astype(np.int32)  # every value below fits; the noise term is int64
     if noise.defocus > 0:
         p = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
         rows = p[:-2] + 2 * p[1:-1] + p[2:]
@@ -633,18 +659,21 @@ def apply_noise(
     if noise.gain != 4096:
         img = np.minimum((img * noise.gain + 2048) >> 12, 255)
     if noise.sigma is not None:
-        d = capture_key(seed, capture, PIXEL_STREAM0 + camera)
-        z = draws64(d, img.size).reshape(img.shape)
-        m16 = np.uint64(0xFFFF)
-        s = (
-            (z & m16)
-            + ((z >> np.uint64(16)) & m16)
-            + ((z >> np.uint64(32)) & m16)
-            + (z >> np.uint64(48))
-        ).astype(np.int64)
-        sig = noise.sigma[img]
-        n = (2 * sig * (s - IRWIN_HALL_MEAN) + NOISE_DIVISOR) // (2 * NOISE_DIVISOR)
-        img = img + n
+        z = _pixel_draws(capture_key(seed, capture, PIXEL_STREAM0 + camera), img.size)
+        # the four 16-bit fields of each draw, summed (their order does not matter)
+        u = z.view(np.uint16).reshape(-1, 4)
+        s = u[:, 0].astype(np.int64)
+        s += u[:, 1]
+        s += u[:, 2]
+        s += u[:, 3]
+        s = s.reshape(img.shape)
+        s -= IRWIN_HALL_MEAN
+        s *= noise.sigma[img]
+        s += 1 << (NOISE_SHIFT - 1)
+        s >>= NOISE_SHIFT
+        s += img
+        noisy: NDArray[np.uint8] = np.clip(s, 0, 255).astype(np.uint8)
+        return noisy
     out: NDArray[np.uint8] = np.clip(img, 0, 255).astype(np.uint8)
     return out
 

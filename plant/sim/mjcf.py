@@ -384,8 +384,11 @@ def _t3(v: Iterable[float]) -> tuple[float, float, float]:
 
 
 def fine_cell(card: Card) -> float:
-    """Side of the squares of the ``lights`` condition's mask overlay (m): a 24th of the crop."""
-    return card.cameras.crop_side / 24.0
+    """Side of the squares of the ``lights`` condition's mask overlay (m): a 16th of the crop
+    (LED: 0.5 mm; a local light's cone is ~30 mm across at the board).  The overlay costs
+    more than its triangles: its fragments are shaded on top of the mask's (LED, two 160 px
+    cameras: +1.1 ms at a 16th, +3.6 ms at a 24th, against 1.3 ms for the clean scene)."""
+    return card.cameras.crop_side / 16.0
 
 
 def build_mjcf(card: Card, features: Iterable[str] = ()) -> str:
@@ -662,12 +665,9 @@ def _board(x: _Xml, card: Card, feats: frozenset[str] = frozenset()) -> None:
         rgba="0 0 0 0",
     )
     # What the cameras see of the board: the mask (group 0) and its copper and print (group 1).
-    x.leaf(
-        "geom", name="mask", type="mesh", mesh="mask", class_="visual", material="mask", group="0"
-    )
-    for name, material in (("copper", "copper"), ("traces", "trace"), ("silk", "silk")):
-        x.leaf("geom", name=name, type="mesh", mesh=name, class_="visual", material=material)
     if "lights" in feats:
+        # drawn before the mask it lies on, so that the mask's fragments under it fail the
+        # depth test early instead of being shaded twice (llvmpipe pays per fragment too)
         x.leaf(
             "geom",
             name="mask_fine",
@@ -677,6 +677,11 @@ def _board(x: _Xml, card: Card, feats: frozenset[str] = frozenset()) -> None:
             material="mask",
             group="0",
         )
+    x.leaf(
+        "geom", name="mask", type="mesh", mesh="mask", class_="visual", material="mask", group="0"
+    )
+    for name, material in (("copper", "copper"), ("traces", "trace"), ("silk", "silk")):
+        x.leaf("geom", name=name, type="mesh", mesh=name, class_="visual", material=material)
     if "clutter" in feats:
         _clutter(x, card)
     x.close("body")

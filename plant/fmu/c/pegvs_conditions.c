@@ -23,7 +23,8 @@
 #define PV_STREAM_NOISE 3
 #define PV_STREAM_PIXELS0 16
 #define PV_IRWIN_HALL_MEAN 131070
-#define PV_NOISE_DIVISOR (37837LL * 1024LL)
+#define PV_NOISE_SHIFT 26
+#define PV_SIGMA_SCALE (67108864.0 / 37837.0)
 
 static inline uint64_t pv_mix64(uint64_t z) {
   z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
@@ -267,10 +268,9 @@ void pv_capture(pv_instance* inst) {
 
 /* ------------------------------------------------------ image noise (conditions.apply_noise) */
 
-static inline int64_t pv_floordiv(int64_t a, int64_t b) {
-  int64_t q = a / b;
-  if ((a % b != 0) && ((a < 0) != (b < 0))) q--;
-  return q;
+/* floor(a / 2^s) for any sign (not relying on >> of a negative number) */
+static inline int64_t pv_floor_shift(int64_t a, int s) {
+  return a >= 0 ? a >> s : -(((-a) + ((INT64_C(1) << s) - 1)) >> s);
 }
 
 void pv_noise(const pv_instance* inst, int cam, uint8_t* rgb, int w, int h, uint8_t* scratch) {
@@ -295,7 +295,8 @@ void pv_noise(const pv_instance* inst, int cam, uint8_t* rgb, int w, int h, uint
   int64_t sigma[256];
   int have_sigma = read > 0.0 || shot > 0.0;
   for (int v = 0; v < 256 && have_sigma; v++) {
-    sigma[v] = (int64_t)floor(sqrt(read * read + shot * (double)v) * 1024.0 + 0.5);
+    double sd = sqrt(read * read + shot * (double)v);
+    sigma[v] = (int64_t)floor(sd * PV_SIGMA_SCALE + 0.5);
   }
   const size_t n = (size_t)w * (size_t)h * 3;
   memcpy(scratch, rgb, n);
@@ -325,8 +326,8 @@ void pv_noise(const pv_instance* inst, int cam, uint8_t* rgb, int w, int h, uint
           uint64_t z = pv_draw(pkey, ((uint64_t)y * (uint64_t)w + (uint64_t)x) * 3u + (uint64_t)ch);
           int64_t sum = (int64_t)(z & 0xFFFF) + (int64_t)((z >> 16) & 0xFFFF) +
                         (int64_t)((z >> 32) & 0xFFFF) + (int64_t)(z >> 48);
-          int64_t num = 2 * sigma[v] * (sum - PV_IRWIN_HALL_MEAN) + PV_NOISE_DIVISOR;
-          v += pv_floordiv(num, 2 * PV_NOISE_DIVISOR);
+          int64_t num = sigma[v] * (sum - PV_IRWIN_HALL_MEAN) + (INT64_C(1) << (PV_NOISE_SHIFT - 1));
+          v += pv_floor_shift(num, PV_NOISE_SHIFT);
         }
         rgb[at] = (uint8_t)(v < 0 ? 0 : (v > 255 ? 255 : v));
       }
