@@ -19,7 +19,9 @@ event              fields besides ``event`` and ``insertion``
 ``failure``        ``attempts``, ``reason``: the search (or the sampling after it) gave up;
                    the insertion yields no samples
 ``sample_start``   ``sample`` (0-based index), ``target`` [3]: the TCP moves to a sample pose
-``sample_end``     ``sample``: its images are taken (between start and end)
+``sample_end``     ``sample``: its images are taken (between start and end); ``occlusion``
+                   [cams] (optional: the fraction of each crop an occluder covered, in a
+                   world of conditions; the dataset's extra ``occlusion``)
 ``servo_iteration``  ``iteration`` (1-based), ``correction`` [3] (m, world: the commanded
                    in-plane correction ``e``), ``capture_stamp`` (ns: the images it used),
                    ``tcp`` [3] (the TCP at that capture)

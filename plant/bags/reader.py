@@ -68,7 +68,7 @@ class LoggedInsertion:
     success_stamp: int | None
     success_tcp: FloatArray | None
     samples: tuple[LoggedSample, ...]
-    extras: dict[str, FloatArray]
+    extras: dict[str, NDArray[Any]]
     source: dict[str, Any]
     events: tuple[ev.Event, ...]
 
@@ -285,7 +285,7 @@ def _assemble_insertion(
     for e in events:
         if e.kind == ev.INSERTION_START and isinstance(e.fields.get("source"), dict):
             source = dict(e.fields["source"])
-    extras: dict[str, FloatArray] = {}
+    extras: dict[str, NDArray[Any]] = {}
     success_tcp = None
     if success is not None:
         if isinstance(success.fields.get("attempts"), int):
@@ -313,6 +313,7 @@ def _assemble_insertion(
                 extras[str(key)] = arr
     starts: dict[int, ev.Event] = {}
     windows: list[tuple[int, int, int]] = []
+    occlusion: list[Any] = []  # sample_end's covered fractions (recorded in a world of conditions)
     for e in events:
         if failed or e.kind not in (ev.SAMPLE_START, ev.SAMPLE_END):
             continue
@@ -331,6 +332,7 @@ def _assemble_insertion(
             if index not in starts:
                 raise BagError(f"{where}: sample_end of sample {index} without its sample_start")
             windows.append((index, starts.pop(index).stamp, e.stamp))
+            occlusion.append(e.fields.get("occlusion"))
     if starts:
         missing = ", ".join(str(k) for k in sorted(starts))
         raise BagError(f"{where}: sample(s) {missing} have no sample_end (bag cut short?)")
@@ -360,6 +362,11 @@ def _assemble_insertion(
         samples.append(
             LoggedSample(index, (t0, t1), poses[k].copy(), int(pose_stamps[k]), tuple(refs))
         )
+    if samples and all(isinstance(o, list) and len(o) == len(streams) for o in occlusion):
+        covered = np.asarray(occlusion, dtype=np.float32)
+        if not np.all(np.isfinite(covered)):
+            raise BagError(f"{where}: sample_end occlusion is not finite")
+        extras["occlusion"] = covered
     return LoggedInsertion(
         insertion_id=iid,
         start=events[0].stamp,

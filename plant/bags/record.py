@@ -42,6 +42,7 @@ from plant.cell.controllers import Command, Controller, Observation
 from plant.cell.loop import Outcome
 from plant.cell.servo_model import ServoModel
 from plant.errors import BagError
+from plant.sim.conditions import DEFAULT_WORLD, World, parse_world
 from plant.sim.physics import Plant
 from plant.sim.render import CropSet, close_shared_renderers
 from plant.workflows.collect import (
@@ -317,11 +318,12 @@ def record_insertion(
     servo: ServoModel | None = None,
     servo_iters: int = 3,
     rate: float = DEFAULT_RATE,
+    world: World | str = DEFAULT_WORLD,
 ) -> tuple[bool, int, int]:
     """Record insertion ``index``: :func:`plant.workflows.collect.collect_insertion` with hooks that
-    log it.  Returns ``(succeeded, attempts, last stamp)``."""
+    log it (in ``world``).  Returns ``(succeeded, attempts, last stamp)``."""
     hooks = _BagHooks(bag, insertion_id(card, seed, index), base, rate, servo, servo_iters)
-    result = collect_insertion(card, seed, index, samples, hooks=hooks)
+    result = collect_insertion(card, seed, index, samples, hooks=hooks, world=world)
     if isinstance(result, InsertionRecord):
         ok, attempts = True, result.attempts
     else:
@@ -365,7 +367,8 @@ class _SampleEvents:
         t0, target = pending if pending is not None else (t_now, self._plant.target)
         self._log.event(t0, SAMPLE_START, sample=self._index, target=target.tolist())
         crops = self._plant.crops()
-        self._log.event(t_now, SAMPLE_END, sample=self._index)
+        covered = [float(v) for v in self._plant.occlusion]
+        self._log.event(t_now, SAMPLE_END, sample=self._index, occlusion=covered)
         self._index += 1
         return crops
 
@@ -383,8 +386,10 @@ def record(
     compressed_images: bool = False,
     rate: float = DEFAULT_RATE,
     progress: bool = True,
+    world: World | str = DEFAULT_WORLD,
 ) -> dict[str, Any]:
-    """Record ``insertions`` successful insertions (as the sim source collects them) into a bag.
+    """Record ``insertions`` successful insertions (as the sim source collects them, in
+    ``world``, default ``default``) into a bag.
 
     Failed searches are logged (``failure`` events) and another insertion is
     drawn, at most :data:`plant.workflows.collect.MAX_TRIES_FACTOR` times the asked
@@ -394,6 +399,7 @@ def record(
         raise BagError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
     if not (math.isfinite(rate) and rate > 0):
         raise BagError(f"--rate must be positive, got {rate}")
+    w = parse_world(world)
     began = time.perf_counter()
     info_plant = Plant(card, seed=0)
     cameras, l_vec = info_plant.nominal_cameras, info_plant.l
@@ -416,6 +422,7 @@ def record(
             model=None if servo is None else servo.ref,
             seed=int(seed),
             samples=int(samples),
+            world=w.name,
         )
         bag.set_cameras(t0, cameras)
         base = t0 + NS
@@ -439,6 +446,7 @@ def record(
                     servo=servo,
                     servo_iters=servo_iters,
                     rate=rate,
+                    world=w,
                 )
                 iid = insertion_id(card, seed, index)
                 if ok:

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from plant.errors import BagError
+from plant.sim.conditions import add_conditions_argument, parse_world
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -49,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     rec.add_argument("--registry", default=None, help="model registry (default: $PEGVS_REGISTRY)")
     rec.add_argument("--iters", type=int, default=3, help="servo iterations (default 3)")
+    add_conditions_argument(rec)
     rec.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
     rec.set_defaults(func=run_record)
@@ -84,6 +86,7 @@ def run_record(args: argparse.Namespace) -> int:
     from vsdata.cards import load_card
 
     card = load_card(args.card)
+    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
     insertions = card.collection.insertions if args.insertions is None else args.insertions
     samples = card.collection.samples if args.samples is None else args.samples
     if args.seed < 0:
@@ -108,6 +111,7 @@ def run_record(args: argparse.Namespace) -> int:
         compressed_images=args.images == "png",
         rate=args.rate,
         progress=not args.quiet,
+        world=world,
     )
     if args.json:
         json.dump(summary, sys.stdout, indent=2)

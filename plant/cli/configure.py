@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from plant.errors import ExperimentError
+from plant.sim.conditions import add_conditions_argument, parse_world
 from plant.workflows.configure import ConfigureSettings, DriftEvent, configure
 from vsdata.cards import load_card
 
@@ -95,6 +96,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="ARG",
         help="extra argument passed to `vszoo train` (repeatable, e.g. --train-arg=--epochs=30)",
     )
+    add_conditions_argument(p)
     p.add_argument("--json", action="store_true", help="print the loop report as JSON on stdout")
     p.set_defaults(func=run)
 
@@ -102,6 +104,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run(args: argparse.Namespace) -> int:
     """Run the loop; exit 0 when servoing is on at the end, 1 when it never passed the gate."""
     card = load_card(args.card)
+    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
     for name in ("max_insertions", "min_insertions", "retrain_every"):
         if getattr(args, name) < 1:
             raise ExperimentError(f"--{name.replace('_', '-')} must be >= 1")
@@ -126,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         drift_at=args.drift_at,
         drift_kind=args.drift_kind,
         train_args=tuple(args.train_arg),
+        world=world.name,
     )
     report = configure(
         card, args.registry, args.data, settings, log=lambda m: print(m, file=sys.stderr)

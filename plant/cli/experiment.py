@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from plant.errors import ExperimentError
+from plant.sim.conditions import add_conditions_argument, parse_world
 from plant.workflows.experiment import (
     DEFAULT_ARMS,
     POSITIONING_STAGES,
@@ -73,6 +74,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         default=None,
         help="charge this per forward pass instead of the measured time (deterministic runs)",
     )
+    add_conditions_argument(p)
     p.add_argument("--json", action="store_true", help="print results.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -85,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         raise ExperimentError("--cards names no card")
     if len(set(names)) != len(names):
         raise ExperimentError(f"--cards names a card twice: {args.cards}")
+    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
     arms = DEFAULT_ARMS if not args.arms else tuple(Arm.parse(s) for s in args.arms)
     check_arms(arms)
     extra = {} if args.max_time is None else {"max_time": args.max_time}
@@ -95,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         tolerance=args.tolerance_mm * 1e-3,
         seed=args.seed,
         inference_time=None if args.inference_ms is None else args.inference_ms * 1e-3,
+        world=world.name,
         **extra,
     )
     cards = [load_card(n) for n in names]

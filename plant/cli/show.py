@@ -3,7 +3,9 @@
 The picture has three rows: the overview camera; each camera's full image
 (true cameras) with the crop outline (nominal calibration) and the projected
 nominal hole; each camera's crop, enlarged without smoothing, with ``u``
-running to the right.
+running to the right.  ``--conditions WORLD`` (default ``default``, the card's ranges)
+draws the world's conditions: the part's turn, the board's height, the clutter, the
+shadow light, and one capture's local lights, occluders and sensor noise.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.errors import PlantError
+from plant.sim.conditions import add_conditions_argument, parse_world
 from plant.sim.physics import Plant
-from plant.sim.variation import no_variation
+from plant.sim.variation import no_variation, sample_variation
 from vsdata.cards import load_card
 
 _OVERVIEW_SIZE = (640, 480)
@@ -55,6 +58,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar=("X", "Y"),
         help="in-plane TCP offset from the nominal hole (default 0 0)",
     )
+    add_conditions_argument(p)
     p.add_argument("--json", action="store_true", help="print a summary as JSON on stdout")
     p.set_defaults(func=run)
 
@@ -66,8 +70,15 @@ def run(args: argparse.Namespace) -> int:
     if args.out.parent and not args.out.parent.exists():
         raise PlantError(f"--out: directory {str(args.out.parent)!r} does not exist")
     card = load_card(args.card)
-    variation = None if args.seed is not None else no_variation(card)
-    plant = Plant(card, variation, seed=args.seed or 0)
+    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
+    seed = args.seed or 0
+    # without --seed the nominal plant, with the world's conditions drawn from seed 0
+    variation = (
+        sample_variation(card, seed, world)
+        if args.seed is not None
+        else no_variation(card, world, seed)
+    )
+    plant = Plant(card, variation, seed=seed)
     height = card.robot.approach_height if args.height_mm is None else args.height_mm * 1e-3
     if not np.isfinite(height):
         raise PlantError("--height-mm must be finite")
@@ -81,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
             "out": str(args.out),
             "card": card.name,
             "tcp": plant.tcp_position.tolist(),
+            "world": world.name,
             "variation": plant.variation.to_dict(),
+            "occlusion": [float(v) for v in plant.occlusion],
             "cameras": [c.to_dict() for c in plant.true_cameras],
             "size": [int(picture.shape[1]), int(picture.shape[0])],
         }

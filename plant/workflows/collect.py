@@ -27,6 +27,13 @@ centre (Sec. III-C of the paper).  The simulator's truth (``true_hole``, and
 ``true_success_tcp``, the TCP position that centres the pins over the holes) is stored
 in the insertion's extras for evaluation and never used as a label.
 
+The plant is that of a world of conditions (:mod:`plant.sim.conditions`; ``--conditions``,
+default ``default``: the card's ranges, the disturbances the cell has, so the
+self-supervised data holds them).  The dataset records the world (``info.json``'s
+``extra.world`` and every insertion's ``source.world``) and, per insertion, the fraction
+of each crop an occluder covered (the extra ``occlusion``, float32 ``[N, cams]``, zeros
+without occluders).
+
 Everything is drawn from seeds derived from ``--seed`` and the insertion
 index, so a build is deterministic and each insertion is reproducible alone
 (:func:`collect_insertion`).  Each insertion is written atomically; an
@@ -52,7 +59,8 @@ from numpy.typing import NDArray
 from plant.cell.controllers import Controller, SpiralSearch
 from plant.cell.controllers.grid import plane_basis
 from plant.cell.loop import DEFAULT_CONTROL_PERIOD, Outcome, run_controller
-from plant.errors import PlantError
+from plant.errors import ConditionsError, PlantError
+from plant.sim.conditions import DEFAULT_WORLD, World, add_conditions_argument, parse_world
 from plant.sim.physics import Plant
 from plant.sim.render import close_shared_renderers
 from plant.sim.variation import sample_variation
@@ -145,7 +153,12 @@ def label_position(
         return success, None
     hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
     centring = centre_success(
-        plant, card, success, hop_height=hop, guard_height=min(SEARCH_GUARD_HEIGHT, hop)
+        plant,
+        card,
+        success,
+        hop_height=hop,
+        guard_height=min(SEARCH_GUARD_HEIGHT, hop),
+        height_range=getattr(plant, "board_height_range", None),
     )
     return centring.position, centring
 
@@ -154,12 +167,16 @@ def collection_search(
     card: Card,
     hole_estimate: FloatArray,
     l: FloatArray,  # noqa: E741 - the paper's name
+    height_range: float | None = None,
 ) -> SpiralSearch:
     """The spiral search the collection runs: the card's, with :data:`SEARCH_HOP_HEIGHT` and
-    :data:`SEARCH_GUARD_HEIGHT`."""
+    :data:`SEARCH_GUARD_HEIGHT` above the highest board of ``height_range`` (default the
+    card's whole ``[conditions] height``; the world's: :attr:`Plant.board_height_range`)."""
     hop = min(SEARCH_HOP_HEIGHT, card.robot.approach_height)
     guard = min(SEARCH_GUARD_HEIGHT, hop)
-    return SpiralSearch.from_card(card, hole_estimate, l, hop_height=hop, guard_height=guard)
+    return SpiralSearch.from_card(
+        card, hole_estimate, l, hop_height=hop, guard_height=guard, height_range=height_range
+    )
 
 
 @dataclass(frozen=True)
@@ -195,19 +212,30 @@ def sample_at_success(
     rng: np.random.Generator,
     samples: int,
     on_sample: Callable[[], None] | None = None,
+    *,
+    occlusion: NDArray[np.float32] | None = None,
 ) -> tuple[NDArray[np.uint8], FloatArray]:
     """Retract out of the holes, then crops ``[N, cams, r, r, 3]`` and offsets ``[N, 3]``.
 
     The offsets are drawn with :func:`sample_offsets` from the card's collection
-    ranges; the TCP is placed at each and held until settled (:func:`settle_at`), and
-    the recorded offset of each sample is the measured TCP minus ``success``.
-    ``on_sample`` is called after each sample (progress).
+    ranges (raised by the plant's board height range, :attr:`Plant.board_height_range`,
+    so that no sample lies in a board that sits higher); the TCP is placed at each and
+    held until settled (:func:`settle_at`), and the recorded offset of each sample is
+    the measured TCP minus ``success``.
+    ``on_sample`` is called after each sample (progress).  ``occlusion`` (``[N, cams]``),
+    when given, receives each capture's covered fractions (:attr:`Plant.occlusion`).
     """
     l_vec = plant.l
     settle_at(plant, success - card.robot.approach_height * l_vec)
     wanted = sample_offsets(
         rng, samples, l_vec, card.collection.offset_radius, card.collection.offset_depth
     )
+    # ``success`` lies on the nominal contact plane; where the board may sit higher (the
+    # world's height range) the samples start that much higher, clear of it.  The labels
+    # are in-plane and do not change.
+    lift = float(getattr(plant, "board_height_range", 0.0) or 0.0)
+    if lift > 0:
+        wanted = wanted - lift * l_vec
     r = card.cameras.resolution
     crops = np.empty((samples, card.cameras.count, r, r, 3), dtype=np.uint8)
     offsets = np.empty((samples, 3))
@@ -215,6 +243,8 @@ def sample_at_success(
         tcp = settle_at(plant, success + wanted[k], place=True)
         offsets[k] = tcp - success
         crops[k] = plant.crops()
+        if occlusion is not None:
+            occlusion[k] = plant.occlusion
         if on_sample is not None:
             on_sample()
     return crops, offsets
@@ -255,7 +285,9 @@ class CollectionHooks:
 
     def controller(self, card: Card, plant: Plant) -> Controller:
         """The search's controller (``plant`` is the real one: its nominal hole and ``l``)."""
-        return collection_search(card, search_estimate(card, plant), plant.l)
+        return collection_search(
+            card, search_estimate(card, plant), plant.l, plant.board_height_range
+        )
 
     def succeeded(
         self, plant: Plant, outcome: Outcome, label: FloatArray, extras: dict[str, FloatArray]
@@ -280,8 +312,9 @@ def collect_insertion(
     on_sample: Callable[[], None] | None = None,
     *,
     hooks: CollectionHooks | None = None,
+    world: World | str = DEFAULT_WORLD,
 ) -> InsertionRecord | FailedInsertion:
-    """Collect insertion ``index`` of a build seeded ``seed`` (deterministic).
+    """Collect insertion ``index`` of a build seeded ``seed`` (deterministic) in ``world``.
 
     Returns the record, or why there is none: a failed spiral search, or a
     :class:`PlantError` of the simulation (e.g. a sample that did not settle).
@@ -292,7 +325,7 @@ def collect_insertion(
     """
     hooks = CollectionHooks() if hooks is None else hooks
     s = insertion_seed(seed, index)
-    variation = sample_variation(card, s)
+    variation = sample_variation(card, s, world)
     real = Plant(card, variation, seed=s)
     plant = hooks.wrap_plant(real)
     source: dict[str, Any] = {
@@ -302,6 +335,7 @@ def collect_insertion(
         "build_seed": int(seed),
         "index": int(index),
         "seed": s,
+        "world": variation.world.name,
         "variation": variation.to_dict(),
     }
     hooks.started(real, dict(source))
@@ -318,7 +352,7 @@ def collect_insertion(
         failed = FailedInsertion(index, f"spiral search failed: {why}", outcome)
         hooks.ended(real, failed)
         return failed
-    extras = {
+    extras: dict[str, NDArray[Any]] = {
         "true_hole": real.true_hole,
         "true_success_tcp": real.true_success_tcp,
     }
@@ -330,9 +364,10 @@ def collect_insertion(
         return failed
     hooks.succeeded(real, outcome, success, extras)
     rng = np.random.default_rng(np.random.SeedSequence([s, 0xC011EC7]))
+    occlusion = np.zeros((samples, card.cameras.count), dtype=np.float32)
     try:
         crops, offsets = sample_at_success(
-            hooks.wrap_sampler(plant), card, success, rng, samples, on_sample
+            hooks.wrap_sampler(plant), card, success, rng, samples, on_sample, occlusion=occlusion
         )
     except PlantError as exc:
         failed = FailedInsertion(index, f"sampling failed: {exc}", outcome)
@@ -347,6 +382,7 @@ def collect_insertion(
     }
     if centring is not None:
         source["centring"] = centring.as_dict()
+    extras["occlusion"] = occlusion
     record = InsertionRecord(
         insertion_id=insertion_id(card, seed, index),
         crops=crops,
@@ -383,8 +419,10 @@ def collect(
     test: float | None = None,
     progress: bool = True,
     append: bool = False,
+    world: World | str = DEFAULT_WORLD,
 ) -> dict[str, Any]:
-    """Build a dataset of ``insertions`` spiral-search insertions of ``card`` at ``out``.
+    """Build a dataset of ``insertions`` spiral-search insertions of ``card`` at ``out``,
+    in ``world`` (default ``default``: the card's conditions).
 
     A failed search is logged in the summary and another insertion is drawn in
     its place (at most :data:`MAX_TRIES_FACTOR` times the asked number).  The
@@ -404,6 +442,10 @@ def collect(
     test_fraction = card.training.test_fraction if test is None else float(test)
     if not (0.0 <= test_fraction < 1.0):
         raise SourceError(f"--test must lie in [0, 1), got {test_fraction}")
+    try:
+        w = parse_world(world)
+    except ConditionsError as exc:
+        raise SourceError(f"--conditions: {exc}") from None
     info_plant = Plant(card, seed=0)
     info = info_plant.dataset_info(
         source="sim",
@@ -414,10 +456,11 @@ def collect(
             "offset_depth": card.collection.offset_depth,
             "search_tolerance": card.collection.search_tolerance,
             "search_radius": card.collection.search_radius,
+            "world": w.to_dict(),
         },
     )
     info_plant.close()
-    writer = _open_for_append(out, card) if append else DatasetWriter.create(out, info)
+    writer = _open_for_append(out, card, w) if append else DatasetWriter.create(out, info)
     existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []
@@ -445,7 +488,7 @@ def collect(
                     continue
                 done_before = bar.count
                 result = collect_insertion(
-                    card, seed, index, samples, on_sample=lambda: bar.update(1)
+                    card, seed, index, samples, on_sample=lambda: bar.update(1), world=w
                 )
                 if isinstance(result, InsertionRecord):
                     result.write(writer)
@@ -482,6 +525,7 @@ def collect(
         "samples": n_samples,
         "resolution": card.cameras.resolution,
         "cameras": card.cameras.count,
+        "world": w.name,
         "failed_searches": failed,
         "attempts": attempts,
         "mean_attempts": float(np.mean(attempts)) if attempts else None,
@@ -493,10 +537,18 @@ def collect(
     }
 
 
-def _open_for_append(out: Path, card: Card) -> DatasetWriter:
-    """Open an existing dataset at ``out`` to append, checking it is this card's sim data."""
+def _open_for_append(out: Path, card: Card, world: World) -> DatasetWriter:
+    """Open an existing dataset at ``out`` to append, checking it is this card's sim data
+    of the same world."""
     writer = DatasetWriter.open(out)
     info = writer.info
+    extra = info.extra if isinstance(info.extra, dict) else {}
+    had = World.from_dict(extra.get("world"))  # a dataset from before the conditions: none
+    if (had.strengths, had.extreme) != (world.strengths, world.extreme):
+        writer.close()
+        raise SourceError(
+            f"{out}: collected in world {had.name!r}, this build is in {world.name!r}"
+        )
     if info.source != "sim" or info.component != card.name:
         writer.close()
         raise SourceError(
@@ -539,8 +591,9 @@ class SimSource:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         """``--card`` (required), ``--insertions``, ``--samples``, ``--seed``, ``--resolution``,
-        ``--val``, ``--test``."""
+        ``--val``, ``--test``, ``--conditions``."""
         parser.add_argument("--card", required=True, metavar="CARD", help="card name or .toml")
+        add_conditions_argument(parser)
         parser.add_argument(
             "--insertions", type=int, default=None, help="insertions (default: the card's)"
         )
@@ -564,6 +617,9 @@ class SimSource:
             help="test fraction of the insertion split, held out of training and selection;"
             " the deploy gate is measured on it (default: the card's; 0: none)",
         )
+        from vsdata.fleet import add_ray_arguments
+
+        add_ray_arguments(parser, workers="collecting actors with --ray (default 2)")
 
     def build(self, args: argparse.Namespace, out: Path, progress: bool) -> dict[str, Any]:
         """Collect into ``out``; bad arguments raise :class:`vsdata.errors.SourceError`."""
@@ -576,6 +632,25 @@ class SimSource:
         samples = card.collection.samples if args.samples is None else args.samples
         if args.seed < 0:
             raise SourceError(f"--seed must be >= 0, got {args.seed}")
+        try:
+            world = parse_world(args.conditions)
+        except ConditionsError as exc:
+            raise SourceError(f"--conditions: {exc}") from None
+        if getattr(args, "ray", None) is not None or getattr(args, "workers", None) is not None:
+            from plant.fleet.collect import build_from_args
+
+            return build_from_args(
+                args,
+                card,
+                out,
+                progress,
+                insertions=insertions,
+                samples=samples,
+                seed=args.seed,
+                val=args.val,
+                test=args.test,
+                world=world,
+            )
         return collect(
             card,
             out,
@@ -585,4 +660,5 @@ class SimSource:
             val=args.val,
             test=args.test,
             progress=progress,
+            world=world,
         )

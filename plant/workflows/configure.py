@@ -78,6 +78,7 @@ class ConfigureSettings:
     drift_at: int | None = None  # inject a change of the cell from the run's insertion N on
     drift_kind: str = "camera"  # "camera": camera 0 knocked by 3 mm; "lighting": gain x 0.3
     train_args: tuple[str, ...] = ()  # extra arguments of `vszoo train`
+    world: str = "default"  # the cell's conditions (plant.sim.conditions): none, default, all
 
 
 @dataclass
@@ -464,7 +465,7 @@ def configure(
                     servo_since = i
                     monitor.reset()
             seed = CONFIGURE_SEED_BASE + settings.seed * 100_000 + i
-            variation = sample_variation(card, seed)
+            variation = sample_variation(card, seed, settings.world)
             drifted = i >= drift_from
             if drifted:
                 variation = drifted_variation(variation, settings.drift_kind)
@@ -615,7 +616,7 @@ def _one_insertion(
 
     def make_spiral(centre: FloatArray) -> SpiralSearch:
         search = (
-            SpiralSearch.from_card(card, centre, l)
+            SpiralSearch.from_card(card, centre, l, height_range=plant.board_height_range)
             if servo is None or trust_radius is None
             else FallbackSpiral.for_card(
                 card, centre, search_estimate(card, plant), trust_radius, l
@@ -673,10 +674,13 @@ def _collect(
     simulated time the centring probes took (the cell's time, like the search's)."""
     success, centring = label_position(plant, card, np.asarray(record["success_position"]))
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC011EC7]))
-    crops, offsets = sample_at_success(plant, card, success, rng, samples)
+    occlusion = np.zeros((samples, card.cameras.count), dtype=np.float32)
+    crops, offsets = sample_at_success(plant, card, success, rng, samples, occlusion=occlusion)
     if writer is None:
-        writer = DatasetWriter.create(data, plant.dataset_info(source="configure"))
+        world = {"world": plant.world.to_dict()}
+        writer = DatasetWriter.create(data, plant.dataset_info(source="configure", extra=world))
     source: dict[str, Any] = {"kind": "configure", "seed": seed, "search": {"time": record["time"]}}
+    source["world"] = plant.world.name
     if centring is not None:
         source["centring"] = centring.as_dict()
     writer.add_insertion(
@@ -686,6 +690,10 @@ def _collect(
         success_tcp=success,
         attempts=int(record["attempts"]),
         source=source,
-        extras={"true_hole": plant.true_hole, "true_success_tcp": plant.true_success_tcp},
+        extras={
+            "true_hole": plant.true_hole,
+            "true_success_tcp": plant.true_success_tcp,
+            "occlusion": occlusion,
+        },
     )
     return writer, 0.0 if centring is None else centring.sim_seconds

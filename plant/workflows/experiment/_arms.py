@@ -116,7 +116,13 @@ def _servo_timing(controller: Controller) -> Timing:
 
 
 def _build_spiral(ctx: StageContext, centre: FloatArray) -> Controller:
-    return SpiralSearch.from_card(ctx.card, centre, ctx.plant.l, tolerance=ctx.settings.tolerance)
+    return SpiralSearch.from_card(
+        ctx.card,
+        centre,
+        ctx.plant.l,
+        tolerance=ctx.settings.tolerance,
+        height_range=getattr(ctx.plant, "board_height_range", None),
+    )
 
 
 def _spiral_timing(controller: Controller) -> Timing:

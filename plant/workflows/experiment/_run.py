@@ -90,7 +90,7 @@ def run_component(
     trials: list[Trial] = []
     for i in range(settings.trials):
         draw = draw_trial(card, settings, i)
-        variation = sample_variation(card, draw.variation_seed)
+        variation = sample_variation(card, draw.variation_seed, settings.world)
         for arm in arms:
             plant = plant_factory(card, variation)
             trials.append(_trial(card, plant, arm, draw, models.get(arm.name, {}), settings))

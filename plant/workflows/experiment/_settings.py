@@ -23,9 +23,17 @@ class ExperimentSettings:
     max_time: float = DEFAULT_MAX_TIME
     control_period: float = 0.005  # the controllers tick at 200 Hz, a robot interface's rate
     servo_height: float = SERVO_HEIGHT
+    world: str = "default"  # the world of conditions of every trial (plant.sim.conditions)
 
     def __post_init__(self) -> None:
+        from plant.errors import ConditionsError
+        from plant.sim.conditions import parse_world
+
         problems = []
+        try:
+            parse_world(self.world)
+        except ConditionsError as exc:
+            problems.append(str(exc))
         if self.trials < 1:
             problems.append(f"trials must be >= 1, got {self.trials}")
         if self.n_iters < 1:

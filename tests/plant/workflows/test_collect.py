@@ -1,7 +1,8 @@
 """Self-supervised collection in simulation (``vsdata build --source sim``), through the CLI.
 
 The builds run the real plant: MuJoCo physics for the spiral search and
-rendering for the crops.
+rendering for the crops.  The tests that hold a build to fixed figures name the clean
+world (``--conditions none``); the build's default, the card's conditions, has its own.
 """
 
 from __future__ import annotations
@@ -32,11 +33,12 @@ def _build(out: Path, *extra: str, timeout: float = 300) -> subprocess.Completed
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Three small LED builds: seed 1 twice and seed 2 once."""
+    """Three small LED builds in the clean world: seed 1 twice and seed 2 once."""
     root = tmp_path_factory.mktemp("sim")
     paths = {"a": root / "a", "b": root / "b", "c": root / "c"}
     for key, seed in (("a", "1"), ("b", "1"), ("c", "2")):
         args = ["--card", "LED", "--insertions", "3", "--samples", "6", "--seed", seed]
+        args += ["--conditions", "none"]
         proc = _build(paths[key], *args, "--json")
         assert proc.returncode == 0, proc.stderr
         assert "Traceback" not in proc.stderr
@@ -110,7 +112,9 @@ def test_without_centring_the_label_is_the_raw_success_position(tmp_path: Path) 
     card_path = tmp_path / "RAW.toml"
     card_path.write_text(text)
     out = tmp_path / "raw"
-    proc = _build(out, "--card", str(card_path), "--insertions", "2", "--samples", "2")
+    proc = _build(
+        out, "--card", str(card_path), "--insertions", "2", "--samples", "2", "--conditions", "none"
+    )
     assert proc.returncode == 0, proc.stderr
     dataset = Dataset.open(out)
     for iid in dataset.insertion_ids:
@@ -219,9 +223,11 @@ def test_append_continues_a_build_as_if_uninterrupted(
 
     card = load_card("LED")
     out = tmp_path / "grown"
-    first = collect(card, out, insertions=2, samples=6, seed=1, progress=False)
+    first = collect(card, out, insertions=2, samples=6, seed=1, progress=False, world="none")
     assert first["insertions"] == 2 and first["already_present"] == 0
-    grown = collect(card, out, insertions=3, samples=6, seed=1, progress=False, append=True)
+    grown = collect(
+        card, out, insertions=3, samples=6, seed=1, progress=False, append=True, world="none"
+    )
     assert grown["insertions"] == 3 and grown["already_present"] == 2
     reference = Dataset.open(built["a"])  # the same card and seed, built in one go
     dataset = Dataset.open(out)
@@ -230,7 +236,11 @@ def test_append_continues_a_build_as_if_uninterrupted(
         np.testing.assert_array_equal(dataset.insertion(iid).crops, reference.insertion(iid).crops)
     assert dataset.verify() == []
     with pytest.raises(SourceError, match="sim data of C1"):
-        collect(load_card("C1"), out, insertions=1, samples=1, append=True, progress=False)
+        collect(
+            load_card("C1"), out, insertions=1, samples=1, append=True, progress=False, world="none"
+        )
+    with pytest.raises(SourceError, match="collected in world 'none'"):
+        collect(card, out, insertions=4, samples=6, seed=1, progress=False, append=True)
 
 
 @pytest.mark.parametrize(
@@ -240,6 +250,9 @@ def test_append_continues_a_build_as_if_uninterrupted(
         (["--card", "LED", "--samples", "0"], "at least 1"),
         (["--card", "LED", "--resolution", "4"], "resolution"),
         (["--card", "LED", "--val", "1.5"], "--val"),
+        (["--card", "LED", "--conditions", "glare"], "unknown condition 'glare'"),
+        (["--card", "LED", "--conditions", "lights:2"], "must lie in [0, 1]"),
+        (["--card", "LED", "--conditions", "noise:x"], "must be a number"),
     ],
 )
 def test_bad_arguments_fail_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
@@ -283,3 +296,31 @@ def test_insertion_seeds_are_distinct_and_stable() -> None:
     assert insertion_seed(0, 0) == 723782352
     # The build seed and the insertion index are not interchangeable.
     assert insertion_seed(7, 3) != insertion_seed(3, 7)
+
+
+@pytest.mark.slow
+def test_the_default_build_collects_in_the_cards_conditions(tmp_path: Path) -> None:
+    """The build's default world is the card's: the dataset says so and records, for every
+    capture, the fraction of each crop an occluder covered; 'all' covers every one."""
+    from plant.sim.variation import Variation
+    from vsdata.cards import load_card
+
+    card = load_card("LED")
+    for world in ("default", "all"):
+        out = tmp_path / world
+        args = ["--card", "LED", "--insertions", "2", "--samples", "5", "--seed", "3"]
+        proc = _build(out, *args, *([] if world == "default" else ["--conditions", world]))
+        assert proc.returncode == 0, proc.stderr
+        dataset = Dataset.open(out)
+        assert dataset.info.extra["world"]["name"] == world
+        assert dataset.verify() == []
+        for iid in dataset.insertion_ids:
+            ins = dataset.insertion(iid)
+            assert ins.source["world"] == world
+            v = Variation.from_dict(ins.source["variation"])
+            assert v.world.name == world and v.part_yaw != 0 and v.board_height != 0
+            occ = ins.extras["occlusion"]
+            assert occ.dtype == np.float32 and occ.shape == (5, card.cameras.count)
+            assert occ.max() <= 1.3 * card.conditions.occluders
+            if world == "all":
+                assert occ.min() > 0.5 * card.conditions.occluders
