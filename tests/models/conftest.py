@@ -80,6 +80,9 @@ def _build_sim_with_source(out: Path) -> None:
         "--out",
         str(out),
         "--quiet",
+        # the learning tests hold the model to fixed figures of the clean world
+        "--conditions",
+        "none",
     ]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
