@@ -45,3 +45,9 @@ class SourceError(VsdataError):
 class PerturbError(VsdataError):
     """A perturbation spec is malformed (unknown name, strength out of range) or its
     photographs are unusable (a folder with no readable image)."""
+
+
+class FleetError(VsdataError):
+    """Running on a Ray cluster is impossible as asked: Ray is not installed, the cluster
+    cannot be reached, a worker lacks a card or cannot write a shared path, a bad worker
+    count; or a torch.distributed launch failed."""
