@@ -264,7 +264,9 @@ def test_a_spiral_only_bag_has_nothing_to_replay_but_its_samples(tmp_path: Path)
 def test_replay_cli_with_a_registry_model(sim_dataset: Dataset, tmp_path: Path) -> None:
     from models import Registry, train
 
-    result = train(sim_dataset, max_epochs=1, leaky_contrast=False, progress=False)
+    result = train(  # two insertions: train and val, no test split (the promotion is forced)
+        sim_dataset, max_epochs=1, leaky_contrast=False, progress=False, test_fraction=0.0
+    )
     registry = Registry(tmp_path / "registry")
     registry.publish(result, alias="candidate")
     registry.promote("LED@candidate", "deployed", force=True, reason="replay test, untrained")
