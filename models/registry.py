@@ -5,7 +5,7 @@ Layout (root from ``--registry``, else ``$PEGVS_REGISTRY``, else
 
     index.json               components -> versions (with each manifest's sha256) and aliases
     events.jsonl             append-only log of publishes and promotions (forced ones marked)
-    .lock                    fcntl lock taken by every change of the index
+    .lock                    POSIX record lock (fcntl) taken by every change of the index
     LED/1/                   one version, never changed after its publish:
         weights.pt           state_dict + model config (rebuilds the eager model)
         model.onnx           the deployment form, run by ONNX Runtime (needs no zoo code)
@@ -31,6 +31,23 @@ processes publishing at once never lose a version or corrupt the index, and a
 killed publish leaves no half version.  :meth:`Registry.load` checks the
 manifest against the index and every file against the manifest, so a
 tampered or truncated artifact is refused.
+
+The lock holds across machines that share the registry's filesystem where that
+filesystem implements POSIX record locks (``fcntl(F_SETLKW)``) for all its clients; the
+lock is taken on the whole of ``.lock``, and the kernel (or, for a crashed client, the
+server's lease) releases it when its holder dies, so a killed publisher never wedges the
+registry.  Qualify: local filesystems (ext4, xfs, btrfs, tmpfs) for the processes of one
+machine; NFSv4 (locks are part of the protocol) and NFSv3 with the NLM lock manager
+(``lockd``/``rpc.statd`` running, not mounted ``nolock``); CephFS; GlusterFS; Lustre
+mounted ``-o flock``; IBM Storage Scale (GPFS); BeeGFS with
+``tuneUseGlobalFileLocks``; SMB 3 mounts (byte-range locks).  Do not qualify, because
+their locks are local to one client and every node would hold the lock at once: NFS
+mounted ``nolock`` or ``local_lock=posix|all``, Lustre ``-o localflock``, sshfs and other
+FUSE filesystems without lock forwarding.  A filesystem that refuses the lock (Lustre
+``-o noflock``, NFSv3 without lockd: ``ENOLCK``) is a :class:`RegistryError`, never a
+silent unlocked write.  POSIX locks (not ``flock``, which some of these emulate and some
+keep local) are what the network filesystems forward; within one process they do not
+exclude each other, so a process-wide mutex serialises its threads first.
 """
 
 from __future__ import annotations
@@ -47,6 +64,7 @@ import os
 import re
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,6 +118,10 @@ _COMPONENT = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
 _ALIAS = r"[a-z][a-z0-9_-]{0,31}"
 _REF = re.compile(rf"^(?P<component>{_COMPONENT})(?:/(?P<version>[0-9]+)|@(?P<alias>{_ALIAS}))?$")
 REF_HELP = "COMPONENT, COMPONENT@ALIAS or COMPONENT/VERSION (e.g. LED, LED@deployed, LED/3)"
+
+
+_PROCESS_LOCK = threading.Lock()
+"""Serialises the threads of one process before the registry's file lock (see ``_locked``)."""
 
 
 def default_root() -> Path:
@@ -242,17 +264,48 @@ class Registry:
     # --- index and lock ---------------------------------------------------------
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:
+        """Hold the registry's lock (see the module docstring: which filesystems qualify).
+
+        The process-wide mutex comes first: POSIX record locks do not exclude the threads
+        of one process, and closing any descriptor of ``.lock`` would drop them.
+        """
+        with _PROCESS_LOCK:
+            try:
+                self.root.mkdir(parents=True, exist_ok=True)
+                fd = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise RegistryError(
+                    f"{self.root}: cannot open the registry: {exc.strerror}"
+                ) from None
+            try:
+                try:
+                    fcntl.lockf(fd, fcntl.LOCK_EX)
+                except OSError as exc:
+                    raise RegistryError(
+                        f"{self.root}: its filesystem refuses the registry's lock"
+                        f" ({exc.strerror}); see models.registry for the filesystems that"
+                        " qualify"
+                    ) from None
+                try:
+                    yield
+                finally:
+                    fcntl.lockf(fd, fcntl.LOCK_UN)
+            finally:
+                os.close(fd)
+
+    def check_writable(self) -> None:
+        """Refuse (:class:`RegistryError`, one line) a registry this process cannot publish
+        to: the root cannot be made, written, or locked."""
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+            with tempfile.NamedTemporaryFile(dir=self.root, prefix=".probe."):
+                pass
         except OSError as exc:
-            raise RegistryError(f"{self.root}: cannot open the registry: {exc.strerror}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            yield
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
+            raise RegistryError(
+                f"registry {self.root} is not writable here: {exc.strerror or exc}"
+            ) from None
+        with self._locked():
+            pass
 
     def _require(self) -> None:
         if not (self.root / INDEX).is_file():
