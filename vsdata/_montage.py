@@ -66,6 +66,14 @@ def choose_samples(
     return [pairs[int(k)] for k in pick]
 
 
+def check_grid(samples: int, tile: int) -> None:
+    """A :class:`DatasetError` unless a montage of ``samples`` rows of ``tile`` px can be drawn."""
+    if samples < 1:
+        raise DatasetError(f"montage: samples must be positive, got {samples}")
+    if tile < 32:
+        raise DatasetError(f"montage: tile must be at least 32 px, got {tile}")
+
+
 def draw_montage(
     dataset: Dataset,
     out: Path,
@@ -76,10 +84,7 @@ def draw_montage(
     tile: int = 224,
 ) -> dict[str, Any]:
     """Draw the grid into the PNG ``out`` (written atomically); returns what was drawn."""
-    if samples < 1:
-        raise DatasetError(f"montage: samples must be positive, got {samples}")
-    if tile < 32:
-        raise DatasetError(f"montage: tile must be at least 32 px, got {tile}")
+    check_grid(samples, tile)
     info = dataset.info
     chosen = choose_samples(dataset, insertion_ids, samples, seed)
     cams = info.n_cameras

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from vsdata import _store
-from vsdata._montage import _text, choose_samples
+from vsdata._montage import _text, check_grid, choose_samples
 from vsdata._reader import Dataset
 from vsdata.errors import DatasetError
 from vsdata.perturb import Chain, Photos
@@ -33,10 +33,7 @@ def draw_perturb_montage(
     tile: int = 160,
 ) -> dict[str, Any]:
     """Draw the grid into the PNG ``out`` (written atomically); returns what was drawn."""
-    if samples < 1:
-        raise DatasetError(f"montage: samples must be positive, got {samples}")
-    if tile < 32:
-        raise DatasetError(f"montage: tile must be at least 32 px, got {tile}")
+    check_grid(samples, tile)
     info = dataset.info
     chosen = choose_samples(dataset, insertion_ids, samples, seed)
     cams = info.n_cameras
