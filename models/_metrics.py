@@ -28,10 +28,11 @@ def predict_images(net: torch.nn.Module, crops: NDArray[np.uint8]) -> NDArray[np
     was_training = net.training
     net.eval()
     out = []
+    device = next(net.parameters()).device  # a model training on a GPU is evaluated there
     with torch.inference_mode():
         for begin in range(0, s * cams, EVAL_BATCH):
             chunk = flat[begin : begin + EVAL_BATCH].permute(0, 3, 1, 2).float().div_(255.0)
-            out.append(net(chunk))
+            out.append(net(chunk.to(device)).cpu())
     net.train(was_training)
     y = torch.cat(out) if out else torch.zeros(0)
     result: NDArray[np.float32] = y.reshape(s, cams).numpy().astype(np.float32)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from typing import Any
 
@@ -119,6 +120,21 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also promote to 'deployed' if it passes the gate (exit 1 if not)",
     )
+    t.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default=None,
+        help="where to train: auto (CUDA where torch sees a GPU; the card's default), cpu or"
+        " cuda; the published model loads on the CPU either way",
+    )
+    t.add_argument(
+        "--ddp",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="data-parallel on N processes: launches torchrun --nproc-per-node N with these"
+        " arguments (torch.distributed, gloo on the CPU); the card's batch is split between them",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="JSON summary on stdout")
 
@@ -188,6 +204,33 @@ def build_parser() -> argparse.ArgumentParser:
     _registry_arg(ev)
     ev.add_argument("--json", action="store_true", help="JSON on stdout")
 
+    sw = sub.add_parser(
+        "sweep",
+        help="train every architecture x seed, publish all, 'candidate' to the best val",
+        description="Train every (architecture, seed) variant of a component, publish each to"
+        " the registry and point 'candidate' at the lowest validation in-plane RMSE; with --ray"
+        " each variant is a Ray task (num_cpus: --cpus, else the card's [training] cpus, else"
+        " 1; a GPU where the architecture wants one and the cluster has one).",
+    )
+    sw.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
+    sw.add_argument("--card", default=None, help="card (default: the dataset's component)")
+    sw.add_argument("--seeds", default="0", help="seeds: 0-7, 0,3,5 or 0-3,9 (default 0)")
+    sw.add_argument("--archs", default=None, help="architectures, e.g. compact,resnet18")
+    _registry_arg(sw)
+    sw.add_argument("--epochs", type=_positive_int, default=None, help="max epochs (card)")
+    sw.add_argument("--max-seconds", type=_positive_float, default=None, help="budget per variant")
+    sw.add_argument("--batch-size", type=_positive_int, default=None, help="batch size (card)")
+    sw.add_argument("--lr", type=_positive_float, default=None, help="learning rate (card)")
+    sw.add_argument("--patience", type=_positive_int, default=None, help="early stopping (card)")
+    sw.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None, help="(card)")
+    sw.add_argument(
+        "--cpus", type=_positive_int, default=None, help="CPUs (threads) per variant (card, else 1)"
+    )
+    from vsdata.fleet import add_ray_arguments
+
+    add_ray_arguments(sw)
+    sw.add_argument("--json", action="store_true", help="JSON on stdout")
+
     ar = sub.add_parser("archs", help="list the architectures")
     ar.add_argument("--json", action="store_true", help="JSON on stdout")
     for name, command in COMMANDS.items():
@@ -218,6 +261,23 @@ def _extras(m: dict[str, Any]) -> str:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from models import _distributed
+
+    if args.ddp is not None and args.ddp > 1 and not _distributed.launched():
+        raw = list(getattr(args, "raw_argv", None) or [])
+        rest = _distributed.strip_ddp(raw[raw.index("train") + 1 :] if "train" in raw else raw)
+        return _distributed.launch(args.ddp, rest)
+    if _distributed.launched():  # one of the processes torchrun started
+        replicas = _distributed.init_from_env(args.device or "auto")
+        try:
+            return _train_and_publish(args, replicas)
+        finally:
+            _distributed.shutdown()
+    return _train_and_publish(args, None)
+
+
+def _train_and_publish(args: argparse.Namespace, replicas: Any) -> int:
+    """Train, then (rank 0 of several processes, or the one process) publish and report."""
     from models.augment import AugmentConfig
     from models.registry import DEPLOYED, Registry
     from models.training import train
@@ -234,11 +294,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "leaky_contrast": False if args.no_leaky_contrast else None,
         "refresh": True if args.refresh else None,
         "augment": AugmentConfig() if args.no_augment else None,
+        "device": args.device,
     }
     overrides["perturb"] = _perturb_setting(args)
     registry = Registry(args.registry)
     Registry.check_alias(args.alias)
-    result = train(args.data, card=args.card, progress=not args.quiet, **overrides)
+    rank0 = replicas is None or replicas.rank == 0
+    result = train(args.data, card=args.card, progress=not args.quiet and rank0, **overrides)
+    if not rank0:  # the other processes of a data-parallel run publish nothing
+        return 0 if result.passes_gate or not (args.deploy or args.alias == DEPLOYED) else 1
     row = registry.publish(result, alias=None if args.alias == DEPLOYED else args.alias)
     deployed = None
     code = 0
@@ -398,6 +462,52 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from models.registry import default_root
+    from models.sweep import parse_archs, parse_seeds, render, sweep
+    from vsdata import Dataset
+    from vsdata.cards import load_card
+
+    info = Dataset.open(args.data).info
+    card = args.card or info.component
+    resolved = load_card(card)
+    if resolved.name != info.component:
+        raise ModelsError(f"the dataset is of {info.component!r}, the card is {resolved.name!r}")
+    archs = parse_archs(args.archs or resolved.training.arch)
+    seeds = parse_seeds(args.seeds)
+    registry = Path(args.registry) if args.registry else default_root()
+    overrides = {
+        k: v
+        for k, v in {
+            "max_epochs": args.epochs,
+            "max_seconds": args.max_seconds,
+            "batch_size": args.batch_size,
+            "learning_rate": args.lr,
+            "patience": args.patience,
+            "device": args.device,
+        }.items()
+        if v is not None
+    }
+    summary = sweep(
+        str(Path(args.data).resolve()),
+        str(resolved.path) if os.sep in card or card.endswith(".toml") else card,
+        str(registry.resolve()),
+        archs,
+        seeds,
+        overrides,
+        ray_address=args.ray,
+        cpus=args.cpus,
+        log=None if args.json else lambda line: print(line, file=sys.stderr),
+    )
+    if args.json:
+        print_json(summary)
+    else:
+        print(render(summary))
+    return 1 if summary["failed"] else 0
+
+
 def _cmd_archs(args: argparse.Namespace) -> int:
     from models.architectures import ARCHITECTURES, build_model, count_parameters
 
@@ -430,12 +540,14 @@ COMMANDS = {
     "export": _cmd_export,
     "eval": _cmd_eval,
     "archs": _cmd_archs,
+    "sweep": _cmd_sweep,
 }
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``vszoo``; returns the exit code."""
     parser = build_parser()
+    parser.set_defaults(raw_argv=list(sys.argv[1:] if argv is None else argv))
     return run_command(parser, argv, (ModelsError, VsdataError))
 
 

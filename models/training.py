@@ -56,7 +56,7 @@ import torch
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from models import _gate
+from models import _distributed, _gate
 from models._data import SampleSet, choose_split, joins_training, leaky_rows, load_samples
 from models._metrics import evaluate, predict_images
 from models.architectures import DeployModule, RegressorNet, build_model, count_parameters
@@ -97,6 +97,7 @@ class TrainConfig:
     refresh: bool = False
     threads: int | None = None  # torch threads; None: min(2, cpu count)
     ema_decay: float = 0.98  # per-step weight averaging for evaluation and checkpoints; 0: off
+    device: str = "auto"  # auto (CUDA where torch sees a GPU), cpu or cuda; published on the CPU
 
     def __post_init__(self) -> None:
         problems = []
@@ -131,6 +132,10 @@ class TrainConfig:
             problems.append(f"ema_decay must lie in [0, 1), got {self.ema_decay!r}")
         if self.weight_decay < 0:
             problems.append(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if self.device not in _distributed.DEVICES:
+            problems.append(
+                f"device must be one of {', '.join(_distributed.DEVICES)}, got {self.device!r}"
+            )
         if problems:
             raise TrainingError("bad training config: " + "; ".join(problems))
 
@@ -154,6 +159,8 @@ class TrainConfig:
                 colour_gain=t.augment.colour_gain,
             ),
             "perturb": t.perturb,
+            "threads": t.cpus,
+            "device": t.device,
         }
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - names)
@@ -205,7 +212,10 @@ class TrainResult:
 @contextmanager
 def _threads(count: int | None) -> Iterator[None]:
     before = torch.get_num_threads()
-    torch.set_num_threads(count or max(1, min(2, os.cpu_count() or 1)))
+    # unset: the environment's OMP_NUM_THREADS (a fleet worker's share), else min(2, cores)
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    default = int(env) if env.isdigit() and int(env) > 0 else min(2, os.cpu_count() or 1)
+    torch.set_num_threads(count or max(1, default))
     try:
         yield
     finally:
@@ -250,13 +260,18 @@ class _Run:
             pretrained=cfg.pretrained,
         )
         self.gen = torch.Generator().manual_seed(cfg.seed)
+        # several processes of one model (torchrun): the order stays shared, the draws own
+        self.replicas = _distributed.replicas()
+        self.device = _distributed.resolve_device(cfg.device)
         self.augmenter = (
-            Augmenter(cfg.augment, info.crop_side, self.gen) if cfg.augment.enabled else None
+            Augmenter(cfg.augment, info.crop_side, self.replicas.generator(self.gen, cfg.seed))
+            if cfg.augment.enabled
+            else None
         )
         # perturbations draw from their own seeded generator (photographs segmented here,
         # so a bad folder fails before the first epoch)
         self.perturber = Perturber(cfg.perturb) if cfg.perturb is not None else None
-        self.perturb_rng = np.random.default_rng([cfg.seed, 0x9E7])
+        self.perturb_rng = np.random.default_rng([cfg.seed, 0x9E7, *self.replicas.rank_key])
 
     def _images(self, samples: SampleSet) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-crop uint8 images ``[S*cams, 3, r, r]`` and labels ``[S*cams]``."""
@@ -277,6 +292,8 @@ class _Run:
         cfg, net = self.cfg, self.net
         # channels-last convolutions train ~20 % faster on this CPU
         net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        net.to(self.device)
+        forward = self.replicas.wrap(net)  # DistributedDataParallel with several processes
         torch.manual_seed(cfg.seed)
         self.images, self.labels = self._images(self.train_set)
         opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
@@ -310,8 +327,9 @@ class _Run:
                 running, count = 0.0, 0
                 for begin in range(0, len(order), cfg.batch_size):
                     idx = order[begin : begin + cfg.batch_size]
-                    if len(idx) < 2:  # BatchNorm needs two examples
+                    if self.replicas.too_small(len(idx)):  # BatchNorm needs two examples
                         continue
+                    idx = self.replicas.shard(idx)
                     x = self.images[idx]
                     if self.perturber is not None:  # uint8 [B, r, r, 3] in and out
                         crops = self.perturber(x.permute(0, 2, 3, 1).numpy(), self.perturb_rng)
@@ -323,13 +341,14 @@ class _Run:
                     if cfg.schedule == "cosine":
                         frac = step / total_steps
                         if cfg.max_seconds:
-                            frac = max(frac, (time.monotonic() - start) / cfg.max_seconds)
+                            elapsed = (time.monotonic() - start) / cfg.max_seconds
+                            frac = max(frac, self.replicas.rank0_float(elapsed))
                         for group in optimizer.param_groups:
                             group["lr"] = (
                                 cfg.learning_rate * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
                             )
-                    x = x.contiguous(memory_format=torch.channels_last)
-                    loss = nn.functional.mse_loss(net(x) / scale, y / scale)
+                    x = x.contiguous(memory_format=torch.channels_last).to(self.device)
+                    loss = nn.functional.mse_loss(forward(x) / scale, y.to(self.device) / scale)
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     optimizer.step()
@@ -369,16 +388,19 @@ class _Run:
                 # gate itself is decided on the test insertions after training
                 if gate_seconds is None and self.gate_mm and val["rmse_mm"] < self.gate_mm:
                     gate_seconds = record["seconds"]
+                reason: str | None = None
                 if stale >= cfg.patience:
-                    stop_reason = "early_stopping"
-                    break
-                if on_epoch is not None and on_epoch(dict(record)):
-                    stop_reason = "callback"
-                    break
-                if cfg.max_seconds and time.monotonic() - start >= cfg.max_seconds:
-                    stop_reason = "max_seconds"
+                    reason = "early_stopping"
+                elif on_epoch is not None and on_epoch(dict(record)):
+                    reason = "callback"
+                elif cfg.max_seconds and time.monotonic() - start >= cfg.max_seconds:
+                    reason = "max_seconds"
+                reason = self.replicas.rank0_stop(reason)  # the processes stop together
+                if reason is not None:
+                    stop_reason = reason
                     break
         net.load_state_dict(best_state)
+        net.to(torch.device("cpu"))  # the published model loads on any machine
         net.to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
         net.eval()
         return {
@@ -417,6 +439,8 @@ def train(
     resolved = _resolve_card(card, info)
     cfg = config if config is not None else TrainConfig.from_card(resolved, **overrides)
     fingerprint_start = dataset.fingerprint()
+    if cfg.refresh and _distributed.replicas().distributed:
+        raise TrainingError("refresh cannot run on several processes (each would see its own data)")
     split = choose_split(dataset, cfg.val_fraction, cfg.seed, cfg.test_fraction)
     if not split.val:
         raise TrainingError(f"{dataset.root}: the split has no validation insertion")
@@ -471,6 +495,7 @@ def train(
             "train_images_per_second": record["train_images_per_second"],
             "seconds_to_gate": record["seconds_to_gate"],
             "parameters": count_parameters(model),
+            **_distributed.describe(main.replicas, main.device),
         }
         if "true_rmse_mm" in val_metrics:  # sim data: against the simulator's truth
             metrics["val_true_rmse_mm"] = val_metrics["true_rmse_mm"]

@@ -158,6 +158,14 @@ class Training:
     # [training.perturb], optional: the paper's image perturbations (vsdata.perturb) applied
     # on the fly to training crops; None (no section): none
     perturb: PerturbSettings | None = None
+    # optional: CPUs a training takes (Ray's num_cpus for it, its torch/OpenMP threads;
+    # None: one on Ray, min(2, cores) in one process) and where it runs (auto, cpu, cuda)
+    cpus: int | None = None
+    device: str = "auto"
+
+
+DEVICES = ("auto", "cpu", "cuda")
+"""Where a training may run: ``auto`` (CUDA where torch sees a GPU, else the CPU), or either."""
 
 
 @dataclass(frozen=True)
@@ -499,6 +507,27 @@ def _conditions(source: str, raw: Any) -> ConditionRanges:
     return ConditionRanges(**values, noise=noise)
 
 
+def _training_fleet(source: str, raw: Any) -> dict[str, Any]:
+    """The optional ``[training]`` keys ``cpus`` (an integer >= 1) and ``device`` (one of
+    :data:`DEVICES`), taken out of ``raw``."""
+    out: dict[str, Any] = {}
+    if not isinstance(raw, dict):
+        return out
+    if "cpus" in raw:
+        cpus = raw.pop("cpus")
+        if isinstance(cpus, bool) or not isinstance(cpus, int) or cpus < 1:
+            raise CardError(source, "training.cpus", f"expected an integer >= 1, got {cpus!r}")
+        out["cpus"] = cpus
+    if "device" in raw:
+        device = raw.pop("device")
+        if device not in DEVICES:
+            raise CardError(
+                source, "training.device", f"expected one of {', '.join(DEVICES)}, got {device!r}"
+            )
+        out["device"] = device
+    return out
+
+
 def _section(source: str, name: str, raw: Any, schema: dict[str, Parser]) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise CardError(source, name, "expected a table")
@@ -565,6 +594,7 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
     conditions = _conditions(source, raw.get("conditions"))
     training_raw = raw.get("training")
     perturb_raw = training_raw.pop("perturb", None) if isinstance(training_raw, dict) else None
+    fleet = _training_fleet(source, training_raw)
     s = {name: _section(source, name, raw.get(name), schema) for name, schema in _SCHEMA.items()}
     augment = _section(source, "training.augment", s["training"].pop("augment"), _AUGMENT)
     perturb = _perturb(source, perturb_raw) if perturb_raw is not None else None
@@ -580,7 +610,7 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         cameras=Cameras(**s["cameras"]),
         robot=Robot(**s["robot"]),
         collection=Collection(**s["collection"]),
-        training=Training(**s["training"], augment=Augment(**augment), perturb=perturb),
+        training=Training(**s["training"], augment=Augment(**augment), perturb=perturb, **fleet),
         deploy=Deploy(**s["deploy"]),
         conditions=conditions,
     )

@@ -192,3 +192,45 @@ def first_line(exc: BaseException) -> str:
         return first_line(cause)
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
+
+
+def on_every_node(cluster: Cluster, fn: Any, *args: Any) -> list[tuple[str, Any]]:
+    """``fn(*args)`` once on every alive node of the cluster (no CPU reserved): each node's
+    address and what ``fn`` returned there.  For the checks that a worker anywhere must
+    pass before work starts (its cards, a shared path it must write)."""
+    ray = cluster.ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    remote = ray.remote(num_cpus=0)(fn)
+    nodes = [n for n in ray.nodes() if n.get("Alive")]
+    refs = [
+        remote.options(
+            scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)
+        ).remote(*args)
+        for n in nodes
+    ]
+    try:
+        results = ray.get(refs)
+    except Exception as exc:
+        raise FleetError(f"a check on the cluster's nodes failed: {first_line(exc)}") from None
+    return [(str(n.get("NodeManagerAddress")), r) for n, r in zip(nodes, results, strict=True)]
+
+
+def check_nodes(cluster: Cluster, fn: Any, *args: Any) -> None:
+    """:func:`on_every_node` of a check that returns None (fine) or a problem; the first
+    problem is :class:`FleetError` naming the node."""
+    for node, problem in on_every_node(cluster, fn, *args):
+        if problem:
+            raise FleetError(f"on worker node {node}: {problem}")
+
+
+def trainer_env(cpus: int | None) -> dict[str, str]:
+    """The environment of a trainer child process: this one's, with :func:`thread_env` of
+    ``cpus`` (None: ``OMP_NUM_THREADS`` where this environment sets it, else min(2, cores),
+    torch's count in training) so that torch reads it when it loads."""
+    env = dict(os.environ)
+    if cpus is None:
+        given = env.get("OMP_NUM_THREADS", "")
+        cpus = int(given) if given.isdigit() and int(given) > 0 else min(2, os.cpu_count() or 1)
+    env.update(thread_env(cpus))
+    return env

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from plant.errors import ExperimentError
 from plant.sim.conditions import add_conditions_argument, parse_world
-from plant.workflows.configure import ConfigureSettings, DriftEvent, configure
+from plant.workflows.configure import ConfigureSettings, DriftEvent, LoopReport, configure
 from vsdata.cards import load_card
 
 
@@ -27,7 +27,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--card", required=True, help="card name or file")
+    p.add_argument("--card", default=None, help="card name or file")
+    p.add_argument(
+        "--cards",
+        default=None,
+        metavar="A,B,...",
+        help="configure several cards (e.g. PH,LED,C1,DSUB,C2), each into --data DIR/CARD and"
+        " one --registry: one after another, or with --ray as actors, --workers at once",
+    )
     p.add_argument("--registry", required=True, type=Path, help="model registry directory")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (created or grown)")
     p.add_argument("--max-insertions", type=int, default=40)
@@ -96,14 +103,41 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="ARG",
         help="extra argument passed to `vszoo train` (repeatable, e.g. --train-arg=--epochs=30)",
     )
+    p.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default=None,
+        help="where the trainings run (default: the card's [training] device, else auto)",
+    )
     add_conditions_argument(p)
+    from vsdata.fleet import add_ray_arguments
+
+    add_ray_arguments(p, workers="card loops at once with --ray (default 2)")
     p.add_argument("--json", action="store_true", help="print the loop report as JSON on stdout")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the loop; exit 0 when servoing is on at the end, 1 when it never passed the gate."""
+    if (args.card is None) == (args.cards is None):
+        raise ExperimentError("give one of --card CARD or --cards A,B,...")
+    if args.cards is not None or args.ray is not None:
+        from plant.fleet.configure import run_cards
+
+        return run_cards(args, _settings(args))
+    from vsdata.fleet import check_workers
+
+    check_workers(args)  # --workers needs --ray
     card = load_card(args.card)
+    settings = _settings(args)
+    report = configure(
+        card, args.registry, args.data, settings, log=lambda m: print(m, file=sys.stderr)
+    )
+    return _report(args, report)
+
+
+def _settings(args: argparse.Namespace) -> ConfigureSettings:
+    """The loop's settings from the command line (bad values: ExperimentError, exit 2)."""
     world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
     for name in ("max_insertions", "min_insertions", "retrain_every"):
         if getattr(args, name) < 1:
@@ -128,12 +162,14 @@ def run(args: argparse.Namespace) -> int:
         trust_radius=args.trust_radius or None,
         drift_at=args.drift_at,
         drift_kind=args.drift_kind,
-        train_args=tuple(args.train_arg),
+        train_args=tuple(args.train_arg) + (("--device", args.device) if args.device else ()),
         world=world.name,
     )
-    report = configure(
-        card, args.registry, args.data, settings, log=lambda m: print(m, file=sys.stderr)
-    )
+    return settings
+
+
+def _report(args: argparse.Namespace, report: LoopReport) -> int:
+    """Print one card's loop report; 0 when servoing is on at the end, else 1."""
     if args.json:
         json.dump(report.as_dict(), sys.stdout, indent=2)
         print()

@@ -344,6 +344,25 @@ def _number(record: dict[str, Any], key: str, where: str, required: bool = False
     return float(value)
 
 
+def trainer_argv(card: Card, data: Path, registry: Path, extra: tuple[str, ...]) -> list[str]:
+    """The ``vszoo`` arguments of one training of the loop."""
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--card",
+        str(card.path),
+        "--registry",
+        str(registry),
+        "--deploy",
+        "--json",
+        "--quiet",
+        # the leaky-split contrast is a second training: a report, not a decision
+        "--no-leaky-contrast",
+        *extra,
+    ]
+
+
 class _Trainer:
     """One ``vszoo train --deploy`` process at a time, polled without blocking the cell."""
 
@@ -353,26 +372,21 @@ class _Trainer:
         self.trained_on = 0
 
     def start(self, insertions: int) -> None:
+        from vsdata.fleet import trainer_env
+
         cmd = [
             sys.executable,
             "-m",
             "models.cli",
-            "train",
-            "--data",
-            str(self.data),
-            "--card",
-            str(self.card.path),
-            "--registry",
-            str(self.registry),
-            "--deploy",
-            "--json",
-            "--quiet",
-            # the leaky-split contrast is a second training: a report, not a decision
-            "--no-leaky-contrast",
-            *self.extra,
+            *trainer_argv(self.card, self.data, self.registry, self.extra),
         ]
+        # its threads and OpenMP's wait policy set before torch loads (vsdata.fleet)
         self.process = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=trainer_env(self.card.training.cpus),
         )
         self.trained_on = insertions
 
@@ -420,12 +434,20 @@ def configure(
     data: Path,
     settings: ConfigureSettings,
     log: Callable[[str], None],
+    make_trainer: Callable[[Card, Path, Path, tuple[str, ...]], Any] | None = None,
 ) -> LoopReport:
-    """Run the loop until enough servoed insertions (or ``max_insertions``) are done."""
+    """Run the loop until enough servoed insertions (or ``max_insertions``) are done.
+
+    ``make_trainer`` builds the trainer instead of a ``vszoo train`` child process (the
+    fleet's Ray task, :class:`plant.fleet.configure.RayTrainer`)."""
     if settings.min_insertions < 3:
         raise ExperimentError("min_insertions must be >= 3 (the split needs train, val and test)")
     writer = DatasetWriter.open(data) if (data / "info.json").exists() else None
-    trainer = _Trainer(card, data, registry, settings.train_args)
+    trainer = (
+        _Trainer(card, data, registry, settings.train_args)
+        if make_trainer is None
+        else make_trainer(card, data, registry, settings.train_args)
+    )
     report = LoopReport()
     began = time.monotonic()
     cell_time = 0.0
