@@ -220,4 +220,4 @@ def strip_ddp(argv: Sequence[str]) -> list[str]:
 
 def describe(r: Replicas, device: torch.device) -> dict[str, Any]:
     """What the metrics record about where a model trained."""
-    return {"device": device.type, "world_size": r.world}
+    return {"device": device.type, "world_size": r.world, "threads": torch.get_num_threads()}

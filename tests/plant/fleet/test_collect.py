@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.plant.fleet.conftest import RayCluster
+from tests.conftest import RayCluster
 from vsdata import Dataset
 
 VSDATA = [sys.executable, "-m", "vsdata.cli"]

@@ -1,7 +1,10 @@
-"""A real Ray cluster for the fleet's tests: ``ray start --head --num-cpus 2`` in a temporary
-directory, bound to the loopback address, with its own authentication token; the tests
-reach it through its address (their commands get ``--ray ADDRESS`` and this environment),
-and the fixture stops it afterwards (its process group: the processes it started)."""
+"""Fixtures of every test package.
+
+A real Ray cluster for the fleet's tests (``ray_cluster``): ``ray start --head --num-cpus 2``
+in a temporary directory, bound to the loopback address, with its own authentication token;
+the tests reach it through its address (their commands get ``--ray ADDRESS`` and this
+environment), and the fixture stops it afterwards (its process group: the processes it
+started)."""
 
 from __future__ import annotations
 
@@ -31,12 +34,15 @@ class RayCluster:
     address: str
     env: dict[str, str]
     temp: Path
+    cards: Path  # PEGVS_CARDS of the cluster's nodes (and of the drivers the tests start)
 
 
-def cluster_env(token: Path) -> dict[str, str]:
-    """This process's environment for the cluster, its drivers and its workers."""
+def cluster_env(token: Path, cards: Path) -> dict[str, str]:
+    """This process's environment for the cluster, its drivers and its workers; ``cards``
+    (``PEGVS_CARDS``) holds the cards every node of the cluster has."""
     return {
         **os.environ,
+        "PEGVS_CARDS": str(cards),
         "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
         "RAY_AUTH_TOKEN_PATH": str(token),
         "RAY_USAGE_STATS_ENABLED": "0",
@@ -53,7 +59,9 @@ def ray_cluster() -> Iterator[RayCluster]:
     temp = Path(tempfile.mkdtemp(prefix="pegvs-ray-", dir="/tmp"))
     token = temp / "token"
     token.write_text(secrets.token_hex(32))
-    env = cluster_env(token)
+    cards = temp / "cards"
+    cards.mkdir()
+    env = cluster_env(token, cards)
     log = open(temp / "head.log", "w")  # noqa: SIM115 - closed at teardown
     head = subprocess.Popen(
         [
@@ -72,7 +80,7 @@ def ray_cluster() -> Iterator[RayCluster]:
             if head.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"ray start failed: {(temp / 'head.log').read_text()[-2000:]}")
             time.sleep(0.2)
-        yield RayCluster(current.read_text().strip(), env, temp)
+        yield RayCluster(current.read_text().strip(), env, temp, cards)
     finally:
         for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 10.0)):
             try:
