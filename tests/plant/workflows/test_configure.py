@@ -306,12 +306,14 @@ def test_the_cli_summary_reports_each_drift_and_its_cost(deployed: Path, tmp_pat
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     cmd = [sys.executable, "-m", "plant.cli", "configure", "--card", "LED"]
     cmd += ["--registry", str(registry), "--data", str(data), "--samples", "4"]
-    cmd += ["--max-insertions", "3", "--min-insertions", "3", "--drift-at", "0"]
+    # As the in-process test: up to 4 servoed insertions for the barely trained model's
+    # residuals to cross (3 left it undetected in 1 run of 5).
+    cmd += ["--max-insertions", "4", "--min-insertions", "3", "--drift-at", "0"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 1, proc.stderr  # servoing is off at the end
     line = next(x for x in proc.stdout.splitlines() if x.startswith("drift detected"))
-    assert re.search(r"onset 0 \(injected\): [1-3] servoed insertion\(s\) to detect", line), line
+    assert re.search(r"onset 0 \(injected\): [1-4] servoed insertion\(s\) to detect", line), line
     assert "s of cell time" in line
     assert (
         "--drift-at N"
