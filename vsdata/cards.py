@@ -164,6 +164,10 @@ class Training:
     device: str = "auto"
 
 
+DEFAULT_TEST_FRACTION = 0.1
+"""``[training] test_fraction`` of a card that has none: cards written before the test split
+existed (and the cards inside FMUs exported then) keep loading, holding out this share."""
+
 DEVICES = ("auto", "cpu", "cuda")
 """Where a training may run: ``auto`` (CUDA where torch sees a GPU, else the CPU), or either."""
 
@@ -595,6 +599,8 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
     training_raw = raw.get("training")
     perturb_raw = training_raw.pop("perturb", None) if isinstance(training_raw, dict) else None
     fleet = _training_fleet(source, training_raw)
+    if isinstance(training_raw, dict):  # cards from before the test split keep loading
+        training_raw.setdefault("test_fraction", DEFAULT_TEST_FRACTION)
     s = {name: _section(source, name, raw.get(name), schema) for name, schema in _SCHEMA.items()}
     augment = _section(source, "training.augment", s["training"].pop("augment"), _AUGMENT)
     perturb = _perturb(source, perturb_raw) if perturb_raw is not None else None

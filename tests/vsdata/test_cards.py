@@ -395,3 +395,14 @@ def test_camera_checks_can_be_skipped_for_the_fit(tmp_path: Path) -> None:
     for line in fit_card_cameras(card).toml_lines():
         fitted_text = _sub(rf"^{line.split(' = ')[0]} = .*$", line, fitted_text)
     assert load_card(_card(tmp_path, fitted_text)).name == "LED"
+
+
+def test_a_card_from_before_the_test_split_loads_with_the_default_share(tmp_path: Path) -> None:
+    """Cards written before ``test_fraction`` existed (and those inside FMUs exported then)."""
+    text = (REPO / "cards" / "LED.toml").read_text()
+    old = re.sub(r"(?m)^test_fraction = .*\n", "", text)
+    assert old != text
+    (tmp_path / "OLD.toml").write_text(old.replace('name = "LED"', 'name = "OLD"'))
+    card = load_card(tmp_path / "OLD.toml")
+    assert card.training.test_fraction == 0.1
+    assert load_card("LED").training.test_fraction != 0.1  # the field, where given, wins
