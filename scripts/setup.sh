@@ -21,4 +21,5 @@ fi
 # torch==2.13.0 is the CPU build that lies on these machines' disk; install it
 # first so nothing pulls a multi-GB CUDA build.
 .venv/bin/python -m pip install -q "torch==2.13.0" >&2
+# The dev extra includes the fleet extra (Ray core, for --ray and its tests).
 .venv/bin/python -m pip install -q -e ".[dev]" >&2

@@ -74,6 +74,10 @@ class _CollectorImpl:
             self.card = with_resolution(load_card(card), resolution)
         except VsdataError as exc:
             self.error = f"card {card!r} on worker {socket.gethostname()}: {exc}"
+            return
+        # compile the card's model and open the GL context once, before the first insertion
+        warm = Plant(self.card, seed=0, world=self.world)
+        warm.crops()
 
     def ready(self) -> dict[str, Any]:
         """Where the actor runs and the card it loaded (its fingerprint), or its error."""

@@ -24,7 +24,7 @@ from vsdata import Dataset
 VSDATA = [sys.executable, "-m", "vsdata.cli"]
 BUILD = ["--card", "LED", "--conditions", "none", "--seed", "3", "--resolution", "24"]
 SMALL = [*BUILD, "--insertions", "4", "--samples", "6"]
-LONG = [*BUILD, "--insertions", "8", "--samples", "30"]
+LONG = [*BUILD, "--insertions", "12", "--samples", "40"]
 
 
 def _build(out: Path, *extra: str, env: dict[str, str] | None = None, timeout: float = 300):
@@ -122,7 +122,7 @@ def test_a_worker_killed_mid_build_loses_no_committed_insertion(
     finally:
         ray.shutdown()
     assert build.returncode == 0, stderr
-    assert killed_with < 8, "the build ended before the kill: make it longer"
+    assert killed_with < 12, "the build ended before the kill: make it longer"
     summary = json.loads(stdout)
     assert summary["respawned"] == 1, stderr
     assert "died" in stderr
@@ -165,3 +165,30 @@ def test_a_card_missing_on_a_worker_is_one_line_and_exit_2(
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "card 'HERE' on worker" in lines[0], done.stderr
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_collector_keeps_its_compiled_model_and_gl_context(ray_cluster: RayCluster) -> None:
+    for key in ("RAY_AUTH_TOKEN_PATH", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"):
+        os.environ[key] = ray_cluster.env[key]
+    import ray
+
+    from plant.fleet.collect import _actor_class
+    from vsdata.fleet import thread_env
+
+    ray.init(address=ray_cluster.address, namespace="pegvs", logging_level="ERROR")
+    try:
+        env = {"env_vars": {**thread_env(1), "MUJOCO_GL": ray_cluster.env["MUJOCO_GL"]}}
+        actor = _actor_class(ray, 1).options(runtime_env=env).remote("LED", 24, "none")
+        first = ray.get(actor.stats.remote())  # after the warm-up: compiled, context open
+        for index in range(3):
+            ray.get(actor.insertion.remote(3, index, 2))
+        after = ray.get(actor.stats.remote())
+        ray.kill(actor)
+    finally:
+        ray.shutdown()
+    assert first["compiled_models"] == 1 and first["renderers"] >= 1
+    assert after["insertions"] == 3 and after["pid"] == first["pid"]
+    assert (after["compiled_models"], after["renderers"]) == (1, first["renderers"])
+    assert after["threads"]["OMP_WAIT_POLICY"] == "PASSIVE"
+    assert after["threads"]["LP_NUM_THREADS"] == "1"
