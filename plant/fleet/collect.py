@@ -43,11 +43,10 @@ from plant.workflows.collect import (
     MAX_TRIES_FACTOR,
     FailedInsertion,
     InsertionRecord,
-    _open_for_append,
     _set_splits,
     insertion_id,
+    open_writer,
 )
-from vsdata import DatasetWriter
 from vsdata.cards import Card, load_card
 from vsdata.errors import FleetError, SourceError, VsdataError
 from vsdata.fleet import Cluster, first_line, thread_env
@@ -246,21 +245,7 @@ def _drive(
     address: str,
     env: Any,
 ) -> dict[str, Any]:
-    info_plant = Plant(card, seed=0)
-    info = info_plant.dataset_info(
-        source="sim",
-        extra={
-            "resolution": card.cameras.resolution,
-            "build_seed": int(seed),
-            "offset_radius": card.collection.offset_radius,
-            "offset_depth": card.collection.offset_depth,
-            "search_tolerance": card.collection.search_tolerance,
-            "search_radius": card.collection.search_radius,
-            "world": world.to_dict(),
-        },
-    )
-    info_plant.close()
-    writer = _open_for_append(out, card, world) if append else DatasetWriter.create(out, info)
+    writer = open_writer(out, card, world, seed, append)
     existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []

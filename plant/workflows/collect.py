@@ -446,21 +446,7 @@ def collect(
         w = parse_world(world)
     except ConditionsError as exc:
         raise SourceError(f"--conditions: {exc}") from None
-    info_plant = Plant(card, seed=0)
-    info = info_plant.dataset_info(
-        source="sim",
-        extra={
-            "resolution": card.cameras.resolution,
-            "build_seed": int(seed),
-            "offset_radius": card.collection.offset_radius,
-            "offset_depth": card.collection.offset_depth,
-            "search_tolerance": card.collection.search_tolerance,
-            "search_radius": card.collection.search_radius,
-            "world": w.to_dict(),
-        },
-    )
-    info_plant.close()
-    writer = _open_for_append(out, card, w) if append else DatasetWriter.create(out, info)
+    writer = open_writer(out, card, w, seed, append)
     existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []
@@ -535,6 +521,28 @@ def collect(
         "samples_per_second": n_samples / wall if wall > 0 else None,
         "splits": {k: len(v) for k, v in splits.items()},
     }
+
+
+def open_writer(out: Path, card: Card, world: World, seed: int, append: bool) -> DatasetWriter:
+    """The writer of a sim build at ``out``: a new dataset (its ``info.json`` says the card's
+    collection settings, the build seed and the world), or with ``append`` the existing one."""
+    if append:
+        return _open_for_append(out, card, world)
+    info_plant = Plant(card, seed=0)
+    info = info_plant.dataset_info(
+        source="sim",
+        extra={
+            "resolution": card.cameras.resolution,
+            "build_seed": int(seed),
+            "offset_radius": card.collection.offset_radius,
+            "offset_depth": card.collection.offset_depth,
+            "search_tolerance": card.collection.search_tolerance,
+            "search_radius": card.collection.search_radius,
+            "world": world.to_dict(),
+        },
+    )
+    info_plant.close()
+    return DatasetWriter.create(out, info)
 
 
 def _open_for_append(out: Path, card: Card, world: World) -> DatasetWriter:
