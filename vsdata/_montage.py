@@ -74,6 +74,18 @@ def check_grid(samples: int, tile: int) -> None:
         raise DatasetError(f"montage: tile must be at least 32 px, got {tile}")
 
 
+def write_png(out: Path, canvas: np.ndarray) -> None:
+    """``canvas`` (uint8 BGR) as the PNG ``out``, written atomically; a :class:`DatasetError`
+    if it cannot be."""
+    ok, png = cv2.imencode(".png", canvas)
+    if not ok:  # pragma: no cover - cv2 always encodes a uint8 BGR image
+        raise DatasetError(f"{out}: PNG encoding failed")
+    try:
+        _store.write_atomic(out, png.tobytes())
+    except OSError as exc:
+        raise DatasetError(f"{out}: cannot write: {exc.strerror}") from None
+
+
 def draw_montage(
     dataset: Dataset,
     out: Path,
@@ -122,13 +134,7 @@ def draw_montage(
             cv2.rectangle(
                 canvas, (c * tile, y0), ((c + 1) * tile - 1, y0 + tile - 1), (90, 90, 90), 1
             )
-    ok, png = cv2.imencode(".png", canvas)
-    if not ok:  # pragma: no cover - cv2 always encodes a uint8 BGR image
-        raise DatasetError(f"{out}: PNG encoding failed")
-    try:
-        _store.write_atomic(out, png.tobytes())
-    except OSError as exc:
-        raise DatasetError(f"{out}: cannot write: {exc.strerror}") from None
+    write_png(out, canvas)
     return {
         "out": str(out),
         "samples": [{"insertion": i, "row": k} for i, k in chosen],

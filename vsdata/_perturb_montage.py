@@ -14,10 +14,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vsdata import _store
-from vsdata._montage import _text, check_grid, choose_samples
+from vsdata._montage import _text, check_grid, choose_samples, write_png
 from vsdata._reader import Dataset
-from vsdata.errors import DatasetError
 from vsdata.perturb import Chain, Photos
 
 
@@ -72,13 +70,7 @@ def draw_perturb_montage(
                 x0 = g * (group_w + gap) + cam * tile
                 canvas[y0 : y0 + tile, x0 : x0 + tile] = img
                 cv2.rectangle(canvas, (x0, y0), (x0 + tile - 1, y0 + tile - 1), (90, 90, 90), 1)
-    ok, png = cv2.imencode(".png", canvas)
-    if not ok:  # pragma: no cover - cv2 always encodes a uint8 BGR image
-        raise DatasetError(f"{out}: PNG encoding failed")
-    try:
-        _store.write_atomic(out, png.tobytes())
-    except OSError as exc:
-        raise DatasetError(f"{out}: cannot write: {exc.strerror}") from None
+    write_png(out, canvas)
     return {
         "out": str(out),
         "samples": [{"insertion": i, "row": k} for i, k in chosen],

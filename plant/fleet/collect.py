@@ -35,8 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from plant.sim.conditions import DEFAULT_WORLD, World, parse_world
 from plant.sim.physics import Plant
 from plant.workflows.collect import (
@@ -44,6 +42,7 @@ from plant.workflows.collect import (
     FailedInsertion,
     InsertionRecord,
     _set_splits,
+    build_summary,
     insertion_id,
     open_writer,
 )
@@ -347,31 +346,22 @@ def _drive(
                 f"sim: interrupted; {out} holds the {len(written)} insertions finished",
                 file=sys.stderr,
             )
-    wall = time.perf_counter() - began
-    n_samples = len(written) * samples
-    return {
-        "source": "sim",
-        "card": card.name,
-        "out": str(out),
-        "seed": int(seed),
-        "insertions": len(written),
-        "already_present": len(existing & set(written)),
-        "samples": n_samples,
-        "resolution": card.cameras.resolution,
-        "cameras": card.cameras.count,
-        "world": world.name,
-        "failed_searches": failed,
-        "attempts": attempts,
-        "mean_attempts": float(np.mean(attempts)) if attempts else None,
-        "search_sim_seconds": search_time,
-        "centring_sim_seconds": centring_time,
-        "wall_seconds": wall,
-        "samples_per_second": n_samples / wall if wall > 0 else None,
-        "splits": {k: len(v) for k, v in splits.items()},
-        "workers": len(slots),
-        "ray": address,
-        "respawned": respawned,
-    }
+    summary = build_summary(
+        card,
+        out,
+        seed,
+        world,
+        written,
+        existing,
+        samples,
+        failed,
+        attempts,
+        search_time,
+        centring_time,
+        began,
+        splits,
+    )
+    return {**summary, "workers": len(slots), "ray": address, "respawned": respawned}
 
 
 def build_from_args(args: Any, card: Card, out: Path, progress: bool, **kw: Any) -> dict[str, Any]:

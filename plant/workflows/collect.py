@@ -499,6 +499,39 @@ def collect(
                 f"sim: interrupted; {out} holds the {len(written)} insertions finished",
                 file=sys.stderr,
             )
+    return build_summary(
+        card,
+        out,
+        seed,
+        w,
+        written,
+        existing,
+        samples,
+        failed,
+        attempts,
+        search_time,
+        centring_time,
+        began,
+        splits,
+    )
+
+
+def build_summary(
+    card: Card,
+    out: Path,
+    seed: int,
+    world: World,
+    written: list[str],
+    existing: set[str],
+    samples: int,
+    failed: list[dict[str, Any]],
+    attempts: list[int],
+    search_time: float,
+    centring_time: float,
+    began: float,
+    splits: dict[str, list[str]],
+) -> dict[str, Any]:
+    """The JSON-ready summary of a sim build (single-process or on Ray)."""
     wall = time.perf_counter() - began
     n_samples = len(written) * samples
     return {
@@ -511,7 +544,7 @@ def collect(
         "samples": n_samples,
         "resolution": card.cameras.resolution,
         "cameras": card.cameras.count,
-        "world": w.name,
+        "world": world.name,
         "failed_searches": failed,
         "attempts": attempts,
         "mean_attempts": float(np.mean(attempts)) if attempts else None,
