@@ -51,3 +51,8 @@ class FleetError(VsdataError):
     """Running on a Ray cluster is impossible as asked: Ray is not installed, the cluster
     cannot be reached, a worker lacks a card or cannot write a shared path, a bad worker
     count; or a torch.distributed launch failed."""
+
+
+class PoseError(VsdataError):
+    """A pose, rotation, camera or plane is malformed or impossible: NaN or inf, a matrix
+    that is not a rotation, a plane that does not lie in front of the camera."""
