@@ -4,6 +4,15 @@ Every arm inserts on the same draws of each card (initial error and plant
 variation per trial index).  An arm is ``NAME: STAGE[(MODEL)] > ... > SEARCH``;
 ``CARD`` in a model reference is the card of the trial.  The default arms are
 the paper's two: ``"vs: servo(CARD@deployed) > spiral"`` and ``"no vs: spiral"``.
+``--models plain,perturbed`` gives one servoing arm per model variant instead
+(``CARD@plain``, ``CARD@perturbed``), ``--servo stop-and-go,continuous`` one per
+servo stage.
+
+Several worlds of conditions (``--conditions none,lights,occluders,default,all``)
+write Table II, robustness: per card and world, every arm's share inserted, share
+at the spiral centre, true residual and time, all on the same draws, with a
+figure against the fraction of the crops an occluder covered; and beside it each
+world's Table I.
 """
 
 from __future__ import annotations
@@ -11,20 +20,22 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from plant.errors import ExperimentError
-from plant.sim.conditions import add_conditions_argument, parse_world
+from plant.sim.conditions import CONDITIONS, DEFAULT_WORLD, World, parse_worlds
 from plant.workflows.experiment import (
+    CARD,
     DEFAULT_ARMS,
     POSITIONING_STAGES,
     SEARCH_STAGES,
     Arm,
     ExperimentSettings,
     load_models,
+    report_markdown,
     results_record,
     run_component,
-    table_markdown,
     timing_model,
     write_report,
 )
@@ -74,10 +85,93 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         default=None,
         help="charge this per forward pass instead of the measured time (deterministic runs)",
     )
-    add_conditions_argument(p)
+    p.add_argument(
+        "--models",
+        metavar="A,B,...",
+        help="model variants to compare, e.g. plain,perturbed: one servoing arm per variant,"
+        " ALIAS meaning CARD@ALIAS on every card (a reference with @ or / is taken as it is)",
+    )
+    p.add_argument(
+        "--servo",
+        metavar="A,B,...",
+        help="servo stages to compare, e.g. stop-and-go,continuous (stop-and-go is the stage"
+        " 'servo'): one arm per stage and model variant (default models: deployed)",
+    )
+    p.add_argument(
+        "--conditions",
+        default=DEFAULT_WORLD,
+        metavar="WORLDS",
+        help="the worlds of conditions to run every arm in, comma-separated, e.g."
+        " none,lights,occluders:0.5,default,all: none (the clean world), default (the card's"
+        " [conditions] ranges, drawn within them), all (every condition at its card maximum),"
+        f" or a condition with a strength ({', '.join(CONDITIONS)}); several conditions in one"
+        " world join with '+' (lights+occluders:0.5). Several worlds write Table II"
+        f" (robustness) beside Table I of each (default: {DEFAULT_WORLD})",
+    )
+    p.add_argument(
+        "--trials-per-world",
+        metavar="W=N,...",
+        help="trials per card in a world instead of --trials, e.g. none=50,default=50,all=50",
+    )
     p.add_argument("--json", action="store_true", help="print results.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+SERVO_ALIASES = {"stop-and-go": "servo"}
+"""Names of ``--servo`` for stages of :data:`POSITIONING_STAGES`."""
+
+
+def _list(text: str, flag: str) -> list[str]:
+    items = [item.strip() for item in text.split(",")]
+    if not all(items):
+        raise ExperimentError(f"{flag} {text!r}: an empty item")
+    if len(set(items)) != len(items):
+        raise ExperimentError(f"{flag} {text!r}: an item given twice")
+    return items
+
+
+def variant_arms(models: str | None, servo: str | None) -> tuple[Arm, ...]:
+    """One servoing arm per servo stage of ``servo`` and model variant of ``models``
+    (``--servo``, ``--models``), each ending in the spiral; none when neither is given."""
+    if models is None and servo is None:
+        return ()
+    aliases = _list(models, "--models") if models is not None else ["deployed"]
+    kinds = _list(servo, "--servo") if servo is not None else ["stop-and-go"]
+    servoing = [n for n, s in POSITIONING_STAGES.items() if s.load is not None]
+    arms = []
+    for kind in kinds:
+        stage = SERVO_ALIASES.get(kind, kind)
+        if stage not in servoing:
+            known = ", ".join([*SERVO_ALIASES, *(n for n in servoing if n != "servo")])
+            raise ExperimentError(f"--servo: unknown servo {kind!r} (known: {known})")
+        for alias in aliases:
+            ref = alias if "@" in alias or "/" in alias else f"{CARD}@{alias}"
+            if len(kinds) == 1:
+                name = alias if models is not None else kind
+            else:
+                name = kind if models is None else f"{kind} {alias}"
+            arms.append(Arm(name, (stage, "spiral"), {stage: ref}))
+    return tuple(arms)
+
+
+def trials_per_world(worlds: Sequence[World], default: int, text: str | None) -> dict[str, int]:
+    """Trials per card in each world: ``default``, or what ``--trials-per-world`` gives."""
+    out = {w.name: default for w in worlds}
+    if text is None:
+        return out
+    for item in _list(text, "--trials-per-world"):
+        name, sep, value = item.partition("=")
+        if not sep or name.strip() not in out:
+            raise ExperimentError(
+                f"--trials-per-world: {item!r} must be WORLD=N for a world of --conditions"
+                f" ({', '.join(out)})"
+            )
+        try:
+            out[name.strip()] = int(value)
+        except ValueError:
+            raise ExperimentError(f"--trials-per-world: {item!r}: N must be an integer") from None
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,36 +181,42 @@ def run(args: argparse.Namespace) -> int:
         raise ExperimentError("--cards names no card")
     if len(set(names)) != len(names):
         raise ExperimentError(f"--cards names a card twice: {args.cards}")
-    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
-    arms = DEFAULT_ARMS if not args.arms else tuple(Arm.parse(s) for s in args.arms)
+    worlds = parse_worlds(args.conditions)  # ConditionsError: exit 2, nothing written
+    counts = trials_per_world(worlds, args.trials, args.trials_per_world)
+    arms = variant_arms(args.models, args.servo) + tuple(Arm.parse(s) for s in args.arms or ())
+    arms = arms or DEFAULT_ARMS
     check_arms(arms)
     extra = {} if args.max_time is None else {"max_time": args.max_time}
-    settings = ExperimentSettings(
-        trials=args.trials,
-        initial_error_radius=args.error_mm * 1e-3,
-        n_iters=args.iters,
-        tolerance=args.tolerance_mm * 1e-3,
-        seed=args.seed,
-        inference_time=None if args.inference_ms is None else args.inference_ms * 1e-3,
-        world=world.name,
-        **extra,
-    )
+    runs = [
+        ExperimentSettings(
+            trials=counts[w.name],
+            initial_error_radius=args.error_mm * 1e-3,
+            n_iters=args.iters,
+            tolerance=args.tolerance_mm * 1e-3,
+            seed=args.seed,
+            inference_time=None if args.inference_ms is None else args.inference_ms * 1e-3,
+            world=w.name,
+            **extra,
+        )
+        for w in worlds
+    ]
     cards = [load_card(n) for n in names]
     # every model of every arm on every card, before any trial runs
     models = {card.name: load_models(arms, card, args.registry) for card in cards}
     trials = []
-    with Progress(
-        len(cards) * args.trials, "experiment", unit="trials", enabled=not args.quiet
-    ) as bar:
-        for card in cards:
-            trials += run_component(
-                card, arms, models[card.name], settings, progress=lambda: bar.update(1)
-            )
-    timing = timing_model(cards, arms, models, settings)
+    total = len(cards) * sum(counts.values())
+    with Progress(total, "experiment", unit="trials", enabled=not args.quiet) as bar:
+        for settings in runs:
+            for card in cards:
+                trials += run_component(
+                    card, arms, models[card.name], settings, progress=lambda: bar.update(1)
+                )
+    timing = {s.world: timing_model(cards, arms, models, s) for s in runs}
     config = {
         "cards": names,
         "arms": [a.spec() for a in arms],
-        "settings": settings.to_dict(),
+        "settings": runs[0].to_dict() if len(runs) == 1 else [s.to_dict() for s in runs],
+        "worlds": [w.to_dict() for w in worlds],
         "models": {name: resolved_refs(m) for name, m in models.items()},
         "registry": str(args.registry) if args.registry else None,
     }
@@ -127,6 +227,6 @@ def run(args: argparse.Namespace) -> int:
         json.dump(record, sys.stdout, indent=2, allow_nan=False)
         print()
     else:
-        print(table_markdown(trials, timing, arms))
-        print(f"\nwrote {paths['table']}, {paths['results']}, {paths['fig7']}", file=sys.stderr)
+        print(report_markdown(trials, timing, arms))
+        print(f"\nwrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
     return 0

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -199,8 +199,9 @@ def _range(card: Card, condition: str) -> float:
 
 
 def parse_world(text: str | World) -> World:
-    """The world of ``text``: ``none``, ``default``, ``all`` or a comma-separated list of
-    ``condition[:strength]`` (default strength 1), optionally after a named world.
+    """The world of ``text``: ``none``, ``default``, ``all`` or a list of
+    ``condition[:strength]`` (default strength 1) separated by ``,`` or ``+``, optionally
+    after a named world.
 
     Raises :class:`ConditionsError` for an unknown name, a strength that is not a number
     in ``[0, 1]``, a named world after the first item and a condition given twice.
@@ -211,7 +212,7 @@ def parse_world(text: str | World) -> World:
         raise ConditionsError(
             f"empty world: give none, default, all or conditions ({', '.join(CONDITIONS)})"
         )
-    items = [item.strip() for item in text.split(",")]
+    items = [item.strip() for item in text.replace("+", ",").split(",")]
     base = NONE
     strengths = list(base.strengths)
     extreme = False
@@ -242,6 +243,26 @@ def parse_world(text: str | World) -> World:
     return World(canonical, tuple(strengths), extreme)
 
 
+def parse_worlds(text: str) -> tuple[World, ...]:
+    """Several worlds, comma-separated (``none,lights,occluders:0.5,default,all``); one world
+    of several conditions joins them with ``+`` (``lights+occluders:0.5``), which is also its
+    name.  Raises :class:`ConditionsError` as :func:`parse_world` does, and for a world given
+    twice."""
+    if not isinstance(text, str) or not text.strip():
+        raise ConditionsError(
+            f"no world: give a comma-separated list of none, default, all or conditions"
+            f" ({', '.join(CONDITIONS)})"
+        )
+    worlds: list[World] = []
+    for item in text.split(","):
+        world = parse_world(item.strip())
+        world = replace(world, name=world.name.replace(",", "+"))
+        if any(w.name == world.name for w in worlds):
+            raise ConditionsError(f"world {world.name!r} is given twice in {text!r}")
+        worlds.append(world)
+    return tuple(worlds)
+
+
 def _strength(name: str, value: str, text: str) -> float:
     try:
         s = float(value)
@@ -256,8 +277,6 @@ def _strength(name: str, value: str, text: str) -> float:
 
 def effective_ranges(card: Card, world: World) -> ConditionRanges:
     """The card's ranges scaled by the world's strengths (the clutter count rounded)."""
-    from dataclasses import replace
-
     r = card.conditions
     s = world.strength
     n = r.noise

@@ -38,6 +38,15 @@ class Trial:
     retrospective_residual: float | None = None  # |success - handover| (positioning arms)
     true_residual: float | None = None  # |truth - handover| (positioning arms)
     servo_corrections: list[float] = field(default_factory=list)  # |e| per servo iteration
+    world: str = "none"  # the world of conditions (records written before worlds: the clean one)
+    covered: list[list[float]] = field(default_factory=list)
+    """Per image capture of the run, per camera, the fraction of its crop an occluder covered."""
+
+    @property
+    def mean_covered(self) -> float | None:
+        """The mean covered fraction over every crop the run captured (None: no capture)."""
+        crops = [v for capture in self.covered for v in capture]
+        return float(np.mean(crops)) if crops else None
 
     @property
     def at_centre(self) -> bool:
@@ -84,11 +93,17 @@ class Summary:
         return out
 
 
-def summarise(trials: list[Trial], component: str, arm: str) -> Summary:
-    """Summary of the trials of ``component`` with ``arm`` (a ValueError if there are none)."""
-    chosen = [t for t in trials if t.component == component and t.arm == arm]
+def summarise(trials: list[Trial], component: str, arm: str, world: str | None = None) -> Summary:
+    """Summary of the trials of ``component`` with ``arm`` (in ``world``; None: every world);
+    a ValueError if there are none."""
+    chosen = [
+        t
+        for t in trials
+        if t.component == component and t.arm == arm and (world is None or t.world == world)
+    ]
     if not chosen:
-        raise ValueError(f"no trials for {component} / {arm}")
+        where = "" if world is None else f" in world {world!r}"
+        raise ValueError(f"no trials for {component} / {arm}{where}")
     n = len(chosen)
     successes = sum(t.success for t in chosen)
     centre = sum(t.at_centre for t in chosen)
@@ -125,6 +140,11 @@ def arms_of(trials: list[Trial]) -> list[str]:
 def components_of(trials: list[Trial]) -> list[str]:
     """The cards of ``trials`` in the order they first appear."""
     return list(dict.fromkeys(t.component for t in trials))
+
+
+def worlds_of(trials: list[Trial]) -> list[str]:
+    """The worlds of ``trials`` in the order they first appear."""
+    return list(dict.fromkeys(t.world for t in trials))
 
 
 def summarise_all(trials: list[Trial]) -> dict[str, dict[str, Summary]]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,13 @@ from plant.workflows.experiment._records import (
     arms_of,
     components_of,
     summarise_all,
+    worlds_of,
+)
+from plant.workflows.experiment._table2 import (
+    covered_bins,
+    plot_covered,
+    table2_markdown,
+    table_ii,
 )
 from plant.workflows.experiment.stats import Interval
 from vsdata import write_atomic
@@ -231,34 +239,84 @@ def plot_fig7(trials: list[Trial], path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _world_dir(world: str) -> str:
+    """A directory name for ``world`` (``occluders:0.5`` becomes ``occluders-0.5``)."""
+    return re.sub(r"[^\w.+-]", "-", world)
+
+
+def report_markdown(trials: list[Trial], timing_models: dict[str, str], arms: Sequence[Arm]) -> str:
+    """Table I for a run in one world, Table II for a run over several."""
+    worlds = worlds_of(trials)
+    if len(worlds) == 1:
+        return table_markdown(trials, timing_models[worlds[0]], arms)
+    return table2_markdown(trials, timing_models, arms)
+
+
 def results_record(
-    trials: list[Trial], timing_model: str, config: dict[str, Any], arms: Sequence[Arm]
+    trials: list[Trial],
+    timing_models: dict[str, str],
+    config: dict[str, Any],
+    arms: Sequence[Arm],
 ) -> dict[str, Any]:
-    """What ``results.json`` holds."""
-    summaries = summarise_all(trials)
-    return {
+    """What ``results.json`` holds: Table I per world, Table II over several worlds."""
+    worlds = worlds_of(trials)
+    per_world: dict[str, Any] = {}
+    for world in worlds:
+        chosen = [t for t in trials if t.world == world]
+        summaries = summarise_all(chosen)
+        per_world[world] = {
+            "timing_model": timing_models[world],
+            "table_i": table_i(chosen, arms),
+            "summaries": {
+                a: {c: s.to_dict() for c, s in by.items()} for a, by in summaries.items()
+            },
+        }
+    record: dict[str, Any] = {
         "config": config,
         "arms": [{**a.to_dict(), "spec": a.spec()} for a in arms],
-        "timing_model": timing_model,
         "intervals": stats.describe(),
-        "table_i": table_i(trials, arms),
-        "summaries": {a: {c: s.to_dict() for c, s in by.items()} for a, by in summaries.items()},
-        "trials": [t.to_dict() for t in trials],
     }
+    if len(worlds) == 1:
+        record.update(per_world[worlds[0]])
+    else:
+        record["worlds"] = per_world
+        record["table_ii"] = table_ii(trials)
+        record["covered"] = {a: covered_bins(trials, a) for a in arms_of(trials)}
+    record["trials"] = [t.to_dict() for t in trials]
+    return record
 
 
 def write_report(
     trials: list[Trial],
     out: Path,
-    timing_model: str,
+    timing_models: dict[str, str],
     config: dict[str, Any],
     arms: Sequence[Arm],
 ) -> dict[str, Path]:
-    """Write ``table.md``, ``results.json`` and ``fig7.png`` into ``out``; return their paths."""
-    results = results_record(trials, timing_model, config, arms)
-    paths = {"table": out / "table.md", "results": out / "results.json", "fig7": out / "fig7.png"}
+    """Write the report into ``out`` and return its files' paths: ``table.md``,
+    ``results.json`` and ``fig7.png`` for one world; for several, ``table2.md``,
+    ``results.json``, ``covered.png`` and each world's Table I and Fig. 7 in
+    ``worlds/WORLD/``."""
+    results = results_record(trials, timing_models, config, arms)
+    worlds = worlds_of(trials)
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(paths["table"], table_markdown(trials, timing_model, arms).encode())
+    paths = {"results": out / "results.json"}
+    if len(worlds) == 1:
+        paths |= {"table": out / "table.md", "fig7": out / "fig7.png"}
+        write_atomic(paths["table"], report_markdown(trials, timing_models, arms).encode())
+        plot_fig7(trials, paths["fig7"])
+    else:
+        paths |= {"table2": out / "table2.md", "covered": out / "covered.png"}
+        write_atomic(paths["table2"], report_markdown(trials, timing_models, arms).encode())
+        plot_covered(trials, paths["covered"])
+        for world in worlds:
+            chosen = [t for t in trials if t.world == world]
+            where = out / "worlds" / _world_dir(world)
+            where.mkdir(parents=True, exist_ok=True)
+            write_atomic(
+                where / "table.md",
+                table_markdown(chosen, timing_models[world], arms).encode(),
+            )
+            plot_fig7(chosen, where / "fig7.png")
     write_atomic(paths["results"], (json.dumps(results, indent=2, allow_nan=False) + "\n").encode())
-    plot_fig7(trials, paths["fig7"])
     return paths

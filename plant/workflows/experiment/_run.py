@@ -20,13 +20,15 @@ import hashlib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
-from plant.cell.loop import run_controller
+from plant.cell.loop import DrivenPlant, run_controller
 from plant.cell.motion import MotionLimits
 from plant.errors import ExperimentError
+from plant.sim.conditions import effective_ranges, parse_world
 from plant.sim.physics import Plant
 from plant.sim.variation import Variation, no_variation, sample_variation
 from plant.workflows.experiment._arms import (
@@ -99,6 +101,23 @@ def run_component(
     return trials
 
 
+class _CoverageProbe:
+    """The trial's plant, recording after each capture the fraction of every crop an occluder
+    covered (:attr:`Plant.occlusion`, read by the evaluation, never by the controller)."""
+
+    def __init__(self, plant: Plant) -> None:
+        self._plant = plant
+        self.covered: list[list[float]] = []
+
+    def crops(self) -> NDArray[np.uint8]:
+        out = self._plant.crops()
+        self.covered.append([float(v) for v in self._plant.occlusion])
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._plant, name)
+
+
 def _trial(
     card: Card,
     plant: Plant,
@@ -113,8 +132,9 @@ def _trial(
     # Everything the controller gets is the cell's belief: the nominal hole and direction,
     # the models' nominal geometry; the search centre is below the start (hole + offset).
     controller = build_chain(arm, card, plant, settings, models)
+    probe = _CoverageProbe(plant)
     outcome = run_controller(
-        plant,
+        cast(DrivenPlant, probe),
         controller,
         start=start,
         max_time=settings.max_time,
@@ -150,6 +170,8 @@ def _trial(
             if not isinstance(servo_info, dict)
             else [float(np.linalg.norm(e)) for e in servo_info.get("corrections", [])]
         ),
+        world=settings.world,
+        covered=probe.covered,
     )
 
 
@@ -164,7 +186,7 @@ def _card_timing(
     plant_factory: PlantFactory,
 ) -> list[Timing]:
     """The sentences of ``card``'s timing model, from the controllers the trials build."""
-    plant = plant_factory(card, no_variation(card))
+    plant = plant_factory(card, no_variation(card, settings.world))
     motion = MotionLimits.from_card(card)
     v = card.variation
     sentences: list[Timing] = [
@@ -192,6 +214,7 @@ def _card_timing(
         if arm.search not in seen:
             seen.add(arm.search)
             sentences.append(stage_timing(arm.search, chain.make_search(plant.nominal_hole)))
+    sentences.append(_world_timing(card, settings.world))
     sentences.append(
         (
             "Initial errors uniform in a {radius} disc on top of the plant's own variation:"
@@ -211,6 +234,37 @@ def _card_timing(
         )
     )
     return sentences
+
+
+def _world_timing(card: Card, world_text: str) -> Timing:
+    """The sentence stating the world of conditions the trials ran in, from the card's ranges."""
+    world = parse_world(world_text)
+    if not world.active:
+        return ("The world is the clean one ({world}): no conditions.", {"world": world.name})
+    r = effective_ranges(card, world)
+    fields = {
+        "world": world.name,
+        "how": "at" if world.extreme else "drawn within",
+        "yaw": f"{math.degrees(r.yaw):.4g} deg",
+        "tilt": f"{math.degrees(r.tilt):.4g} deg",
+        "height": quantity(r.height, "mm"),
+        "lights": f"{r.lights:.4g}",
+        "shadows": f"{r.shadows:.4g}",
+        "read": f"{r.noise.read:.4g}",
+        "shot": f"{r.noise.shot:.4g}",
+        "occluders": f"{r.occluders:.4g}",
+        "clutter": str(r.clutter),
+    }
+    return (
+        "Conditions of the world {world}, {how} the card's ranges scaled by its strengths:"
+        " the part turns by up to {yaw} about l and tilts by up to {tilt} in the gripper,"
+        " the board sits up to {height} off its nominal height; per capture, local lights of"
+        " up to {lights} diffuse intensity, a shadow-casting key light of {shadows}, sensor"
+        " read noise up to sigma {read} grey levels with shot noise {shot} per level, and"
+        " occluders covering up to {occluders} of a crop; {clutter} components of clutter"
+        " around the hole.",
+        fields,
+    )
 
 
 def _merge(values: dict[str, str]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import mujoco
 import numpy as np
@@ -281,3 +282,35 @@ def test_clutter_is_seeded_collides_and_keeps_the_hole_in_view() -> None:
     assert plant.force_along_l > card.robot.contact_force
     assert plant.tcp_position[2] > top - 2e-4
     plant.close()
+
+
+def test_a_list_of_worlds_keeps_its_order_and_joins_conditions_with_plus() -> None:
+    worlds = cond.parse_worlds("none, lights,occluders:0.5,lights+occluders:0.5,default,all")
+    assert [w.name for w in worlds] == [
+        "none",
+        "lights",
+        "occluders:0.5",
+        "lights+occluders:0.5",
+        "default",
+        "all",
+    ]
+    both = worlds[3]
+    assert both.strength("lights") == 1.0 and both.strength("occluders") == 0.5
+    assert both.strengths == cond.parse_world("lights,occluders:0.5").strengths
+    assert cond.parse_world(both.name).strengths == both.strengths  # its name parses back
+    assert worlds[5].extreme and not worlds[4].extreme
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("none,none", "world 'none' is given twice"),
+        ("none,bogus", "unknown condition 'bogus'"),
+        ("lights:2", "must lie in [0, 1]"),
+        (" ", "no world"),
+        ("lights+lights", "given twice"),
+    ],
+)
+def test_bad_lists_of_worlds_are_refused(text: str, message: str) -> None:
+    with pytest.raises(ConditionsError, match=re.escape(message)):
+        cond.parse_worlds(text)

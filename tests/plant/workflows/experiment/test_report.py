@@ -114,7 +114,7 @@ def test_arms_without_a_spiral_only_arm_have_no_speedups(trials: list[Trial]) ->
 
 def test_write_report_files(trials: list[Trial], tmp_path: Path) -> None:
     arms = (*DEFAULT_ARMS, Arm("unused", ("spiral",)))
-    paths = write_report(trials, tmp_path / "out", "timing", {"trials": 2}, arms)
+    paths = write_report(trials, tmp_path / "out", {"none": "timing"}, {"trials": 2}, arms)
 
     def no_nan(value: str) -> None:
         raise AssertionError(f"{value} in results.json")

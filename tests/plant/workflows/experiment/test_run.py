@@ -205,7 +205,7 @@ def test_failed_insertions_are_recorded_and_counted(led_model: ServoModel, tmp_p
         assert s.success_ci.low == 0.0 and s.success_ci.high == pytest.approx(0.6576, abs=1e-4)
     table = table_markdown(trials, "t", DEFAULT_ARMS)
     assert "| LED | vs | 2 | 0% [0%, 66%] |" in table
-    paths = write_report(trials, tmp_path, "t", {}, DEFAULT_ARMS)
+    paths = write_report(trials, tmp_path, {settings.world: "t"}, {}, DEFAULT_ARMS)
 
     def no_nan(value: str) -> None:
         raise AssertionError(value)
@@ -315,6 +315,45 @@ def test_vsplant_experiment_on_two_cards_with_three_arms(registry: Path, tmp_pat
     assert (out / "fig7.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_vsplant_experiment_over_worlds_and_model_variants_writes_table_ii(
+    registry: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "t2"
+    proc = _run_cli(
+        *("--cards", "LED", "--registry", str(registry), "--out", str(out)),
+        *("--conditions", "none,occluders,all", "--trials", "1"),
+        *("--trials-per-world", "all=2", "--models", "deployed,candidate"),
+        *("--error-mm", "0.3", "--inference-ms", "1", "--quiet", "--json"),
+    )
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(proc.stdout)
+    assert [a["spec"] for a in results["arms"]] == [
+        "deployed: servo(CARD@deployed) > spiral",
+        "candidate: servo(CARD@candidate) > spiral",
+    ]
+    trials = results["trials"]
+    assert len(trials) == (1 + 1 + 2) * 2
+    by = {(t["world"], t["arm"], t["index"]): t for t in trials}
+    for world in ("none", "occluders", "all"):
+        # one model under two aliases, on the same draw: the same insertion, bit for bit
+        assert {**by[(world, "deployed", 0)], "arm": "candidate"} == by[(world, "candidate", 0)]
+        # every world inserts on the same draws
+        assert by[(world, "deployed", 0)]["offset"] == by[("none", "deployed", 0)]["offset"]
+    for t in trials:  # one covered fraction per camera of each of the servo's 3 captures
+        assert len(t["covered"]) == 3 and all(len(c) == 2 for c in t["covered"])
+    assert all(v == 0.0 for t in trials if t["world"] == "none" for c in t["covered"] for v in c)
+    cells = results["table_ii"]["cells"]
+    assert cells["LED"]["all"]["deployed"]["trials"] == 2
+    assert cells["LED"]["none"]["candidate"]["trials"] == 1
+    assert "occluders covering up to 0.15 of a crop" in results["worlds"]["all"]["timing_model"]
+    assert "the clean one" in results["worlds"]["none"]["timing_model"]
+    md = (out / "table2.md").read_text()
+    assert md.startswith("# Table II") and "| LED | occluders | deployed | 1 |" in md
+    assert (out / "covered.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for world in ("none", "occluders", "all"):
+        assert (out / "worlds" / world / "table.md").is_file()
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -325,6 +364,14 @@ def test_vsplant_experiment_on_two_cards_with_three_arms(registry: Path, tmp_pat
         (["--registry", "/nonexistent/registry"], "no registry at /nonexistent/registry"),
         (["--cards", "LED,LED"], "names a card twice"),
         (["--trials", "0"], "trials must be >= 1"),
+        (["--conditions", "none,bogus"], "unknown condition 'bogus'"),
+        (["--conditions", "none,none"], "world 'none' is given twice"),
+        (["--conditions", "none,all", "--trials-per-world", "default=5"], "must be WORLD=N"),
+        (["--conditions", "none,all", "--trials-per-world", "all=x"], "N must be an integer"),
+        (["--conditions", "none,all", "--trials-per-world", "all=0"], "trials must be >= 1"),
+        (["--servo", "warp"], "unknown servo 'warp'"),
+        (["--models", "plain,,x"], "an empty item"),
+        (["--models", "deployed,nope"], "C1@nope"),
     ],
 )
 def test_bad_runs_are_refused_with_one_line_before_any_trial(
