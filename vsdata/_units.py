@@ -11,6 +11,8 @@ TIME = "time"
 SPEED = "speed"
 ACCELERATION = "acceleration"
 FORCE = "force"
+ANGULAR_SPEED = "angular speed"
+ANGULAR_ACCELERATION = "angular acceleration"
 
 # unit symbol -> (dimension, factor to SI)
 _UNITS: dict[str, tuple[str, float]] = {
@@ -28,6 +30,10 @@ _UNITS: dict[str, tuple[str, float]] = {
     "m/s2": (ACCELERATION, 1.0),
     "mm/s2": (ACCELERATION, 1e-3),
     "N": (FORCE, 1.0),
+    "deg/s": (ANGULAR_SPEED, math.pi / 180.0),
+    "rad/s": (ANGULAR_SPEED, 1.0),
+    "deg/s2": (ANGULAR_ACCELERATION, math.pi / 180.0),
+    "rad/s2": (ANGULAR_ACCELERATION, 1.0),
 }
 
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d].*?)\s*$")

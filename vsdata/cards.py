@@ -118,6 +118,9 @@ class Robot:
     approach_height: float
     exposure_time: float
     contact_force: float  # force along l that signals surface contact
+    # Optional (the eye-in-hand stage turns the TCP): angular speed and acceleration limits.
+    max_angular_speed: float = math.radians(30.0)  # rad/s
+    max_angular_acceleration: float = math.radians(300.0)  # rad/s^2
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,26 @@ class ConditionRanges:
 
 
 @dataclass(frozen=True)
+class EyeInHand:
+    """``[eye_in_hand]``: a wide-angle camera on the TCP flange for the coarse 6-DOF stage
+    (Bateux et al.), looking along ``l`` with its image x along the TCP's +x turned by ``yaw``.
+
+    The reference pose ``r0``: the TCP over the nominal hole with the camera ``height``
+    above the board top.  The one-image dataset's views are ``resolution`` px squares of
+    the ``image_size`` render."""
+
+    offset: tuple[float, float, float]  # camera centre from the TCP, TCP frame, metres
+    yaw: float  # image x from the TCP's +x about the optical axis, radians
+    fovy: float  # radians, the full image height
+    image_size: tuple[int, int]  # width, height of the render (square)
+    resolution: int  # side of the dataset's views, px
+    height: float  # camera above the board top at r0, metres
+    # the pose regressor's deploy gate on the fine draw's held-out views
+    gate_translation: float = 0.3e-3  # lateral RMSE, metres
+    gate_rotation: float = math.radians(0.3)  # rotation RMSE, radians
+
+
+@dataclass(frozen=True)
 class Card:
     """A validated component card."""
 
@@ -231,6 +254,8 @@ class Card:
     deploy: Deploy
     # [conditions], optional: the plant's disturbances (plant.sim.conditions); absent: zero
     conditions: ConditionRanges = ConditionRanges()
+    # [eye_in_hand], optional: the coarse stage's camera on the flange; absent: none
+    eye_in_hand: EyeInHand | None = None
 
     @property
     def clearance(self) -> float:
@@ -532,6 +557,85 @@ def _training_fleet(source: str, raw: Any) -> dict[str, Any]:
     return out
 
 
+_EYE: dict[str, Parser] = {
+    "offset": _list_of(_quantity(_units.LENGTH, positive=False), length=3),
+    "yaw": _quantity(_units.ANGLE, positive=False),
+    "fovy": _quantity(_units.ANGLE),
+    "image_size": _list_of(_integer(16), length=2),
+    "resolution": _integer(16),
+    "height": _LENGTH,
+    "gate_translation": _LENGTH,
+    "gate_rotation": _quantity(_units.ANGLE),
+}
+_EYE_REQUIRED = ("offset", "yaw", "fovy", "image_size", "resolution", "height")
+EYE_FOVY = (math.radians(20.0), math.radians(120.0))
+"""The lenses ``[eye_in_hand] fovy`` may have (the coarse stage wants a wide one, 50-70 deg)."""
+EYE_MAX_IMAGE = (1280, 1024)
+"""The largest eye-in-hand render (the MJCF's offscreen buffer)."""
+
+
+def _eye_in_hand(source: str, raw: Any) -> EyeInHand | None:
+    """``[eye_in_hand]`` (optional): every key but the gate's required."""
+    if raw is None:
+        return None
+    values = _optional_section(source, "eye_in_hand", raw, _EYE)
+    for key in _EYE_REQUIRED:
+        if key not in values:
+            raise CardError(source, f"eye_in_hand.{key}", "missing")
+    w, h = values["image_size"]
+    if w != h:
+        raise CardError(source, "eye_in_hand.image_size", f"must be square, got {w}x{h}")
+    if w > min(EYE_MAX_IMAGE):
+        raise CardError(source, "eye_in_hand.image_size", f"must be at most {min(EYE_MAX_IMAGE)}")
+    if values["resolution"] > w:
+        raise CardError(source, "eye_in_hand.resolution", f"must not exceed the image's {w} px")
+    lo, hi = EYE_FOVY
+    if not lo <= values["fovy"] <= hi:
+        raise CardError(
+            source,
+            "eye_in_hand.fovy",
+            f"must lie in [{math.degrees(lo):g}, {math.degrees(hi):g}] deg",
+        )
+    if values["offset"][2] <= 0:
+        raise CardError(source, "eye_in_hand.offset", "the camera must sit above the TCP (z > 0)")
+    values["offset"] = tuple(values["offset"])
+    values["image_size"] = (w, h)
+    return EyeInHand(**values)
+
+
+def _robot_angular(source: str, raw: Any) -> tuple[float, float]:
+    """The optional ``[robot]`` keys ``max_angular_speed`` and ``max_angular_acceleration``
+    (absent: :class:`Robot`'s defaults), taken out of ``raw``."""
+    out = {
+        "max_angular_speed": Robot.max_angular_speed,
+        "max_angular_acceleration": Robot.max_angular_acceleration,
+    }
+    if not isinstance(raw, dict):
+        return out["max_angular_speed"], out["max_angular_acceleration"]
+    for key, dim in (
+        ("max_angular_speed", _units.ANGULAR_SPEED),
+        ("max_angular_acceleration", _units.ANGULAR_ACCELERATION),
+    ):
+        if key in raw:
+            try:
+                out[key] = _quantity(dim)(raw.pop(key))
+            except (ValueError, _units.UnitError) as exc:
+                raise CardError(source, f"robot.{key}", str(exc)) from None
+    return out["max_angular_speed"], out["max_angular_acceleration"]
+
+
+def _check_eye_in_hand(source: str, card: Card) -> None:
+    """An eye-in-hand reference pose that would put the part into the board."""
+    eye = card.eye_in_hand
+    if eye is not None and eye.height - eye.offset[2] < card.robot.approach_height:
+        raise CardError(
+            source,
+            "eye_in_hand.height",
+            "puts the TCP below the approach height at the reference pose"
+            f" (height - offset z = {(eye.height - eye.offset[2]) * 1e3:.1f} mm)",
+        )
+
+
 def _section(source: str, name: str, raw: Any, schema: dict[str, Parser]) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise CardError(source, name, "expected a table")
@@ -591,11 +695,13 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         raise CardError(source, "", f"not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CardError(source, "", f"cannot read: {exc}") from None
-    unknown = sorted(set(raw) - set(_SCHEMA) - {"conditions"})
+    unknown = sorted(set(raw) - set(_SCHEMA) - {"conditions", "eye_in_hand"})
     if unknown:
-        known = ", ".join([*_SCHEMA, "conditions"])
+        known = ", ".join([*_SCHEMA, "conditions", "eye_in_hand"])
         raise CardError(source, unknown[0], f"unknown section (known: {known})")
     conditions = _conditions(source, raw.get("conditions"))
+    eye = _eye_in_hand(source, raw.get("eye_in_hand"))
+    angular = _robot_angular(source, raw.get("robot"))
     training_raw = raw.get("training")
     perturb_raw = training_raw.pop("perturb", None) if isinstance(training_raw, dict) else None
     fleet = _training_fleet(source, training_raw)
@@ -614,14 +720,18 @@ def load_card(name_or_path: str | os.PathLike[str], *, check_cameras: bool = Tru
         hole=Hole(**s["hole"]),
         variation=VariationRanges(**s["variation"]),
         cameras=Cameras(**s["cameras"]),
-        robot=Robot(**s["robot"]),
+        robot=Robot(
+            **s["robot"], max_angular_speed=angular[0], max_angular_acceleration=angular[1]
+        ),
         collection=Collection(**s["collection"]),
         training=Training(**s["training"], augment=Augment(**augment), perturb=perturb, **fleet),
         deploy=Deploy(**s["deploy"]),
         conditions=conditions,
+        eye_in_hand=eye,
     )
     _check_consistency(source, card)
     _check_conditions(source, card)
+    _check_eye_in_hand(source, card)
     if check_cameras:
         _camera_fit.check_camera_fit(source, card)
     return card
