@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import sys
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from plant.errors import ExperimentError
@@ -32,6 +34,7 @@ from plant.workflows.experiment import (
     SEARCH_STAGES,
     Arm,
     ExperimentSettings,
+    Trial,
     load_models,
     report_markdown,
     results_record,
@@ -40,7 +43,7 @@ from plant.workflows.experiment import (
     write_report,
 )
 from plant.workflows.experiment._arms import check_arms, resolved_refs
-from vsdata.cards import load_card
+from vsdata.cards import Card, load_card
 from vsdata.progress import Progress
 
 
@@ -113,6 +116,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="W=N,...",
         help="trials per card in a world instead of --trials, e.g. none=50,default=50,all=50",
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="processes running cards and worlds at once (default 1); the trials are the same"
+        " whatever the number",
+    )
     p.add_argument("--json", action="store_true", help="print results.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -174,6 +184,35 @@ def trials_per_world(worlds: Sequence[World], default: int, text: str | None) ->
     return out
 
 
+def _component_job(
+    card: Card, arms: Sequence[Arm], registry: str | None, settings: ExperimentSettings
+) -> list[Trial]:
+    """One card in one world, in a worker process (its models loaded there)."""
+    return run_component(card, arms, load_models(arms, card, registry), settings)
+
+
+def _run_in_processes(
+    jobs: Sequence[tuple[Card, ExperimentSettings]],
+    arms: Sequence[Arm],
+    registry: str | None,
+    processes: int,
+    bar: Progress,
+) -> list[list[Trial]]:
+    """Every job's trials, in the order of ``jobs``, from ``processes`` spawned workers."""
+    context = multiprocessing.get_context("spawn")  # no GL context or torch threads inherited
+    done: list[list[Trial]] = [[] for _ in jobs]
+    with ProcessPoolExecutor(processes, mp_context=context) as pool:
+        futures = {
+            pool.submit(_component_job, card, arms, registry, s): k
+            for k, (card, s) in enumerate(jobs)
+        }
+        for future in as_completed(futures):
+            k = futures[future]
+            done[k] = future.result()
+            bar.update(jobs[k][1].trials)
+    return done
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the experiment, write the report, print the table."""
     names = [c.strip() for c in args.cards.split(",") if c.strip()]
@@ -203,14 +242,20 @@ def run(args: argparse.Namespace) -> int:
     cards = [load_card(n) for n in names]
     # every model of every arm on every card, before any trial runs
     models = {card.name: load_models(arms, card, args.registry) for card in cards}
-    trials = []
-    total = len(cards) * sum(counts.values())
-    with Progress(total, "experiment", unit="trials", enabled=not args.quiet) as bar:
-        for settings in runs:
-            for card in cards:
-                trials += run_component(
-                    card, arms, models[card.name], settings, progress=lambda: bar.update(1)
-                )
+    if args.jobs < 1:
+        raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
+    jobs = [(card, settings) for settings in runs for card in cards]
+    with Progress(
+        len(cards) * sum(counts.values()), "experiment", unit="trials", enabled=not args.quiet
+    ) as bar:
+        if args.jobs == 1:
+            done = [
+                run_component(card, arms, models[card.name], s, progress=lambda: bar.update(1))
+                for card, s in jobs
+            ]
+        else:
+            done = _run_in_processes(jobs, arms, args.registry, args.jobs, bar)
+    trials = [t for part in done for t in part]
     timing = {s.world: timing_model(cards, arms, models, s) for s in runs}
     config = {
         "cards": names,

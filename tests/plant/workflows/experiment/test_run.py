@@ -27,7 +27,9 @@ from plant.sim.physics import Plant
 from plant.sim.variation import Variation, sample_variation
 from plant.workflows.experiment import (
     DEFAULT_ARMS,
+    Arm,
     ExperimentSettings,
+    load_models,
     run_component,
     summarise,
     table_markdown,
@@ -323,10 +325,19 @@ def test_vsplant_experiment_over_worlds_and_model_variants_writes_table_ii(
         *("--cards", "LED", "--registry", str(registry), "--out", str(out)),
         *("--conditions", "none,occluders,all", "--trials", "1"),
         *("--trials-per-world", "all=2", "--models", "deployed,candidate"),
-        *("--error-mm", "0.3", "--inference-ms", "1", "--quiet", "--json"),
+        *("--error-mm", "0.3", "--inference-ms", "1", "--jobs", "2", "--quiet", "--json"),
     )
     assert proc.returncode == 0, proc.stderr
     results = json.loads(proc.stdout)
+    # two processes ran the trials that one process runs, bit for bit
+    arms = tuple(Arm.parse(a["spec"]) for a in results["arms"])
+    card = load_card("LED")
+    settings = ExperimentSettings(
+        trials=1, initial_error_radius=0.3e-3, inference_time=1e-3, world="occluders"
+    )
+    here = run_component(card, arms, load_models(arms, card, registry), settings)
+    there = [t for t in results["trials"] if t["world"] == "occluders"]
+    assert [t.to_dict() for t in here] == there
     assert [a["spec"] for a in results["arms"]] == [
         "deployed: servo(CARD@deployed) > spiral",
         "candidate: servo(CARD@candidate) > spiral",
@@ -372,6 +383,7 @@ def test_vsplant_experiment_over_worlds_and_model_variants_writes_table_ii(
         (["--servo", "warp"], "unknown servo 'warp'"),
         (["--models", "plain,,x"], "an empty item"),
         (["--models", "deployed,nope"], "C1@nope"),
+        (["--jobs", "0"], "--jobs must be >= 1"),
     ],
 )
 def test_bad_runs_are_refused_with_one_line_before_any_trial(
