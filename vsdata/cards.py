@@ -102,6 +102,7 @@ class Cameras:
     resolution: int  # r, crop pixels fed to the network
     oversample: int
     shadows: bool
+    subframes: int = 1  # renders averaged over an exposure taken while the TCP moves (blur)
 
     @property
     def count(self) -> int:
@@ -118,6 +119,13 @@ class Robot:
     approach_height: float
     exposure_time: float
     contact_force: float  # force along l that signals surface contact
+    # The guarded descent (optional keys; None: the search's defaults, today's descent).
+    guard_height: float | None = None  # stand-off above the contact plane: fast down to it
+    descent_speed: float | None = None  # guarded speed from the stand-off onto the board
+    in_hole_speed: float | None = None  # speed once the pins are past the board top (None: guarded)
+    entry_depth: float | None = None  # past the contact plane at the guarded speed first
+    declare_depth: float | None = None  # declare inserted this far past it (None: the detector)
+    direct_descent: bool = False  # a search after a positioning stage descends from its end
     # Optional (the eye-in-hand stage turns the TCP): angular speed and acceleration limits.
     max_angular_speed: float = math.radians(30.0)  # rad/s
     max_angular_acceleration: float = math.radians(300.0)  # rad/s^2
@@ -406,6 +414,7 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
         "resolution": _integer(8),
         "oversample": _integer(1),
         "shadows": _boolean,
+        "subframes": _integer(1),
     },
     "robot": {
         "max_speed": _quantity(_units.SPEED),
@@ -413,6 +422,12 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
         "approach_height": _LENGTH,
         "exposure_time": _quantity(_units.TIME, allow_zero=True),
         "contact_force": _quantity(_units.FORCE),
+        "guard_height": _LENGTH,
+        "descent_speed": _quantity(_units.SPEED),
+        "in_hole_speed": _quantity(_units.SPEED),
+        "entry_depth": _LENGTH0,
+        "declare_depth": _LENGTH,
+        "direct_descent": _boolean,
     },
     "collection": {
         "insertions": _integer(1),
@@ -436,6 +451,22 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
     },
     "deploy": {"gate_fraction": _number(1e-6, 1.0)},
 }
+
+_OPTIONAL: dict[str, frozenset[str]] = {
+    "cameras": frozenset({"subframes"}),
+    "robot": frozenset(
+        {
+            "guard_height",
+            "descent_speed",
+            "in_hole_speed",
+            "entry_depth",
+            "declare_depth",
+            "direct_descent",
+        }
+    ),
+}
+"""Keys a section may leave out (the dataclass default applies): cards written before them,
+and the cards inside FMUs exported before, keep loading and behaving as they did."""
 
 _AUGMENT: dict[str, Parser] = {
     "translate": _LENGTH0,
@@ -645,9 +676,12 @@ def _section(source: str, name: str, raw: Any, schema: dict[str, Parser]) -> dic
             source, f"{name}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(schema))})"
         )
     values: dict[str, Any] = {}
+    optional = _OPTIONAL.get(name, frozenset())
     for key, parse in schema.items():
         field = f"{name}.{key}"
         if key not in raw:
+            if key in optional:
+                continue
             raise CardError(source, field, "missing")
         try:
             values[key] = parse(raw[key])
@@ -786,5 +820,19 @@ def _check_consistency(source: str, card: Card) -> None:
         )
     if card.collection.search_radius < card.collection.search_tolerance:
         raise CardError(source, "collection.search_radius", "must be at least the search tolerance")
+    robot = card.robot
+    if robot.guard_height is not None and robot.guard_height > robot.approach_height:
+        raise CardError(source, "robot.guard_height", "must not exceed the approach height")
+    depth = card.hole.board_thickness
+    for key in ("entry_depth", "declare_depth"):
+        value = getattr(robot, key)
+        if value is not None and value >= depth:
+            raise CardError(source, f"robot.{key}", "must be below the board thickness")
+    if (
+        robot.declare_depth is not None
+        and robot.entry_depth is not None
+        and robot.declare_depth < robot.entry_depth
+    ):
+        raise CardError(source, "robot.declare_depth", "must be at least robot.entry_depth")
     if not (0 < card.cameras.elevation < math.pi / 2):
         raise CardError(source, "cameras.elevation", "must lie strictly between 0 and 90 deg")

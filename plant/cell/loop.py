@@ -8,9 +8,14 @@ period spans several physics steps (:data:`DEFAULT_CONTROL_PERIOD`: 4 ms, a
 robot interface's rate).  The observation comes from one ``Plant.readings()``
 call where the plant has it.  An image capture holds the TCP for the
 card's exposure time before the crops are taken; a command's computation time
-(inference) holds it too.  Every simulated second is charged to one category
-of :class:`plant.cell.clock.SimClock`, so the breakdown sums to the elapsed
-simulated time.
+(inference) holds it too.  A capture while moving (``Command.moving``) holds
+nothing: the exposure runs on while the controller keeps commanding, the plant
+averages the card's ``subframes`` renders spread over it (motion blur), and the
+crops arrive after it ends with their mid-exposure time
+(``Observation.capture_time``).  A controller's declared insertion is checked
+against the plant's own depth sensor (:data:`VERIFY_DEPTH`).  Every simulated
+second is charged to one category of :class:`plant.cell.clock.SimClock`, so the
+breakdown sums to the elapsed simulated time.
 """
 
 from __future__ import annotations
@@ -72,6 +77,12 @@ DEFAULT_CONTROL_PERIOD = 0.004
 """Default control period (s): 250 Hz, the cycle of industrial robots' external motion
 interfaces (KUKA RSI and ABB EGM run 4 ms; a UR's RTDE 2 ms on e-Series, 8 ms on CB3).  The
 cell observes and commands once per period; the physics runs four 1 ms steps in between."""
+
+VERIFY_DEPTH = 0.05e-3
+"""A declared insertion counts only where the plant's pin tips are at least this far below the
+board top (the honest check): the board stops pins that miss their holes within ~5 um
+(MuJoCo's contact penetration at the guarded descent's impact), so this is only reached with
+the pins in their holes."""
 
 DEFAULT_MAX_TIME = 3600.0
 """Simulated seconds after which a run is stopped as timed out (a full spiral search of the
@@ -175,10 +186,28 @@ def run_controller(
     command: Command | None = None
     timed_out = False
     read = _reader(plant)
+    subframes = int(getattr(plant.card.cameras, "subframes", 1))
+    exposing: _Exposure | None = None
+    capture_time: float | None = None
+
+    def advance(n: int) -> None:
+        if exposing is None:
+            plant.step(n)
+        else:
+            exposing.run(n)
+
     while True:
         t, tcp, force, depth, inserted = read()
-        obs = Observation(t=t, tcp=tcp, force=force, inserted=inserted, crops=crops, depth=depth)
-        crops = None
+        obs = Observation(
+            t=t,
+            tcp=tcp,
+            force=force,
+            inserted=inserted,
+            crops=crops,
+            depth=depth,
+            capture_time=capture_time,
+        )
+        crops, capture_time = None, None
         command = controller.step(obs)
         if record:
             log_t.append(t)
@@ -195,20 +224,36 @@ def run_controller(
         plant.set_target(command.target)
         if command.compute_time > 0:
             n = _whole_steps(command.compute_time, dt_step)
-            plant.step(n)
+            advance(n)
             clock.charge("inference", n * dt_step)
-        if command.capture:
+        if command.capture and exposing is not None:
+            raise ControllerError("a capture was asked for while the last one is still exposing")
+        if command.capture and command.moving:
+            exposing = _Exposure(plant, n_exposure, subframes)
+        elif command.capture:
+            began = plant.time
             if n_exposure:
                 plant.step(n_exposure)
             clock.charge("capture", n_exposure * dt_step)
             crops = plant.crops()
+            capture_time = began + 0.5 * n_exposure * dt_step
             captures += 1
-        plant.step(n_steps)
+        if exposing is not None and exposing.done:  # a zero exposure
+            crops, capture_time = exposing.finish()
+            exposing = None
+            captures += 1
+        advance(n_steps)
         clock.charge(command.activity, n_steps * dt_step)
+        if exposing is not None and exposing.done:
+            crops, capture_time = exposing.finish()
+            exposing = None
+            captures += 1
 
     info = dict(command.info)
     position = info.get("success_position")
     success = bool(info.get("success", False)) and not timed_out
+    if success and info.get("declared"):
+        success = _verify_declared(plant, info)
     trajectory = None
     if record:
         trajectory = Trajectory(
@@ -276,6 +321,75 @@ def _reader(
         return plant.time, plant.tcp_position, plant.force_along_l, None, plant.inserted
 
     return properties
+
+
+class _Exposure:
+    """An exposure taken while the robot moves: ``subframes`` renders at the middles of
+    equal parts of its ``n_steps`` physics steps (offsets ``(2k + 1) n // 2K``), averaged
+    by the plant (:meth:`plant.sim.physics.Plant.begin_exposure`); a plant without that
+    (the FMU under fmpy) gives the crops of the middle of the exposure."""
+
+    def __init__(self, plant: DrivenPlant, n_steps: int, subframes: int) -> None:
+        self.plant = plant
+        self.n_steps = n_steps
+        self.t0 = plant.time
+        self.dt = float(plant.timestep)
+        begin = getattr(plant, "begin_exposure", None)
+        self.blurs = callable(begin)
+        k = max(1, subframes) if self.blurs else 1
+        self.offsets = [(2 * i + 1) * n_steps // (2 * k) for i in range(k)]
+        self.elapsed = 0
+        self.next = 0
+        self.crops: NDArray[np.uint8] | None = None
+        if callable(begin):
+            begin()
+        self.run(0)
+
+    @property
+    def done(self) -> bool:
+        """Every sub-frame taken and the exposure time over."""
+        return self.next == len(self.offsets) and self.elapsed >= self.n_steps
+
+    def run(self, n: int) -> None:
+        """Step the plant ``n`` physics steps, taking the sub-frames that fall in them."""
+        while True:
+            while self.next < len(self.offsets) and self.offsets[self.next] <= self.elapsed:
+                if self.blurs:
+                    cast(Any, self.plant).add_subframe()
+                else:
+                    self.crops = self.plant.crops()
+                self.next += 1
+            if n <= 0:
+                return
+            stop = self.offsets[self.next] if self.next < len(self.offsets) else math.inf
+            k = int(min(n, stop - self.elapsed))
+            self.plant.step(k)
+            self.elapsed += k
+            n -= k
+
+    def finish(self) -> tuple[NDArray[np.uint8], float]:
+        """The exposure's crops and its mid-exposure time."""
+        if self.blurs:
+            crops: NDArray[np.uint8] = cast(Any, self.plant).end_exposure()
+        else:
+            assert self.crops is not None
+            crops = self.crops
+        return crops, self.t0 + 0.5 * self.n_steps * self.dt
+
+
+def _verify_declared(plant: DrivenPlant, info: dict[str, Any]) -> bool:
+    """The honest check of a controller's declared insertion: the plant's pin-tip depth
+    (its own sensor, where it has one) beyond :data:`VERIFY_DEPTH`, else its detector.
+    Records ``verified_depth`` (None where unknown) and ``verified`` in ``info``."""
+    depth = getattr(plant, "insertion_depth", None)
+    if isinstance(depth, (int, float)) and math.isfinite(depth):
+        ok = float(depth) > VERIFY_DEPTH
+        info["verified_depth"] = float(depth)
+    else:
+        ok = bool(plant.inserted)
+        info["verified_depth"] = None
+    info["verified"] = ok
+    return ok
 
 
 def _whole_steps(seconds: float, dt_step: float) -> int:

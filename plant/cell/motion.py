@@ -243,3 +243,57 @@ def _vector(name: str, value: ArrayLike) -> FloatArray:
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ControllerError(f"{name} must be a finite 3-vector, got {value!r}")
     return v
+
+
+class Tracker:
+    """An online setpoint generator: follows a target that may change at any tick, within
+    the speed and acceleration limits, and stops on it without overshoot.
+
+    Each :meth:`advance` of ``dt`` moves the setpoint by ``v dt`` towards the current
+    target, with ``v`` the speed from which the remaining distance ``d`` can still be
+    braked in whole ticks, ``a dt (sqrt(1/4 + 2 d / (a dt^2)) - 1/2)``, capped at the speed
+    limit; the velocity (a vector) changes by at most ``a dt`` per tick (the two ticks
+    that land on the target brake within ``2 a dt``).  For a target that does not change this
+    is the time-optimal move sampled at the tick.
+    """
+
+    def __init__(self, start: ArrayLike, limits: MotionLimits) -> None:
+        self.limits = limits
+        self.position: FloatArray = _vector("start", start)
+        self.velocity: FloatArray = np.zeros(3)
+        self.target: FloatArray = self.position.copy()
+
+    def aim(self, target: ArrayLike) -> None:
+        """Change the target (world, metres)."""
+        self.target = _vector("target", target)
+
+    @property
+    def arrived(self) -> bool:
+        """At rest on the target."""
+        return bool(np.array_equal(self.position, self.target)) and not self.velocity.any()
+
+    def advance(self, dt: float) -> FloatArray:
+        """The setpoint ``dt`` seconds on (``dt`` >= 0)."""
+        if not (math.isfinite(dt) and dt >= 0):
+            raise ControllerError(f"tracker step must be >= 0 s, got {dt!r}")
+        if dt == 0 or self.arrived:
+            return self.position.copy()
+        a, vmax = self.limits.max_acceleration, self.limits.max_speed
+        d = self.target - self.position
+        dist = float(np.linalg.norm(d))
+        adt = a * dt
+        speed = min(vmax, adt * (math.sqrt(0.25 + 2.0 * dist / (adt * dt)) - 0.5))
+        wanted = d / dist * speed if dist > 0 else np.zeros(3)
+        dv = wanted - self.velocity
+        norm = float(np.linalg.norm(dv))
+        if norm > adt:
+            dv *= adt / norm
+        slow = float(np.linalg.norm(self.velocity)) <= adt  # stopping is a change within a dt
+        self.velocity = self.velocity + dv
+        step = self.velocity * dt
+        if float(np.linalg.norm(step)) >= dist:  # reaches the target: never past it
+            self.position = self.target.copy()
+            self.velocity = np.zeros(3) if slow else d / dt
+        else:
+            self.position = self.position + step
+        return self.position.copy()

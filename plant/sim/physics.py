@@ -509,9 +509,17 @@ class Plant:
         """
         self._sync()
         self._ensure_capture()
+        return self._noisy(self._raw_images(groups))
+
+    def _raw_images(self, groups: Sequence[int] | None = None) -> list[NDArray[np.uint8]]:
+        """Every camera's image of the current state under the current capture's lights and
+        occluders, before the sensor noise (the state synced)."""
         renderer = self._renderer_for(*self.card.cameras.image_size)
         renderer.set_groups(VISIBLE_GROUPS if groups is None else groups)
-        images = [renderer.render(self.model, self.data, n) for n in self._names]
+        return [renderer.render(self.model, self.data, n) for n in self._names]
+
+    def _noisy(self, images: list[NDArray[np.uint8]]) -> list[NDArray[np.uint8]]:
+        """The current capture's sensor noise applied to ``images`` (each camera's)."""
         draw = self._capture.draw
         if draw is not None and draw.noise:
             seed, index = self.capture_seed, self._capture.index
@@ -523,6 +531,41 @@ class Plant:
     def crops(self, groups: Sequence[int] | None = None) -> NDArray[np.uint8]:
         """Crops ``uint8 [cams, r, r, 3]`` around the nominal ``h`` with the nominal calibration."""
         return self._crops.extract(self.render(groups))
+
+    # --- exposures while moving (motion blur) -----------------------------------
+
+    def begin_exposure(self) -> None:
+        """Open an exposure at the current state, which becomes one capture: its lights,
+        occluders and noise hold for the whole exposure however the state moves on.  Add
+        sub-frames with :meth:`add_subframe` as the physics steps, then
+        :meth:`end_exposure`."""
+        self._sync()
+        self._ensure_capture()
+        self._exposure: list[NDArray[np.uint32]] | None = None
+        self._subframes = 0
+
+    def add_subframe(self) -> None:
+        """Render the current state into the open exposure (the sensor integrates it)."""
+        if not hasattr(self, "_subframes"):
+            raise SimulationError("add_subframe() without begin_exposure()")
+        self._sync()
+        images = self._raw_images()
+        if self._exposure is None:
+            self._exposure = [img.astype(np.uint32) for img in images]
+        else:
+            for acc, img in zip(self._exposure, images, strict=True):
+                acc += img
+        self._subframes += 1
+
+    def end_exposure(self) -> NDArray[np.uint8]:
+        """The crops of the exposure: per camera the mean of its sub-frames, rounded half up
+        (``(sum + n // 2) // n``), then the capture's sensor noise, then the crop."""
+        if not hasattr(self, "_subframes") or not self._subframes or self._exposure is None:
+            raise SimulationError("end_exposure() of an exposure without a sub-frame")
+        n = self._subframes
+        images = [((acc + n // 2) // n).astype(np.uint8) for acc in self._exposure]
+        del self._exposure, self._subframes
+        return self._crops.extract(self._noisy(images))
 
     def crops_from(self, images: list[NDArray[np.uint8]]) -> NDArray[np.uint8]:
         """The crops of full images from :meth:`render` (render once, keep both)."""

@@ -12,6 +12,12 @@ Conventions every glue follows:
   tick; controllers produce smooth setpoints (see :mod:`plant.cell.motion`).
 - ``capture=True``: hold ``target``, expose the cameras, and put the crops in the
   next observation; the exposure time is charged to ``capture``.
+- ``capture=True, moving=True``: expose while the robot goes on following the next
+  commands (no hold, nothing charged to ``capture``); the crops (the mean of the
+  card's ``subframes`` renders spread over the exposure: motion blur) come in the
+  first observation after the exposure ends.  No new capture may be asked for before.
+- An observation with crops carries ``capture_time``, the middle of their exposure:
+  the controller looks up where the TCP was then in its own log of ``tcp``.
 - ``compute_time`` seconds (e.g. inference) pass, the robot holding still,
   before the command takes effect; charged to ``inference``.
 - The tick's time is charged to ``activity`` (a :data:`plant.cell.clock.CATEGORIES` name).
@@ -46,6 +52,7 @@ class Observation:
     inserted: bool  # the plant's insertion detector
     crops: NDArray[np.uint8] | None = None  # [cams, r, r, 3] after a capture, else None
     depth: float | None = None  # insertion depth along l, metres, where the glue measures it
+    capture_time: float | None = None  # mid-exposure time of ``crops``, where the glue knows it
 
     def __post_init__(self) -> None:
         tcp = np.asarray(self.tcp, dtype=np.float64)
@@ -62,6 +69,7 @@ class Command:
 
     target: FloatArray  # TCP setpoint, world, metres
     capture: bool = False
+    moving: bool = False  # with capture: expose while moving instead of holding
     done: bool = False
     info: dict[str, Any] = field(default_factory=dict)
     activity: str = "motion"  # clock category of this tick

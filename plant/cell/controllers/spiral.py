@@ -4,13 +4,27 @@ A pure controller (see :mod:`plant.cell.controllers._base`).  Positions are TCP
 positions: ``hole_estimate`` is where the cell believes the TCP inserts — on
 the *contact plane*, where the pin tips touch the board's top surface.  Each
 attempt moves above the node (``hop_height`` before the contact plane along
-``-l``), descends fast to ``guard_height`` above the plane, then at
+``-l``), descends fast to ``guard_height`` above the plane (the stand-off), then at
 ``descent_speed`` to ``descent_depth`` past it, and ends on the first of:
 
 - the plant's insertion detector fires: success, the search is done;
 - the force along ``l`` exceeds ``contact_force``: the pins stand on the
   surface; the robot brakes at its acceleration limit and retracts;
 - full depth is reached without either (after ``dwell_time``): a miss, retract.
+
+Three options make the descent faster (each off by default, each a card key of
+``[robot]``, :meth:`SpiralSearch.from_card`):
+
+- ``in_hole_speed``: the guarded descent stops ``entry_depth`` past the lowest board
+  the cell allows for; no contact force by then means the pin tips are below the board
+  top, i.e. in their holes (the board would have stopped them), and the rest of the
+  way runs at ``in_hole_speed`` (the contact-force limit still brakes it);
+- ``declare_depth``: the search declares the insertion when the measured TCP is that
+  far past the lowest board with the force below ``contact_force`` (``declared`` in the
+  result), instead of waiting for the plant's detector deeper down; the cell's loop
+  checks a declared insertion against the plant (:func:`plant.cell.loop.run_controller`);
+- ``direct_descent``: the first attempt descends from where the search starts (where a
+  positioning stage left the TCP) instead of climbing to the approach height first.
 
 A following-error watchdog ends the search as failed (``jammed`` in the
 result) when the measured TCP is more than ``max_following_error`` from the
@@ -38,7 +52,8 @@ from plant.errors import ControllerError
 from vsdata.cards import Card
 from vsdata.types import FloatArray
 
-_DESCENT = ("descend", "guarded", "brake", "dwell")
+_DESCENT = ("descend", "guarded", "inhole", "declare", "brake", "dwell")
+_MOVING_DOWN = ("descend", "guarded", "inhole")
 
 DESCENT_SPEED = 3e-3
 """Default speed of the guarded descent onto the surface (m/s).
@@ -53,6 +68,10 @@ The contact plane is the *nominal* board; where the board may sit higher (the ``
 condition, :mod:`plant.sim.conditions`), :meth:`SpiralSearch.from_card` raises the guard,
 the hop and the descent by the board's height range, so that the part never reaches the
 board at the fast descent's speed."""
+ENTRY_DEPTH = 0.1e-3
+"""Default depth past the lowest board the guarded descent reaches before the in-hole speed."""
+DECLARE_SLACK = 5e-6
+"""How far short of the declared depth the measured TCP may be (it lags the setpoint)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +85,7 @@ class SearchResult:
     contacts: int  # attempts that ended on the surface
     misses: int  # attempts that reached full depth with neither contact nor insertion
     jammed: bool = False  # stopped by the following-error watchdog
+    declared: bool = False  # success declared at declare_depth, not by the plant's detector
 
     def info(self) -> dict[str, Any]:
         """JSON-ready form, with the result keys of :data:`plant.cell.controllers.RESULT_KEYS`."""
@@ -79,6 +99,7 @@ class SearchResult:
             "contacts": self.contacts,
             "misses": self.misses,
             "jammed": self.jammed,
+            "declared": self.declared,
         }
 
 
@@ -90,7 +111,10 @@ class SpiralSearch:
     ``descent_depth = approach_height`` (:meth:`from_card` uses the board
     thickness, past the plant's insertion threshold), ``guard_height`` =
     :data:`GUARD_HEIGHT` (at most the approach height), ``descent_speed`` =
-    :data:`DESCENT_SPEED` (at most the speed limit).
+    :data:`DESCENT_SPEED` (at most the speed limit).  ``board_range`` is how far the
+    board may sit below the contact plane along ``l``: the entry and declared depths are
+    counted past that lowest board.  ``in_hole_speed``, ``entry_depth``,
+    ``declare_depth`` and ``direct_descent``: see the module docstring.
     """
 
     def __init__(
@@ -109,6 +133,11 @@ class SpiralSearch:
         hop_height: float | None = None,
         dwell_time: float = 0.02,
         max_following_error: float = 0.5e-3,
+        in_hole_speed: float | None = None,
+        entry_depth: float | None = None,
+        declare_depth: float | None = None,
+        direct_descent: bool = False,
+        board_range: float = 0.0,
     ) -> None:
         centre = np.array(hole_estimate, dtype=np.float64)
         if centre.shape != (3,) or not np.all(np.isfinite(centre)):
@@ -144,11 +173,44 @@ class SpiralSearch:
             raise ControllerError(
                 f"guard_height {self.guard_height!r} m exceeds the approach or hop height"
             )
+        if not (math.isfinite(board_range) and board_range >= 0):
+            raise ControllerError(f"board_range must be >= 0, got {board_range!r}")
+        self.board_range = float(board_range)
+        self.in_hole_speed = (
+            None
+            if in_hole_speed is None
+            else min(_positive("in_hole_speed", in_hole_speed), motion.max_speed)
+        )
+        entry = ENTRY_DEPTH if entry_depth is None else float(entry_depth)
+        if not (math.isfinite(entry) and entry >= 0):
+            raise ControllerError(f"entry_depth must be >= 0, got {entry_depth!r}")
+        self.entry_depth = entry
+        self.declare_depth = (
+            None if declare_depth is None else _positive("declare_depth", declare_depth)
+        )
+        floor = self.descent_depth - self.board_range
+        if self.in_hole_speed is not None and self.entry_depth >= floor:
+            raise ControllerError(
+                f"entry_depth {self.entry_depth!r} m does not lie above the descent depth"
+            )
+        if self.declare_depth is not None and not (
+            (self.entry_depth if self.in_hole_speed is not None else 0.0)
+            <= self.declare_depth
+            <= floor
+        ):
+            raise ControllerError(
+                f"declare_depth {self.declare_depth!r} m must lie between the entry depth and"
+                " the descent depth"
+            )
+        self.direct_descent = bool(direct_descent)
         self.nodes_plane: FloatArray = hex_spiral_nodes(self.tolerance, self.search_radius)
         """In-plane node offsets ``[K, 2]`` in visiting order."""
         self.nodes: FloatArray = centre + self.nodes_plane @ basis
         """Attempt positions ``[K, 3]`` on the contact plane, world, in visiting order."""
         self._guarded_limits = motion.slower(self.descent_speed)
+        self._in_hole_limits = (
+            None if self.in_hole_speed is None else motion.slower(self.in_hole_speed)
+        )
         self._phase: str | None = None
 
     @classmethod
@@ -166,12 +228,17 @@ class SpiralSearch:
         It descends the board thickness past the contact plane, beyond the depth
         at which the plant reports the pins inserted (half the board thickness).
 
+        The card's optional descent keys of ``[robot]`` (``guard_height``,
+        ``descent_speed``, ``in_hole_speed``, ``entry_depth``, ``declare_depth``,
+        ``direct_descent``) are the defaults of the arguments of the same names.
+
         ``height_range`` is how far the board may sit off the nominal contact plane along
         ``l`` (default: the card's ``[conditions] height``; the cell's world may know a
         smaller one, 0 in the clean world): the guard height (given or
         :data:`GUARD_HEIGHT`), the hop height (given or the approach height) and the
         descent depth grow by it, so the fast descent stops short of the highest board
-        and the guarded one reaches past the lowest.
+        and the guarded one reaches past the lowest; the entry and declared depths are
+        counted past the lowest board.
         """
         stand_off = card.conditions.height if height_range is None else float(height_range)
         if not (math.isfinite(stand_off) and stand_off >= 0):
@@ -184,7 +251,16 @@ class SpiralSearch:
             "contact_force": card.robot.contact_force,
             "descent_depth": card.hole.board_thickness,
         }
+        robot = card.robot
+        for key in ("guard_height", "descent_speed", "in_hole_speed", "entry_depth"):
+            if getattr(robot, key) is not None:
+                kwargs[key] = getattr(robot, key)
+        if robot.declare_depth is not None:
+            kwargs["declare_depth"] = robot.declare_depth
+        if robot.direct_descent:
+            kwargs["direct_descent"] = True
         kwargs.update(overrides)
+        kwargs["board_range"] = stand_off
         if stand_off > 0:
             approach = kwargs["approach_height"]
             guard = kwargs.get("guard_height")
@@ -243,11 +319,17 @@ class SpiralSearch:
             raise ControllerError(f"time went backwards: {t!r} s after {self._last_t!r} s")
         self._last_t = t
         if self._phase == "start":
-            self._begin(Move(self._start, self._above(0), self.motion), t, "approach")
+            if self._descends_directly():
+                self._segment = Hold(self._start, 0.0)
+                self._start_attempt(t)
+            else:
+                self._begin(Move(self._start, self._above(0), self.motion), t, "approach")
         if self._phase in _DESCENT:
             if obs.inserted:
                 return self._succeed(obs, t)
-            if obs.force > self.contact_force and self._phase in ("descend", "guarded"):
+            if self._phase == "declare" and self._declared(obs):
+                return self._succeed(obs, t, declared=True)
+            if obs.force > self.contact_force and self._phase in _MOVING_DOWN:
                 tau = t - self._t0
                 seg = self._segment
                 self._contacts += 1
@@ -270,6 +352,16 @@ class SpiralSearch:
 
     # --- internals -------------------------------------------------------------
 
+    def _descends_directly(self) -> bool:
+        """``direct_descent`` and the start lies over the first node (within half the
+        tolerance in the plane), above the contact plane."""
+        if not self.direct_descent:
+            return False
+        offset = self._start - self.nodes[0]
+        along = float(offset @ self.l)
+        lateral = offset - along * self.l
+        return along <= 0.0 and math.sqrt(float(lateral @ lateral)) <= self.tolerance / 2
+
     def _above(self, k: int) -> FloatArray:
         height = self.approach_height if k == 0 and self._attempts == 0 else self.hop_height
         out: FloatArray = self.nodes[k] - self.l * height
@@ -284,7 +376,22 @@ class SpiralSearch:
         self._attempts += 1
         node = self.nodes[self._node]
         here = self._segment.end
-        self._begin(Move(here, node - self.l * self.guard_height, self.motion), t0, "descend")
+        if float((node - here) @ self.l) < self.guard_height:  # started below the stand-off
+            self._begin(Move(here, here, self.motion), t0, "descend")
+        else:
+            self._begin(Move(here, node - self.l * self.guard_height, self.motion), t0, "descend")
+
+    def _past_board(self, depth: float) -> FloatArray:
+        """The point ``depth`` past the lowest board under the current node."""
+        out: FloatArray = self.nodes[self._node] + self.l * (depth + self.board_range)
+        return out
+
+    def _declared(self, obs: Observation) -> bool:
+        """The measured TCP has reached the declared depth with the force below the limit."""
+        assert self.declare_depth is not None
+        node = self.nodes[self._node]
+        past = float((obs.tcp - node) @ self.l) - self.board_range
+        return past >= self.declare_depth - DECLARE_SLACK and obs.force <= self.contact_force
 
     def _advance(self, t_end: float, obs: Observation) -> None:
         phase = self._phase
@@ -292,10 +399,29 @@ class SpiralSearch:
         if phase in ("approach", "lateral"):
             self._start_attempt(t_end)
         elif phase == "descend":
-            deep = node + self.l * self.descent_depth
+            if self._in_hole_limits is not None:
+                deep = self._past_board(self.entry_depth)
+            elif self.declare_depth is not None:
+                deep = self._past_board(self.declare_depth)
+            else:
+                deep = node + self.l * self.descent_depth
             self._begin(Move(self._segment.end, deep, self._guarded_limits), t_end, "guarded")
-        elif phase == "guarded":
+        elif phase == "guarded" and self._in_hole_limits is not None:
+            # no contact force down to the entry depth: the pins are in their holes
+            deep = (
+                node + self.l * self.descent_depth
+                if self.declare_depth is None
+                else self._past_board(self.declare_depth)
+            )
+            self._begin(Move(self._segment.end, deep, self._in_hole_limits), t_end, "inhole")
+        elif phase in ("guarded", "inhole") and self.declare_depth is not None:
+            self._begin(Hold(self._segment.end, self.dwell_time), t_end, "declare")
+        elif phase in ("guarded", "inhole"):
             self._begin(Hold(self._segment.end, self.dwell_time), t_end, "dwell")
+        elif phase == "declare":  # the declared depth not reached: a miss, retract
+            self._misses += 1
+            up = node - self.l * self.hop_height
+            self._begin(Move(self._segment.end, up, self.motion), t_end, "retract")
         elif phase in ("dwell", "brake"):
             if phase == "dwell":
                 self._misses += 1
@@ -312,11 +438,11 @@ class SpiralSearch:
         else:  # pragma: no cover - every phase is handled above
             raise ControllerError(f"spiral search in unknown phase {phase!r}")
 
-    def _succeed(self, obs: Observation, t: float) -> Command:
+    def _succeed(self, obs: Observation, t: float, declared: bool = False) -> Command:
         node = self.nodes[self._node]
         measured = obs.tcp - float((obs.tcp - node) @ self.l) * self.l
         hold = self._segment.position(t - self._t0)
-        self._finish(measured, self._node, hold)
+        self._finish(measured, self._node, hold, declared=declared)
         assert self._final is not None
         return self._final
 
@@ -326,6 +452,7 @@ class SpiralSearch:
         node: int | None,
         hold: FloatArray,
         jammed: bool = False,
+        declared: bool = False,
     ) -> None:
         self._result = SearchResult(
             success=position is not None,
@@ -335,6 +462,7 @@ class SpiralSearch:
             contacts=self._contacts,
             misses=self._misses,
             jammed=jammed,
+            declared=declared,
         )
         self._phase = "done"
         info = self._result.info()

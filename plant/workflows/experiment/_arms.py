@@ -30,8 +30,9 @@ from typing import Any
 
 from plant.cell.controllers import Controller, SpiralSearch
 from plant.cell.controllers.chain import Chain
+from plant.cell.controllers.continuous import ContinuousServo
 from plant.cell.controllers.servo import VisualServo
-from plant.cell.loop import DrivenPlant
+from plant.cell.loop import VERIFY_DEPTH, DrivenPlant
 from plant.cell.servo_model import ServoModel, load_servo
 from plant.errors import ExperimentError
 from plant.workflows.experiment._settings import ExperimentSettings, quantity
@@ -115,6 +116,54 @@ def _servo_timing(controller: Controller) -> Timing:
     )
 
 
+def _build_continuous(ctx: StageContext) -> Controller:
+    model: ServoModel = ctx.model
+    # it ends where the search's guarded descent begins: the stand-off the search uses
+    stand_off = SpiralSearch.from_card(
+        ctx.card,
+        ctx.plant.nominal_hole,
+        ctx.plant.l,
+        height_range=getattr(ctx.plant, "board_height_range", None),
+    ).guard_height
+    return ContinuousServo.from_regressor(
+        model.regressor,
+        model.geometry,
+        ctx.card,
+        l=ctx.plant.l,
+        contact_plane=ctx.plant.nominal_hole,
+        end_height=stand_off,
+        capture_band=max(ctx.card.collection.offset_depth, stand_off),
+        inference_time=ctx.settings.inference_time,
+    )
+
+
+def _continuous_timing(controller: Controller) -> Timing:
+    assert isinstance(controller, ContinuousServo)
+    c = controller
+    inference = (
+        "the measured wall time of each forward pass"
+        if c.inference_time is None
+        else f"{quantity(c.inference_time, 'ms')} per forward pass"
+    )
+    return (
+        "The continuous servo moves straight towards {end_height} above the contact plane"
+        " and captures while moving whenever the camera is free below {band} (each exposure"
+        " the mean of its sub-frames along the moving TCP, charged to no category); each"
+        " estimate, available {inference} after its exposure, corrects the target relative to"
+        " the TCP at mid-exposure; it stops at rest on the target after an estimate that moved"
+        " it by less than {threshold}, after {max_captures} estimates or {budget} after its"
+        " start.",
+        {
+            "end_height": quantity(c.end_height, "mm"),
+            "band": quantity(c.capture_band, "mm"),
+            "inference": inference,
+            "threshold": quantity(c.stop_threshold, "mm"),
+            "max_captures": str(c.max_captures),
+            "budget": quantity(c.time_budget, "s"),
+        },
+    )
+
+
 def _build_spiral(ctx: StageContext, centre: FloatArray) -> Controller:
     return SpiralSearch.from_card(
         ctx.card,
@@ -133,7 +182,7 @@ def _spiral_timing(controller: Controller) -> Timing:
         " {radius}: each attempt moves to {hop} above the node, descends at full speed to"
         " {guard} above the contact plane, then at {descent_speed} up to {depth} past it, and"
         " stops on {contact_force} of contact force (braking at {braking}); a miss dwells"
-        " {dwell}.",
+        " {dwell}.{faster}",
         {
             "tolerance": quantity(s.tolerance, "mm"),
             "radius": quantity(s.search_radius, "mm"),
@@ -144,12 +193,35 @@ def _spiral_timing(controller: Controller) -> Timing:
             "contact_force": quantity(s.contact_force, "N"),
             "braking": quantity(s.motion.max_acceleration, "mm/s²"),
             "dwell": quantity(s.dwell_time, "ms"),
+            "faster": _descent_options(s),
         },
     )
 
 
+def _descent_options(s: SpiralSearch) -> str:
+    """The faster-descent options of a search, as sentences ('' where none is on)."""
+    out = []
+    if s.in_hole_speed is not None:
+        out.append(
+            f" Past {quantity(s.entry_depth, 'mm')} below the lowest board without contact"
+            f" (the pins in their holes) it goes on at {quantity(s.in_hole_speed, 'mm/s')}."
+        )
+    if s.declare_depth is not None:
+        out.append(
+            f" It declares the insertion {quantity(s.declare_depth, 'mm')} below the lowest"
+            " board with the force under the limit, which counts only where the plant's"
+            f" pin tips are then more than {quantity(VERIFY_DEPTH, 'mm')} below its board top."
+        )
+    if s.direct_descent:
+        out.append(" After a positioning stage the first attempt descends from where it ended.")
+    return "".join(out)
+
+
 POSITIONING_STAGES: dict[str, PositioningStage] = {
     "servo": PositioningStage("servo", _build_servo, _servo_timing, _load_servo),
+    "continuous": PositioningStage(
+        "continuous", _build_continuous, _continuous_timing, _load_servo
+    ),
 }
 """Stages that position the TCP before the search, by name."""
 
