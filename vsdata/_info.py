@@ -23,8 +23,10 @@ from vsdata.labels import error_from_offsets, labels_from_error
 from vsdata.types import FloatArray
 
 FORMAT_NAME = "pegvs-dataset"
-FORMAT_VERSION = "1.0.0"
-"""Semantic version of the on-disk format; readers accept any 1.x.y."""
+FORMAT_VERSION = "1.1.0"
+"""Semantic version of the on-disk format; readers accept any 1.x.y.  1.1.0 added the pose
+task (``"task": "pose"`` in ``info.json`` and the manifest, :mod:`vsdata._pose_store`);
+a dataset without ``task`` is an in-plane one, as every 1.0.0 dataset is."""
 
 LABEL_DEFINITION = (
     "y_j = (e . u_j) f_j / (r z_j); u_j = (l x v_j)/|l x v_j|, v_j = h - c_j; "
@@ -170,6 +172,11 @@ class DatasetInfo:
                 f"{where}: format is {data.get('format')!r}, expected {FORMAT_NAME!r}"
             )
         check_version(str(data.get("version")), where)
+        if data.get("task", "in-plane") != "in-plane":
+            raise DatasetError(
+                f"{where}: a {data.get('task')!r} dataset, not an in-plane one"
+                " (open a pose dataset with vsdata.PoseDataset)"
+            )
         try:
             cameras = tuple(Camera.from_dict(c) for c in data["cameras"])
             return cls(

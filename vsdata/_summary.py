@@ -37,8 +37,13 @@ def sparkline(counts: list[int]) -> str:
     return "".join(_BARS[0 if c == 0 else max(1, round(8 * c / top))] for c in counts)
 
 
-def summarise(dataset: Dataset) -> dict[str, Any]:
-    """Everything ``vsdata inspect`` shows, as plain JSON types."""
+def summarise(dataset: Any) -> dict[str, Any]:
+    """Everything ``vsdata inspect`` shows, as plain JSON types (a pose dataset's: see
+    :mod:`vsdata._pose_summary`)."""
+    if not isinstance(dataset, Dataset):
+        from vsdata._pose_summary import summarise_pose
+
+        return summarise_pose(dataset)
     info = dataset.info
     per = dataset.samples_per_insertion()
     ids = list(per)
@@ -114,6 +119,10 @@ def _stat_line(name: str, s: dict[str, Any], fmt: str = "{:+.4f}") -> str:
 
 def render(summary: dict[str, Any]) -> str:
     """The human-readable ``vsdata inspect`` text."""
+    if summary.get("task") == "pose":
+        from vsdata._pose_summary import render_pose
+
+        return render_pose(summary)
     s = summary
     lines = [
         f"dataset     {s['path']}  ({s['format']} {s['version']},"

@@ -41,6 +41,12 @@ def verify_dataset(root: str | os.PathLike[str], progress: bool = False) -> list
         raise DatasetError(f"{root}: no such dataset directory")
     if not (root / _store.MANIFEST).exists():
         raise DatasetError(f"{root}: not a pegvs dataset (no {_store.MANIFEST})")
+    from vsdata._pose_store import is_pose_dataset
+
+    if is_pose_dataset(root):
+        from vsdata._pose_verify import verify_pose_dataset
+
+        return verify_pose_dataset(root, progress)
     problems: list[str] = []
     try:
         raw = (root / _store.MANIFEST).read_bytes()

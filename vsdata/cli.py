@@ -127,9 +127,10 @@ def build_parser(
 
 
 def _open(path: Path) -> Any:
+    from vsdata._pose_store import PoseDataset, is_pose_dataset
     from vsdata._reader import Dataset
 
-    return Dataset.open(path)
+    return PoseDataset.open(path) if is_pose_dataset(path) else Dataset.open(path)
 
 
 # --- commands -------------------------------------------------------------------
