@@ -3,6 +3,8 @@
 from vsdata._camera_fit import CameraFit, check_camera_fit, fit_cameras, fit_card_cameras
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION, DatasetInfo
 from vsdata._loader import SampleIndex
+from vsdata._pose_info import PoseInfo
+from vsdata._pose_store import PoseDataset, PoseDatasetWriter
 from vsdata._reader import Dataset, Insertion
 from vsdata._store import write_atomic
 from vsdata._verify import verify_dataset
@@ -16,6 +18,7 @@ from vsdata.errors import (
     DatasetError,
     InsertionExistsError,
     PerturbError,
+    PoseError,
     SchemaError,
     SourceError,
     SplitError,
@@ -50,6 +53,10 @@ __all__ = [
     "PerturbError",
     "PerturbSettings",
     "Perturber",
+    "PoseDataset",
+    "PoseDatasetWriter",
+    "PoseError",
+    "PoseInfo",
     "SampleIndex",
     "SchemaError",
     "SourceError",
