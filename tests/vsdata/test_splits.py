@@ -63,9 +63,9 @@ def test_disjoint_and_covering(
 @pytest.mark.parametrize(
     ("card", "sizes"),
     [
-        ("LED", (8, 2, 2)),
-        ("C1", (8, 2, 2)),
-        ("C2", (8, 2, 2)),
+        ("LED", (13, 4, 3)),
+        ("C1", (13, 4, 3)),
+        ("C2", (13, 4, 3)),
         ("PH", (14, 4, 2)),
         ("DSUB", (35, 10, 5)),
     ],
