@@ -1,21 +1,24 @@
 """The ``vsdata`` command line: build, inspect, verify, split and montage datasets.
 
-Exit codes: 0 ok, 1 a problem found (``verify``), 2 bad usage or input (one
-line ``vsdata: error: ...``, never a traceback, nothing half-written).
+Exit codes: 0 ok, 1 a problem found (``verify``) or a build that stopped before it was
+complete (its committed insertions kept, one line with the command that resumes it), 2 bad
+usage or input (one line ``vsdata: error: ...``, never a traceback, nothing half-written,
+nothing of an existing dataset changed), 130 interrupted (what was committed kept).
 ``--json`` writes JSON on stdout only; progress goes to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import shutil
 import sys
 from pathlib import Path
 from typing import Any
 
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION
-from vsdata.cli_base import Parser, add_subcommands, print_json, run_command
-from vsdata.errors import VsdataError
+from vsdata.cli_base import EXIT_INTERRUPTED, Parser, add_subcommands, print_json, run_command
+from vsdata.errors import DatasetError, IncompleteBuildError, VsdataError
 from vsdata.sources import Source, describe_sources, load_source
 
 
@@ -37,10 +40,18 @@ def _sources_epilog() -> str:
     return "\n".join(lines)
 
 
+EXIT_INCOMPLETE = 1
+"""``vsdata build`` stopped before it was complete; what it committed is kept."""
+
+
 def build_parser(
-    source: Source | None = None, list_sources: bool = False
+    source: Source | None = None, list_sources: bool = False, argv: list[str] | None = None
 ) -> argparse.ArgumentParser:
-    """The parser of ``vsdata``; ``source`` adds that source's options to ``build``."""
+    """The parser of ``vsdata``; ``source`` adds that source's options to ``build``.
+
+    ``argv`` (the command's arguments, default ``sys.argv[1:]``) is what a build that stops
+    early prints back, with ``--append``, as the command that resumes it.
+    """
     parser = Parser(
         prog="vsdata",
         description="Datasets of self-supervised visual-servoing samples (pegvs).",
@@ -51,19 +62,31 @@ def build_parser(
     build = sub.add_parser(
         "build",
         help="build a dataset from a source (pngdir, sim, bag, ...)",
-        description="Build a dataset at --out from a registered source.",
+        description="Build a dataset at --out from a registered source.\n\n"
+        "exit codes: 0 built; 2 bad input: one line, nothing half-written, an existing\n"
+        "dataset unchanged; 1 stopped before it was complete (workers that kept dying, too\n"
+        "many failed insertions) and 130 interrupted: the committed insertions are kept\n"
+        "and one line says how many and the --append command that resumes the build.",
         epilog=_sources_epilog() if list_sources else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     build.add_argument("--source", required=True, metavar="NAME", help="the source (see below)")
     build.add_argument(
-        "--out", required=True, type=Path, metavar="DIR", help="new dataset directory"
+        "--out",
+        required=True,
+        type=Path,
+        metavar="DIR",
+        help="dataset directory: new or empty (a source's --append continues one there)",
     )
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.add_argument("--json", action="store_true", help="print the build summary as JSON")
     if source is not None:
         source.add_arguments(build)
-    build.set_defaults(func=_cmd_build, source_obj=source)
+    build.set_defaults(
+        func=_cmd_build,
+        source_obj=source,
+        build_argv=list(sys.argv[1:] if argv is None else argv),
+    )
 
     inspect = sub.add_parser(
         "inspect", help="summarise a dataset", description="Summarise a dataset."
@@ -137,14 +160,27 @@ def _open(path: Path) -> Any:
 def _cmd_build(args: argparse.Namespace) -> int:
     source: Source = args.source_obj
     out: Path = args.out
+    appending = bool(getattr(args, "append", False))  # a source that can continue a dataset
     existed = out.exists()
-    if existed and (not out.is_dir() or any(out.iterdir())):
-        raise VsdataError(f"{out}: exists and is not an empty directory; refusing to overwrite")
+    had_content = existed and (not out.is_dir() or any(out.iterdir()))
+    if had_content and not appending:
+        hint = " (--append continues it)" if hasattr(args, "append") else ""
+        raise VsdataError(
+            f"{out}: exists and is not an empty directory; refusing to overwrite{hint}"
+        )
     try:
         summary = source.build(args, out, not args.quiet)
+    except IncompleteBuildError as exc:
+        # Not bad input: what the build committed stays, and the dataset is valid.
+        print(f"vsdata build: error: {exc}; {_kept(out, args, exc.resumable)}", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    except KeyboardInterrupt:
+        print(f"vsdata build: interrupted; {_kept(out, args, True)}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except VsdataError:
-        # Bad input: remove what this build created, so nothing half-written remains.
-        if out.exists():
+        # Bad input: remove what this build created, so nothing half-written remains; a
+        # directory that had content before (a dataset being appended to) is left as it was.
+        if out.exists() and not had_content:
             if existed:
                 for child in out.iterdir():
                     shutil.rmtree(child) if child.is_dir() else child.unlink()
@@ -157,6 +193,26 @@ def _cmd_build(args: argparse.Namespace) -> int:
         ins, smp = summary.get("insertions", "?"), summary.get("samples", "?")
         print(f"built {out} from source {source.name}: {ins} insertions, {smp} samples")
     return 0
+
+
+def _kept(out: Path, args: argparse.Namespace, resumable: bool) -> str:
+    """What a build that stopped early left at ``out``, and how to continue it (one line)."""
+    try:
+        dataset = _open(out)
+    except DatasetError:
+        return f"nothing was written to {out}"
+    text = (
+        f"kept the {len(dataset)} insertions committed to {out}"
+        f" ({dataset.num_samples()} samples; `vsdata verify {shlex.quote(str(out))}` checks them)"
+    )
+    if not hasattr(args, "append"):
+        return text
+    if not resumable:
+        return f"{text}; --append would draw the same insertions (each from its seed) again"
+    argv = list(args.build_argv)
+    if "--append" not in argv:
+        argv.append("--append")
+    return f"{text}; resume with: {shlex.join(['vsdata', *argv])}"
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
@@ -294,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     except VsdataError as exc:
         print(f"vsdata build: error: {exc}", file=sys.stderr)
         return 2
-    parser = build_parser(source, list_sources=is_build and source is None)
+    parser = build_parser(source, list_sources=is_build and source is None, argv=args_list)
     return run_command(parser, args_list, (VsdataError,))
 
 

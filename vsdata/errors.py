@@ -42,6 +42,18 @@ class SourceError(VsdataError):
     """A dataset source is unknown or its input is unusable."""
 
 
+class IncompleteBuildError(VsdataError):
+    """A build stopped before it had every insertion asked for (its workers kept dying, too
+    many insertions failed, the cluster went away).  Not bad input: what it committed is
+    kept, the dataset at ``out`` is valid, and ``vsdata build ... --append`` continues it
+    where ``resumable``.  The CLI prints one line and exits 1."""
+
+    def __init__(self, message: str, out: object, *, resumable: bool = True) -> None:
+        self.out = out
+        self.resumable = resumable
+        super().__init__(message)
+
+
 class PerturbError(VsdataError):
     """A perturbation spec is malformed (unknown name, strength out of range) or its
     photographs are unusable (a folder with no readable image)."""

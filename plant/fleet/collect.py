@@ -20,8 +20,12 @@ missing.
 A worker that dies (``ray.kill``, a lost node, the OOM killer) loses only the insertions
 in flight on it: every written insertion is committed atomically by the writer, a new
 actor takes the dead one's place and its indices are collected again (at most
-:data:`MAX_RESPAWNS` times per worker slot).  A build whose driver is killed resumes with
-``--append`` like a single-process one.
+:data:`MAX_RESPAWNS` times per worker slot).  A slot whose workers keep dying, a
+replacement that does not start, or the cluster going away ends the build with
+:class:`vsdata.errors.IncompleteBuildError`: the insertions committed so far stay (split,
+valid, verifiable), nothing is deleted, and ``vsdata build ... --append`` — on Ray or
+not — continues it to the dataset one uninterrupted build makes.  So does a build that was
+interrupted (Ctrl-C) or whose driver was killed.
 """
 
 from __future__ import annotations
@@ -45,9 +49,10 @@ from plant.workflows.collect import (
     build_summary,
     insertion_id,
     open_writer,
+    too_many_failures,
 )
 from vsdata.cards import Card, load_card
-from vsdata.errors import FleetError, SourceError, VsdataError
+from vsdata.errors import FleetError, IncompleteBuildError, SourceError, VsdataError
 from vsdata.fleet import Cluster, first_line, thread_env
 from vsdata.progress import Progress
 
@@ -125,15 +130,75 @@ class _Slot:
     busy: bool = False
 
 
+class _DiedStarting(FleetError):
+    """A worker's actor died before it was ready (killed, its node or process lost)."""
+
+    def __init__(self, name: str, why: str) -> None:
+        self.why = why
+        super().__init__(f"worker {name} did not start: {why}")
+
+
 def _spawn(
     ray: Any, cls: Any, name: str, card: str, resolution: int | None, world: World, env: Any
 ) -> tuple[Any, dict[str, Any]]:
     actor = cls.options(name=name, runtime_env=env).remote(card, resolution, world.name)
     try:
         info: dict[str, Any] = ray.get(actor.ready.remote())
+    except ray.exceptions.RayActorError as exc:
+        raise _DiedStarting(name, first_line(exc)) from None
     except Exception as exc:
         raise FleetError(f"worker {name} did not start: {first_line(exc)}") from None
     return actor, info
+
+
+def _replace(
+    ray: Any,
+    cls: Any,
+    slot: _Slot,
+    last: str,
+    *,
+    card_arg: str,
+    card: Card,
+    resolution: int | None,
+    world: World,
+    env: Any,
+    out: Path,
+    progress: bool,
+) -> int:
+    """Give ``slot`` a new actor after its actor died (``last``: how); the actors started.
+
+    A replacement that dies while starting is one more death.  After :data:`MAX_RESPAWNS`
+    replacements, or when a replacement starts with another card than the driver's, the
+    build ends: :class:`IncompleteBuildError` (the committed insertions are kept).
+    """
+    started = 0
+    base = slot.name.split(".r", 1)[0]
+    while True:
+        if slot.respawns >= MAX_RESPAWNS:
+            raise IncompleteBuildError(
+                f"worker {base} died {slot.respawns + 1} times (the last, {slot.name}, {last})",
+                out,
+            )
+        if progress:
+            print(
+                f"sim: worker {slot.name} died ({last}); a new one takes its place", file=sys.stderr
+            )
+        ray.kill(slot.actor)
+        slot.respawns += 1
+        started += 1
+        slot.name = f"{base}.r{slot.respawns}"
+        try:
+            slot.actor, info = _spawn(ray, cls, slot.name, card_arg, resolution, world, env)
+        except _DiedStarting as exc:
+            last = f"while starting: {exc.why}"
+            continue
+        except FleetError as exc:
+            raise IncompleteBuildError(f"replacing a dead worker: {exc}", out) from None
+        try:
+            _check_worker(info, card, slot.name)
+        except FleetError as exc:
+            raise IncompleteBuildError(f"replacing a dead worker: {exc}", out) from None
+        return started
 
 
 def collect_on_ray(
@@ -159,7 +224,10 @@ def collect_on_ray(
     ``card_arg`` is the card as the user named it: each worker loads it itself (a card
     missing on a worker, or different from the driver's ``card``, is :class:`FleetError`
     before anything is written).  The summary is the single-process one plus ``workers``,
-    ``ray`` and ``respawned`` (workers replaced after dying).
+    ``ray`` and ``respawned`` (workers replaced after dying).  A build that cannot finish
+    (a worker slot whose actors died :data:`MAX_RESPAWNS` + 1 times, the cluster lost,
+    too many failed insertions) raises :class:`IncompleteBuildError` with the insertions
+    written so far kept; ``append=True`` continues it (:func:`open_writer`).
     """
     ray = cluster.ray
     if workers < 1:
@@ -244,7 +312,7 @@ def _drive(
     address: str,
     env: Any,
 ) -> dict[str, Any]:
-    writer = open_writer(out, card, world, seed, append)
+    writer = open_writer(out, card, world, seed, append, samples=samples, insertions=insertions)
     existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []
@@ -254,7 +322,6 @@ def _drive(
     respawned = 0
     cap = MAX_TRIES_FACTOR * insertions
     began = time.perf_counter()
-    interrupted = False
     pending: dict[Any, tuple[int, _Slot]] = {}
     results: dict[int, InsertionRecord | FailedInsertion | None] = {}  # None: already there
     next_index = 0
@@ -298,14 +365,15 @@ def _drive(
                 if len(written) >= insertions:
                     break
                 if commit >= cap:
-                    reasons = sorted({f["reason"] for f in failed})
-                    raise SourceError(
-                        f"{len(failed)} of {commit} insertions of {card.name} failed"
-                        f" ({'; '.join(reasons)[:300]}); only {len(written)} written"
-                    )
+                    raise too_many_failures(card, out, failed, commit, len(written))
                 if not pending:
                     continue
-                done, _ = ray.wait(list(pending), num_returns=1)
+                try:
+                    done, _ = ray.wait(list(pending), num_returns=1)
+                except ray.exceptions.RayError as exc:
+                    raise IncompleteBuildError(
+                        f"the Ray cluster failed: {first_line(exc)}", out
+                    ) from None
                 ref = done[0]
                 index, slot = pending.pop(ref)
                 slot.busy = False
@@ -313,39 +381,30 @@ def _drive(
                     results[index] = ray.get(ref)
                 except ray.exceptions.RayActorError as exc:
                     # the worker died: its index goes to a new actor in the same slot
-                    if slot.respawns >= MAX_RESPAWNS:
-                        raise FleetError(
-                            f"worker {slot.name} died {slot.respawns + 1} times; last:"
-                            f" {first_line(exc)}"
-                        ) from None
-                    slot.respawns += 1
-                    respawned += 1
-                    if progress:
-                        print(
-                            f"sim: worker {slot.name} died ({first_line(exc)}); insertion"
-                            f" {index} goes to a new one",
-                            file=sys.stderr,
-                        )
-                    ray.kill(slot.actor)
-                    slot.name = f"{slot.name.split('.r', 1)[0]}.r{slot.respawns}"
-                    slot.actor, info_w = _spawn(
-                        ray, cls, slot.name, card_arg, resolution, world, env
+                    respawned += _replace(
+                        ray,
+                        cls,
+                        slot,
+                        f"on insertion {index}: {first_line(exc)}",
+                        card_arg=card_arg,
+                        card=card,
+                        resolution=resolution,
+                        world=world,
+                        env=env,
+                        out=out,
+                        progress=progress,
                     )
-                    _check_worker(info_w, card, slot.name)
                     ref = slot.actor.insertion.remote(seed, index, samples)
                     pending[ref] = (index, slot)
                     slot.busy = True
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
+                except ray.exceptions.RayError as exc:
+                    raise IncompleteBuildError(
+                        f"insertion {index} on worker {slot.name}: {first_line(exc)}", out
+                    ) from None
     finally:
+        # also when interrupted or giving up: the committed insertions stay, split
         splits = _set_splits(writer, written, val, test, seed)
         writer.close()
-        if interrupted and progress:
-            print(
-                f"sim: interrupted; {out} holds the {len(written)} insertions finished",
-                file=sys.stderr,
-            )
     summary = build_summary(
         card,
         out,

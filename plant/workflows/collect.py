@@ -36,9 +36,11 @@ without occluders).
 
 Everything is drawn from seeds derived from ``--seed`` and the insertion
 index, so a build is deterministic and each insertion is reproducible alone
-(:func:`collect_insertion`).  Each insertion is written atomically; an
-interrupted build (Ctrl-C) leaves a valid dataset of the insertions finished
-so far.
+(:func:`collect_insertion`).  Each insertion is written atomically; a build that
+stops early — interrupted (Ctrl-C), killed, or giving up (too many failed insertions;
+on Ray, workers that keep dying: :class:`vsdata.errors.IncompleteBuildError`) — keeps a
+valid dataset of the insertions committed so far, and ``vsdata build ... --append``
+(``append=True``) continues it to the dataset one uninterrupted build makes.
 """
 
 from __future__ import annotations
@@ -46,7 +48,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -68,7 +69,7 @@ from plant.workflows.centring import Centring, centre_success
 from plant.workflows.settle import settle_at
 from vsdata import DatasetWriter, split_by_insertion
 from vsdata.cards import Card, load_card
-from vsdata.errors import SourceError, SplitError, VsdataError
+from vsdata.errors import IncompleteBuildError, SourceError, SplitError, VsdataError
 from vsdata.progress import Progress
 from vsdata.types import FloatArray
 
@@ -429,10 +430,13 @@ def collect(
     splits are set by insertion at the end (``val`` and ``test``: the validation
     and test fractions, default the card's; 0 for none; the test insertions
     are held out of training and selection and decide the deploy gate).
-    ``append=True`` continues an existing sim dataset of the same card and
-    resolution (e.g. after an interruption, or to grow it while a trainer reads
-    it): insertions already there count, and since every insertion is drawn
-    from its own seed the result equals one uninterrupted build.  Returns a JSON-ready summary.
+    ``append=True`` continues an existing sim dataset of the same card, settings and seed
+    (e.g. after an interruption, or to grow it while a trainer reads it; a mismatch is
+    :class:`SourceError` before anything changes, :func:`open_writer`): insertions
+    already there count, and since every insertion is drawn from its own seed the result
+    equals one uninterrupted build.  Too many failed insertions end the build with
+    :class:`IncompleteBuildError`, the insertions written so far kept.  Returns a
+    JSON-ready summary.
     """
     if insertions < 1 or samples < 1:
         raise SourceError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
@@ -446,7 +450,7 @@ def collect(
         w = parse_world(world)
     except ConditionsError as exc:
         raise SourceError(f"--conditions: {exc}") from None
-    writer = open_writer(out, card, w, seed, append)
+    writer = open_writer(out, card, w, seed, append, samples=samples, insertions=insertions)
     existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []
@@ -454,7 +458,6 @@ def collect(
     search_time = 0.0
     centring_time = 0.0
     began = time.perf_counter()
-    interrupted = False
     try:
         with Progress(
             insertions * samples, f"sim {card.name}", enabled=progress, unit="samples"
@@ -462,11 +465,7 @@ def collect(
             index = 0
             while len(written) < insertions:
                 if index >= MAX_TRIES_FACTOR * insertions:
-                    reasons = sorted({f["reason"] for f in failed})
-                    raise SourceError(
-                        f"{len(failed)} of {index} insertions of {card.name} failed"
-                        f" ({'; '.join(reasons)[:300]}); only {len(written)} written"
-                    )
+                    raise too_many_failures(card, out, failed, index, len(written))
                 if insertion_id(card, seed, index) in existing:
                     written.append(insertion_id(card, seed, index))
                     bar.update(samples)
@@ -487,18 +486,11 @@ def collect(
                     failed.append(result.as_dict())
                     bar.update(done_before - bar.count, failed=len(failed))
                 index += 1
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
     finally:
+        # also when interrupted or giving up: the committed insertions stay, split
         close_shared_renderers()
         splits = _set_splits(writer, written, val_fraction, test_fraction, seed)
         writer.close()
-        if interrupted and progress:
-            print(
-                f"sim: interrupted; {out} holds the {len(written)} insertions finished",
-                file=sys.stderr,
-            )
     return build_summary(
         card,
         out,
@@ -513,6 +505,20 @@ def collect(
         centring_time,
         began,
         splits,
+    )
+
+
+def too_many_failures(
+    card: Card, out: Path, failed: list[dict[str, Any]], drawn: int, written: int
+) -> IncompleteBuildError:
+    """The error of a build that drew :data:`MAX_TRIES_FACTOR` times the asked insertions
+    and still lacks some: not resumable as it is (a resume draws the same insertions)."""
+    reasons = sorted({f["reason"] for f in failed})
+    return IncompleteBuildError(
+        f"{len(failed)} of {drawn} insertions of {card.name} failed"
+        f" ({'; '.join(reasons)[:300]}); only {written} written",
+        out,
+        resumable=False,
     )
 
 
@@ -556,11 +562,28 @@ def build_summary(
     }
 
 
-def open_writer(out: Path, card: Card, world: World, seed: int, append: bool) -> DatasetWriter:
+def open_writer(
+    out: Path,
+    card: Card,
+    world: World,
+    seed: int,
+    append: bool,
+    *,
+    samples: int | None = None,
+    insertions: int | None = None,
+) -> DatasetWriter:
     """The writer of a sim build at ``out``: a new dataset (its ``info.json`` says the card's
-    collection settings, the build seed and the world), or with ``append`` the existing one."""
-    if append:
-        return _open_for_append(out, card, world)
+    collection settings, the build seed and the world), or with ``append`` the existing one.
+
+    An existing dataset is continued only if it is this build's: sim data of the same card
+    file (its fingerprint), resolution, world and seed, with ``samples`` per insertion and at
+    most ``insertions`` of them; anything else is :class:`SourceError`, raised before the
+    dataset is opened for writing (nothing of it changes).  ``append`` on a directory that
+    is missing or empty starts a new dataset.
+    """
+    if append and out.is_dir() and any(out.iterdir()):
+        _check_append(out, card, world, seed, samples, insertions)
+        return DatasetWriter.open(out)
     info_plant = Plant(card, seed=0)
     info = info_plant.dataset_info(
         source="sim",
@@ -578,29 +601,46 @@ def open_writer(out: Path, card: Card, world: World, seed: int, append: bool) ->
     return DatasetWriter.create(out, info)
 
 
-def _open_for_append(out: Path, card: Card, world: World) -> DatasetWriter:
-    """Open an existing dataset at ``out`` to append, checking it is this card's sim data
-    of the same world."""
-    writer = DatasetWriter.open(out)
-    info = writer.info
+def _check_append(
+    out: Path, card: Card, world: World, seed: int, samples: int | None, insertions: int | None
+) -> None:
+    """Refuse to continue a dataset at ``out`` that another build made (read only)."""
+    from vsdata import Dataset
+
+    dataset = Dataset.open(out)
+    info = dataset.info
     extra = info.extra if isinstance(info.extra, dict) else {}
-    had = World.from_dict(extra.get("world"))  # a dataset from before the conditions: none
-    if (had.strengths, had.extreme) != (world.strengths, world.extreme):
-        writer.close()
-        raise SourceError(
-            f"{out}: collected in world {had.name!r}, this build is in {world.name!r}"
-        )
     if info.source != "sim" or info.component != card.name:
-        writer.close()
         raise SourceError(
             f"{out}: holds {info.source} data of {info.component}, not sim data of {card.name}"
         )
+    had = World.from_dict(extra.get("world"))  # a dataset from before the conditions: none
+    if (had.strengths, had.extreme) != (world.strengths, world.extreme):
+        raise SourceError(
+            f"{out}: collected in world {had.name!r}, this build is in {world.name!r}"
+        )
     if info.resolution != card.cameras.resolution:
-        writer.close()
         raise SourceError(
             f"{out}: crops of {info.resolution} px, this build makes {card.cameras.resolution} px"
         )
-    return writer
+    if info.card_fingerprint is not None and info.card_fingerprint != card.fingerprint():
+        raise SourceError(
+            f"{out}: built from another version of card {card.name} (fingerprint"
+            f" {info.card_fingerprint[:12]}, {card.path} has {card.fingerprint()[:12]})"
+        )
+    had_seed = extra.get("build_seed")
+    if had_seed is not None and int(had_seed) != int(seed):
+        raise SourceError(f"{out}: built with --seed {had_seed}, this build has --seed {seed}")
+    per = dataset.samples_per_insertion()
+    if samples is not None and per and set(per.values()) != {samples}:
+        counts = ", ".join(str(n) for n in sorted(set(per.values())))
+        raise SourceError(
+            f"{out}: its insertions have {counts} samples each, this build makes {samples}"
+        )
+    if insertions is not None and len(per) > insertions:
+        raise SourceError(
+            f"{out}: holds {len(per)} insertions, more than the {insertions} asked for"
+        )
 
 
 def _set_splits(
@@ -658,9 +698,23 @@ class SimSource:
             help="test fraction of the insertion split, held out of training and selection;"
             " the deploy gate is measured on it (default: the card's; 0: none)",
         )
+        parser.add_argument(
+            "--append",
+            action="store_true",
+            help="continue the dataset at --out (a build that was interrupted or gave up, or"
+            " one grown to more --insertions): it must be this card's, with the same"
+            " --resolution, --samples, --seed and --conditions (else exit 2, nothing changed);"
+            " its insertions are kept and the result equals one uninterrupted build",
+        )
+        from plant.fleet.collect import MAX_RESPAWNS
         from vsdata.fleet import add_ray_arguments
 
-        add_ray_arguments(parser, workers="collecting actors with --ray (default 2)")
+        add_ray_arguments(
+            parser,
+            workers="collecting actors with --ray (default 2); a worker that dies is replaced"
+            f" (at most {MAX_RESPAWNS} times per worker), then the build stops with exit 1,"
+            " keeping every committed insertion, and prints the --append command that resumes it",
+        )
 
     def build(self, args: argparse.Namespace, out: Path, progress: bool) -> dict[str, Any]:
         """Collect into ``out``; bad arguments raise :class:`vsdata.errors.SourceError`."""
@@ -691,6 +745,7 @@ class SimSource:
                 val=args.val,
                 test=args.test,
                 world=world,
+                append=args.append,
             )
         return collect(
             card,
@@ -702,4 +757,5 @@ class SimSource:
             test=args.test,
             progress=progress,
             world=world,
+            append=args.append,
         )

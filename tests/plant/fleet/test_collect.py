@@ -2,6 +2,8 @@
 
 Bit for bit the single-process build of the same seed (one node, one GL driver); a worker
 killed in the middle (``ray.kill``) loses no committed insertion and the build goes on;
+workers that keep dying end the build with exit 1, every committed insertion kept, and the
+resume command it prints (also after Ctrl-C) completes it to the uninterrupted build;
 bad input ends in one line and exit 2 with nothing written.
 """
 
@@ -11,6 +13,8 @@ import filecmp
 import hashlib
 import json
 import os
+import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -130,6 +134,127 @@ def test_a_worker_killed_mid_build_loses_no_committed_insertion(
     assert {k: after[k] for k in before} == before  # untouched: same inode, time and bytes
     # and the build went on to the dataset the single-process build makes
     assert _same_tree(reference["long"], out) == []
+
+
+def _resume_command(stderr: str) -> list[str]:
+    """The command the one line on ``stderr`` says resumes the build, as ``VSDATA`` runs it."""
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "resume with: vsdata build " in lines[0], stderr
+    assert "Traceback" not in stderr
+    command = shlex.split(lines[0].split("resume with: ", 1)[1])
+    assert command[0] == "vsdata" and command.count("--append") == 1, command
+    return [*VSDATA, *command[1:]]
+
+
+def _passes_verify_and_inspect(out: Path, env: dict[str, str]) -> None:
+    for command in (["verify", str(out), "--quiet"], ["inspect", str(out), "--json"]):
+        done = subprocess.run([*VSDATA, *command], capture_output=True, text=True, env=env)
+        assert done.returncode == 0, (command, done.stdout, done.stderr)
+
+
+@pytest.mark.slow
+def test_workers_that_keep_dying_end_the_build_and_the_resume_completes_it(
+    ray_cluster: RayCluster, reference: dict[str, Path], tmp_path: Path
+) -> None:
+    """Every actor of a 1-worker build is killed once it has started (4 deaths: the first
+    and its 3 replacements): the build gives up with exit 1 and one line, keeps every
+    committed insertion untouched (each file's inode, time and sha256, and each equal to the
+    uninterrupted build's), the dataset verifies; the command it prints resumes it, a Ctrl-C
+    of that resume keeps what it added, and the command printed then completes the build
+    bit for bit to the uninterrupted one."""
+    from plant.fleet.collect import MAX_RESPAWNS
+
+    for key in ("RAY_AUTH_TOKEN_PATH", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"):
+        os.environ[key] = ray_cluster.env[key]
+    import ray
+
+    out = tmp_path / "dying"
+    cmd = [*VSDATA, "build", "--source", "sim", "--out", str(out), "--quiet", "--json", *LONG]
+    cmd += ["--ray", ray_cluster.address, "--workers", "1"]
+    ray.init(address=ray_cluster.address, namespace="pegvs", logging_level="ERROR")
+    killed: list[str] = []
+    try:
+        build = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ray_cluster.env
+        )
+        deadline = time.monotonic() + 240
+        before: dict[str, tuple[int, int, str]] = {}
+        while not before:  # the first insertion committed
+            assert build.poll() is None, build.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+            before = _committed(out)
+        while build.poll() is None and time.monotonic() < deadline:
+            for name in ray.util.list_named_actors():
+                if not name.startswith("collect-LED-") or name in killed:
+                    continue
+                try:
+                    actor = ray.get_actor(name)
+                    ray.get(actor.ready.remote(), timeout=60)  # started: the driver has it
+                except Exception:  # gone meanwhile
+                    continue
+                ray.kill(actor)
+                killed.append(name)
+            time.sleep(0.05)
+        stdout, stderr = build.communicate(timeout=60)
+    finally:
+        ray.shutdown()
+    assert build.returncode == 1, (stdout, stderr)
+    assert stdout == ""
+    assert len(killed) == MAX_RESPAWNS + 1, (killed, stderr)
+    assert f"died {MAX_RESPAWNS + 1} times" in stderr
+    ids = Dataset.open(out).insertion_ids
+    assert 1 <= len(ids) < 12, "the build ended before the kills: make it longer"
+    assert f"kept the {len(ids)} insertions committed to {out}" in stderr
+    resume = _resume_command(stderr)
+    after = _committed(out)
+    assert {k: after[k] for k in before} == before  # untouched: same inode, time and bytes
+    reference_files = {
+        str(p.relative_to(reference["long"])): hashlib.sha256(p.read_bytes()).hexdigest()
+        for i in ids
+        for p in (reference["long"] / "insertions" / i).iterdir()
+    }
+    assert {k: v[2] for k, v in after.items()} == reference_files  # the uninterrupted ones
+    _passes_verify_and_inspect(out, ray_cluster.env)
+
+    # the resume, interrupted (Ctrl-C) once it has added an insertion
+    # (a shell that started this run in the background may have left SIGINT ignored)
+    kept = _committed(out)
+    build = subprocess.Popen(
+        resume,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ray_cluster.env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while len(_committed(out)) == len(kept):
+            assert build.poll() is None, build.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        build.send_signal(signal.SIGINT)
+        stdout, stderr = build.communicate(timeout=120)
+    finally:
+        if build.poll() is None:
+            build.kill()
+    grown = Dataset.open(out).insertion_ids
+    assert build.returncode == 130, (stdout, stderr)
+    assert len(ids) < len(grown) < 12, "the resume ended before the interrupt"
+    assert f"interrupted; kept the {len(grown)} insertions committed to {out}" in stderr
+    assert _resume_command(stderr) == resume
+    now = _committed(out)
+    assert {k: now[k] for k in kept} == kept
+    _passes_verify_and_inspect(out, ray_cluster.env)
+
+    done = subprocess.run(resume, capture_output=True, text=True, env=ray_cluster.env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["insertions"] == 12 and summary["already_present"] == len(grown)
+    assert _same_tree(reference["long"], out) == []
+    final = _committed(out)
+    assert {k: final[k] for k in kept} == kept
 
 
 def test_bad_fleet_input_is_one_line_and_exit_2(tmp_path: Path) -> None:

@@ -8,6 +8,9 @@ world (``--conditions none``); the build's default, the card's conditions, has i
 from __future__ import annotations
 
 import os
+import re
+import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -212,6 +215,10 @@ def test_an_interrupted_build_leaves_a_valid_dataset(tmp_path: Path) -> None:
     assert verify.returncode == 0, verify.stdout + verify.stderr
     dataset = Dataset.open(out)
     assert 1 <= len(dataset.insertion_ids) < 200
+    # one line: what was kept and the command that resumes the build
+    (line,) = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert f"interrupted; kept the {len(dataset)} insertions committed to {out}" in line
+    assert line.endswith(f"resume with: vsdata {shlex.join(cmd[3:])} --append"), line
 
 
 @pytest.mark.slow
@@ -232,8 +239,7 @@ def test_append_continues_a_build_as_if_uninterrupted(
     reference = Dataset.open(built["a"])  # the same card and seed, built in one go
     dataset = Dataset.open(out)
     assert dataset.insertion_ids == reference.insertion_ids
-    for iid in dataset.insertion_ids:
-        np.testing.assert_array_equal(dataset.insertion(iid).crops, reference.insertion(iid).crops)
+    assert _tree(out) == _tree(built["a"])  # bit for bit: every file, the manifest too
     assert dataset.verify() == []
     with pytest.raises(SourceError, match="sim data of C1"):
         collect(
@@ -241,6 +247,90 @@ def test_append_continues_a_build_as_if_uninterrupted(
         )
     with pytest.raises(SourceError, match="collected in world 'none'"):
         collect(card, out, insertions=4, samples=6, seed=1, progress=False, append=True)
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` and its bytes."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def _stat(root: Path) -> dict[str, tuple[int, int, int]]:
+    """Every entry under ``root`` (and ``root``): inode, size and mtime, to show nothing changed."""
+    entries = [root, *root.rglob("*")]
+    return {
+        str(p.relative_to(root)): (p.stat().st_ino, p.stat().st_size, p.stat().st_mtime_ns)
+        for p in entries
+    }
+
+
+@pytest.mark.slow
+def test_a_resume_of_another_build_is_one_line_exit_2_and_changes_nothing(
+    tmp_path: Path, built: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--append`` continues only the build that made the dataset: the same card file,
+    seed, samples, resolution and world, and at most the insertions asked for."""
+    from vsdata.cli import main
+
+    out = tmp_path / "a"
+    shutil.copytree(built["a"], out)
+    changed_card = tmp_path / "LED.toml"  # the same card but for a comment: another file
+    led = Path(__file__).resolve().parents[3] / "cards" / "LED.toml"
+    changed_card.write_text(led.read_text() + "\n# edited\n")
+    same = ["--card", "LED", "--insertions", "3", "--samples", "6", "--seed", "1"]
+    same += ["--conditions", "none"]
+    cases = {
+        "--seed": ([*same, "--seed", "2"], "built with --seed 1, this build has --seed 2"),
+        "--samples": ([*same, "--samples", "5"], "have 6 samples each, this build makes 5"),
+        "--resolution": ([*same, "--resolution", "32"], "crops of 64 px, this build makes 32"),
+        "--conditions": ([*same, "--conditions", "default"], "collected in world 'none'"),
+        "another card": ([*same, "--card", "C1"], "sim data of LED, not sim data of C1"),
+        "an edited card": (
+            [*same, "--card", str(changed_card)],
+            "built from another version of card LED",
+        ),
+        "fewer insertions": ([*same, "--insertions", "2"], "holds 3 insertions, more than the 2"),
+        "no --append": (same, "exists and is not an empty directory; refusing to overwrite"),
+    }
+    before = _stat(out)
+    for name, (args, message) in cases.items():
+        append = [] if name == "no --append" else ["--append"]
+        code = main(["build", "--source", "sim", "--out", str(out), "--quiet", *args, *append])
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert code == 2, (name, err)
+        assert len(lines) == 1 and message in lines[0], (name, err)
+        assert _stat(out) == before, name
+    # the same build: nothing to add, the same bytes
+    content = _tree(out)
+    code = main(["build", "--source", "sim", "--out", str(out), "--quiet", *same, "--append"])
+    assert code == 0, capsys.readouterr().err
+    assert _tree(out) == content
+
+
+@pytest.mark.slow
+def test_a_build_that_gives_up_on_failed_searches_keeps_what_it_wrote(tmp_path: Path) -> None:
+    """Too many failed searches end the build with exit 1 and one line; the insertions
+    written stay, split and verifiable."""
+    card = tmp_path / "LED.toml"
+    led = (Path(__file__).resolve().parents[3] / "cards" / "LED.toml").read_text()
+    # a search radius of one tolerance and grasps off by up to 0.6 mm: most searches fail
+    for key, value in (("search_radius", "0.1 mm"), ("grasp_offset", "0.6 mm")):
+        led, n = re.subn(rf'(?m)^{key} = "[^"]*"', f'{key} = "{value}"', led, count=1)
+        assert n == 1, key
+    card.write_text(led)
+    out = tmp_path / "d"
+    args = ["--card", str(card), "--conditions", "none", "--seed", "3", "--resolution", "24"]
+    args += ["--val", "0.5", "--test", "0"]
+    proc = _build(out, *args, "--insertions", "3", "--samples", "2", timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    (line,) = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    dataset = Dataset.open(out)
+    assert 2 <= len(dataset) < 3, line  # 2 of the 6 drawn succeed (the seed's, fixed)
+    assert "insertions of LED failed (spiral search failed: not found" in line
+    assert f"only {len(dataset)} written; kept the {len(dataset)} insertions committed" in line
+    assert dataset.verify() == []
+    assert sorted(i for v in dataset.splits.values() for i in v) == dataset.insertion_ids
 
 
 @pytest.mark.parametrize(
