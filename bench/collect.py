@@ -19,11 +19,16 @@
    several directions; the real hole admits a wider zone than ``eps / 2``, so
    the plant's attempts follow ``((|e| - rho) / eps)^2`` with ``rho`` the
    effective capture radius, fitted).
+3. What motion blur costs a capture: an exposure of ``K`` sub-frames along a moving TCP
+   (``Plant.begin_exposure``, ``K`` x (a new TCP pose, ``add_subframe``),
+   ``end_exposure``: the card's cameras, its conditions of the clean world) against the
+   still capture ``Plant.crops()`` timed in the same rounds, alternating, as a ratio.
 
-Prints the figures and writes ``bench/collect.json``.
+Prints the figures and writes ``bench/collect.json`` (``--blur-only`` runs part 3 alone
+and updates that part of the file).
 
     python bench/collect.py [--card LED] [--insertions N] [--directions 4] [--quick]
-                            [--against REV] [--rounds 3]
+                            [--against REV] [--rounds 3] [--blur-only] [--subframes 1,2,4,8]
 """
 
 from __future__ import annotations
@@ -124,6 +129,71 @@ def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str
     seconds = time.perf_counter() - began
     plant.close()
     return {"samples": frames, "seconds": seconds, "samples_per_second": frames / seconds}
+
+
+def bench_blur(
+    card_name: str, subframes: list[int], frames: int = 40, rounds: int = 5
+) -> dict[str, Any]:
+    """Seconds per capture of an exposure of ``K`` sub-frames along a moving TCP (0.3 mm
+    in the plane over the exposure) against the still capture in the same rounds."""
+    card = load_card(card_name)
+    plant = Plant(card, seed=0)
+    start = plant.tcp_position
+    sweep = np.array([0.3e-3, 0.0, 0.0])
+    plant.crops()
+    times: dict[str, list[float]] = {"still": [], **{str(k): [] for k in subframes}}
+    for _ in range(rounds):
+        began = time.perf_counter()
+        for i in range(frames):
+            plant.place(start + sweep * (i % 2))
+            plant.crops()
+        times["still"].append((time.perf_counter() - began) / frames)
+        for k in subframes:
+            began = time.perf_counter()
+            for _ in range(frames):
+                plant.begin_exposure()
+                for j in range(k):
+                    plant.place(start + sweep * (j + 0.5) / k)
+                    plant.add_subframe()
+                plant.end_exposure()
+            times[str(k)].append((time.perf_counter() - began) / frames)
+    plant.close()
+    still = float(np.median(times["still"]))
+    rows = []
+    for k in subframes:
+        ratios = [b / a for a, b in zip(times["still"], times[str(k)], strict=True)]
+        rows.append(
+            {
+                "subframes": k,
+                "ms_per_capture": 1e3 * float(np.median(times[str(k)])),
+                "ratio_to_still": float(np.median(ratios)),
+                "ratio_per_round": ratios,
+            }
+        )
+    return {
+        "card": card_name,
+        "cameras": card.cameras.count,
+        "image_size": list(card.cameras.image_size),
+        "rounds": rounds,
+        "frames_per_round": frames,
+        "still_ms_per_capture": 1e3 * still,
+        "blur": rows,
+        "load_average": list(os.getloadavg()),
+    }
+
+
+def _print_blur(blur: dict[str, Any]) -> None:
+    w, h = blur["image_size"]
+    print(
+        f"== motion blur: {blur['card']}, {blur['cameras']} cameras of {w}x{h} px,"
+        f" medians of {blur['rounds']} alternating rounds of {blur['frames_per_round']}"
+    )
+    print(f"baseline still capture (Plant.crops): {blur['still_ms_per_capture']:.2f} ms")
+    for row in blur["blur"]:
+        print(
+            f"  {row['subframes']} sub-frames: {row['ms_per_capture']:.2f} ms per capture,"
+            f" x{row['ratio_to_still']:.2f} the still capture"
+        )
 
 
 def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
@@ -301,7 +371,24 @@ def main() -> None:
     parser.add_argument(
         "--rounds", type=int, default=3, help="builds per tree, alternating (default 3)"
     )
+    parser.add_argument("--blur-only", action="store_true", help="part 3 alone")
+    parser.add_argument("--subframes", default="1,2,4,8", help="sub-frame counts of part 3")
     args = parser.parse_args()
+    try:
+        subframes = [int(k) for k in args.subframes.split(",")]
+        if not subframes or min(subframes) < 1:
+            raise ValueError
+    except ValueError:
+        print(f"bench/collect.py: --subframes: expected counts >= 1, got {args.subframes!r}")
+        raise SystemExit(2) from None
+    path = HERE / "collect.json"
+    if args.blur_only:
+        blur = bench_blur(args.card, subframes)
+        _print_blur(blur)
+        previous = json.loads(path.read_text()) if path.exists() else {}
+        previous["blur"] = blur
+        _write(path, previous)
+        return
     if args.insertions is None:
         args.insertions = load_card(args.card).collection.insertions
 
@@ -393,8 +480,17 @@ def main() -> None:
         },
         "spiral": {"tolerance_mm": EPS * 1e3, "grid": grid, "plant": plant},
     }
-    path = HERE / "collect.json"
-    path.write_text(json.dumps(result, indent=2) + "\n")
+    blur = bench_blur(args.card, subframes)
+    _print_blur(blur)
+    result["blur"] = blur
+    _write(path, result)
+
+
+def _write(path: Path, result: dict[str, Any]) -> None:
+    """Write ``result`` to ``path`` atomically (a temporary file, then ``os.replace``)."""
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    os.replace(tmp, path)
     print(f"wrote {path}")
 
 

@@ -45,12 +45,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
     c = subparsers.add_parser(
         "cosim",
-        help="co-simulate the spiral or servo controller against a plant FMU (fmpy master)",
+        help="co-simulate the spiral, servo or continuous controller against a plant FMU (fmpy)",
         description="Step the FMU with fmpy and the pure controllers the Python plant uses; "
         "print the insertion outcome and write it with the trajectory as JSON.",
     )
     c.add_argument("--fmu", required=True, type=Path, help="FMU from vsplant export-fmu")
-    c.add_argument("--controller", required=True, choices=("spiral", "servo"))
+    c.add_argument("--controller", required=True, choices=("spiral", "servo", "continuous"))
     c.add_argument(
         "--model", help="registry reference of the servo's model (default CARD@deployed)"
     )

@@ -358,6 +358,10 @@ class CosimResult:
         }
 
 
+CONTROLLERS = ("spiral", "servo", "continuous")
+"""The controllers :func:`run_cosim` runs."""
+
+
 def run_cosim(
     fmu: str | os.PathLike[str],
     controller: str,
@@ -369,15 +373,17 @@ def run_cosim(
     control_period: float | None = None,
     max_time: float = DEFAULT_MAX_TIME,
 ) -> CosimResult:
-    """Run ``controller`` (``spiral`` or ``servo``) against the FMU from its start position.
+    """Run ``controller`` (``spiral``, ``servo`` or ``continuous``) against the FMU from its
+    start position.
 
     ``offset`` (metres, in the board plane) moves the start away from the
     approach point above the nominal hole — an initial error for the
-    controller to remove.  ``servo`` loads ``model`` (default
-    ``<card>@deployed``) from the model registry and needs an FMI 3.0 FMU.
+    controller to remove.  ``servo`` (stop-and-go) and ``continuous`` load ``model``
+    (default ``<card>@deployed``) from the model registry and need an FMI 3.0 FMU; the
+    continuous servo's captures while moving are the FMU's crops at mid-exposure (no blur).
     """
-    if controller not in ("spiral", "servo"):
-        raise FmuError(f"unknown controller {controller!r} (spiral, servo)")
+    if controller not in CONTROLLERS:
+        raise FmuError(f"unknown controller {controller!r} ({', '.join(CONTROLLERS)})")
     off = np.asarray(offset, dtype=np.float64).reshape(-1)
     if off.shape != (2,) or not np.all(np.isfinite(off)):
         raise FmuError(f"offset must be two finite numbers, got {offset!r}")
@@ -386,11 +392,11 @@ def run_cosim(
         NOMINAL_HOLE - card.robot.approach_height * L_DIRECTION + np.array([off[0], off[1], 0.0])
     )
     with FmuPlant(fmu, seed=seed, start=start) as plant:
-        if controller == "servo" and plant.fmi_version != 3:
+        if controller != "spiral" and plant.fmi_version != 3:
             raise FmuError(
                 f"the servo needs camera crops: {plant.path.name} is FMI 2.0; export with --fmi 3"
             )
-        if controller == "servo" and not plant.has_cameras:
+        if controller != "spiral" and not plant.has_cameras:
             raise FmuError(
                 f"the servo needs camera crops: {plant.path.name} was exported with --no-cameras"
             )
@@ -400,7 +406,9 @@ def run_cosim(
                 driven, card, start, record=True, control_period=control_period, max_time=max_time
             )
         else:
-            servo = _servo_controller(card, model or f"{card.name}@deployed", registry)
+            servo = _servo_controller(
+                card, model or f"{card.name}@deployed", registry, controller == "continuous"
+            )
             outcome = run_controller(
                 driven, servo, start=start, control_period=control_period, max_time=max_time
             )
@@ -426,15 +434,30 @@ def read_card(fmu: str | os.PathLike[str]) -> Card:
         return load_card(card_path)
 
 
-def _servo_controller(card: Card, ref: str, registry: str | os.PathLike[str] | None) -> Any:
-    """Visual servo (Algorithm 1) with the registry's model, then the spiral where it ends."""
+def _servo_controller(
+    card: Card, ref: str, registry: str | os.PathLike[str] | None, continuous: bool = False
+) -> Any:
+    """Visual servo (Algorithm 1; stop-and-go, or :class:`ContinuousServo`) with the
+    registry's model, then the spiral where it ends."""
     from plant.cell.controllers import SpiralSearch
+    from plant.cell.controllers.chain import Chain
+    from plant.cell.controllers.continuous import ContinuousServo
     from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
     from plant.cell.servo_model import load_servo
 
     model = load_servo(ref, registry)  # ServoModelError: vsplant prints it, exit 2
     model.require_card(card)
     l = L_DIRECTION  # noqa: E741
+    if continuous:
+        stage = ContinuousServo.from_regressor(
+            model.regressor, model.geometry, card, l=l, contact_plane=NOMINAL_HOLE
+        )
+        return Chain(
+            [("continuous", stage)],
+            lambda centre: SpiralSearch.from_card(card, centre, l),
+            l,
+            NOMINAL_HOLE,
+        )
     servo = VisualServo.from_regressor(
         model.regressor, model.geometry, card, l=l, contact_plane=NOMINAL_HOLE
     )

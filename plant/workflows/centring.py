@@ -107,6 +107,8 @@ def centre_success(
             hop_height=hop_height,
             guard_height=guard_height,
             height_range=height_range,
+            # a probe inserts by the plant's detector: the retraction above keys on it
+            declare_depth=None,
         )
         outcome = run_controller(plant, search, control_period=DEFAULT_CONTROL_PERIOD, record=False)
         if outcome.info.get("jammed"):

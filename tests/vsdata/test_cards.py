@@ -64,7 +64,7 @@ def test_units_become_si(tmp_path: Path) -> None:
             r'^diameter = "0.5 mm"$': 'diameter = "0.05 cm"',
             r'^diameter = "0.8 mm".*$': 'diameter = "800 um"',
             r"^max_speed = .*$": 'max_speed = "0.05 m/s"',
-            r"^exposure_time = .*$": 'exposure_time = "0.08 s"',
+            r"^exposure_time = .*$": 'exposure_time = "0.015 s"',
             r"^fovy = .*$": f'fovy = "{math.radians(3.1262)!r} rad"',
         }
     )

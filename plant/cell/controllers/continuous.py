@@ -3,8 +3,9 @@
 A pure controller (see :mod:`plant.cell.controllers._base`) beside the stop-and-go servo
 (:class:`plant.cell.controllers.servo.VisualServo`), with the same regressor and nominal
 calibration.  From the start it moves straight towards the hand-over point
-``end_height`` above the contact plane (the guarded descent's stand-off) and never
-stops to look:
+``end_height`` above the contact plane (by default the stop-and-go servo's height: on the
+plant, estimates from closer to the board were biased, e.g. DSUB's mean true residual
+0.033 mm from 0.15 mm against 0.023 mm from 0.5 mm) and never stops to look:
 
 - when no exposure is running and the TCP is within ``capture_band`` of the contact
   plane (the band of heights the training samples were taken in), it asks for a capture
@@ -44,16 +45,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from plant.cell.controllers._base import Command, Observation
-from plant.cell.controllers.servo import Regressor, ServoGeometry
+from plant.cell.controllers.servo import SERVO_HEIGHT, Regressor, ServoGeometry
 from plant.cell.motion import MotionLimits, Tracker
 from plant.errors import ControllerError
 from vsdata.cards import Card
 from vsdata.labels import error_from_labels, unit
 from vsdata.types import FloatArray
 
-END_HEIGHT = 0.2e-3
-"""Default height (m) above the contact plane where the continuous servo ends (the guarded
-descent's default stand-off)."""
+END_HEIGHT = SERVO_HEIGHT
+"""Default height (m) above the contact plane where the continuous servo ends: the height
+the stop-and-go servo captures at."""
 CAPTURE_BAND = 1.0e-3
 """Default highest TCP height (m) above the contact plane it captures at: the band of the
 training samples (the card's ``collection.offset_depth``)."""

@@ -118,21 +118,14 @@ def _servo_timing(controller: Controller) -> Timing:
 
 def _build_continuous(ctx: StageContext) -> Controller:
     model: ServoModel = ctx.model
-    # it ends where the search's guarded descent begins: the stand-off the search uses
-    stand_off = SpiralSearch.from_card(
-        ctx.card,
-        ctx.plant.nominal_hole,
-        ctx.plant.l,
-        height_range=getattr(ctx.plant, "board_height_range", None),
-    ).guard_height
     return ContinuousServo.from_regressor(
         model.regressor,
         model.geometry,
         ctx.card,
         l=ctx.plant.l,
         contact_plane=ctx.plant.nominal_hole,
-        end_height=stand_off,
-        capture_band=max(ctx.card.collection.offset_depth, stand_off),
+        end_height=ctx.settings.servo_height,
+        capture_band=max(ctx.card.collection.offset_depth, ctx.settings.servo_height),
         inference_time=ctx.settings.inference_time,
     )
 

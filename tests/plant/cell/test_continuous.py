@@ -149,7 +149,7 @@ def test_estimates_apply_to_the_pose_at_mid_exposure() -> None:
     done, _ = _drive(0.02, tell_time=True)
     end = np.asarray(done.info["servoed_position"])
     assert np.linalg.norm((end - HOLE)[:2]) < 1e-6
-    assert end[2] == pytest.approx(0.2e-3)  # the default end height above the contact plane
+    assert end[2] == pytest.approx(0.5e-3)  # the default end height: the servo height
     assert done.info["converged"]
     # the same run with the capture's time unknown: the error is applied to the pose when
     # the crops came, after the robot had moved on

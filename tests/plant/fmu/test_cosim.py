@@ -122,3 +122,61 @@ def test_servo_through_fmu_cameras_matches_python_plant(card: Card, fmu3: Path) 
     np.testing.assert_allclose(servo_got, servo_ref, atol=2e-5)  # crops agree to a grey level
     n = min(len(got.trajectory), len(ref.trajectory))
     assert np.abs(got.trajectory.tcp[:n] - ref.trajectory.tcp[:n]).max() < 1e-5
+
+
+@pytest.mark.slow
+def test_continuous_servo_through_fmu_cameras_matches_python_plant(card: Card, fmu3: Path) -> None:
+    """Captures while moving: the FMU gives the crops of mid-exposure, which is what the
+    Python plant renders with one sub-frame; so the two runs agree."""
+    import dataclasses
+
+    from plant.cell.controllers.chain import Chain
+    from plant.cell.controllers.continuous import ContinuousServo
+
+    def controller(plant: Plant) -> Chain:
+        info = DatasetInfo(
+            component=card.name,
+            cameras=plant.nominal_cameras,
+            l=plant.l,
+            h=plant.nominal_hole,
+            resolution=card.cameras.resolution,
+            crop_side=card.cameras.crop_side,
+            source="sim",
+        )
+        servo = ContinuousServo(
+            _brightness_regressor,
+            info.U,
+            info.f,
+            info.z,
+            info.resolution,
+            plant.l,
+            plant.nominal_hole,
+            MotionLimits.from_card(card),
+            inference_time=0.005,
+            max_captures=3,
+        )
+        return Chain(
+            [("continuous", servo)],
+            lambda c: SpiralSearch.from_card(card, c, plant.l),
+            plant.l,
+            plant.nominal_hole,
+        )
+
+    one = dataclasses.replace(card, cameras=dataclasses.replace(card.cameras, subframes=1))
+    ref_plant = Plant(one, sample_variation(one, 1))
+    start = ref_plant.start_position + np.array([3e-4, 2e-4, 0.0])
+    ref_plant.reset(start)
+    ref = run_controller(ref_plant, controller(ref_plant), start=start)
+    with FmuPlant(fmu3, seed=1, start=start) as fmu:
+        got = run_controller(fmu, controller(ref_plant), start=start)  # type: ignore[arg-type]
+    assert got.captures == ref.captures >= 2
+    assert got.time.capture == ref.time.capture == 0.0  # nothing held the robot
+    assert got.success == ref.success
+    got_info, ref_info = got.info["continuous"], ref.info["continuous"]
+    np.testing.assert_allclose(got_info["capture_times"], ref_info["capture_times"], atol=1e-12)
+    np.testing.assert_allclose(
+        np.array(got_info["predictions"]), np.array(ref_info["predictions"]), atol=2e-5
+    )
+    assert got.trajectory is not None and ref.trajectory is not None
+    n = min(len(got.trajectory), len(ref.trajectory))
+    assert np.abs(got.trajectory.tcp[:n] - ref.trajectory.tcp[:n]).max() < 1e-5
