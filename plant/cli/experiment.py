@@ -24,9 +24,10 @@ import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import Any
 
 from plant.errors import ExperimentError
-from plant.sim.conditions import CONDITIONS, DEFAULT_WORLD, World, parse_worlds
+from plant.sim.conditions import CONDITIONS, DEFAULT_WORLD, World, parse_world, parse_worlds
 from plant.workflows.experiment import (
     CARD,
     DEFAULT_ARMS,
@@ -42,7 +43,7 @@ from plant.workflows.experiment import (
     timing_model,
     write_report,
 )
-from plant.workflows.experiment._arms import check_arms, resolved_refs
+from plant.workflows.experiment._arms import ArmModels, check_arms, resolved_refs
 from vsdata.cards import Card, load_card
 from vsdata.progress import Progress
 
@@ -115,6 +116,16 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--trials-per-world",
         metavar="W=N,...",
         help="trials per card in a world instead of --trials, e.g. none=50,default=50,all=50",
+    )
+    p.add_argument(
+        "--from",
+        dest="sources",
+        action="append",
+        type=Path,
+        metavar="RESULTS_JSON",
+        help="write the report from the trials of earlier runs instead of running (repeat:"
+        " runs of the same arms and settings on different cards, e.g. run on several"
+        " machines, merged into one table)",
     )
     p.add_argument(
         "--jobs",
@@ -213,8 +224,95 @@ def _run_in_processes(
     return done
 
 
+def _read_results(path: Path) -> dict[str, Any]:
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ExperimentError(f"--from {path}: cannot read it ({exc})") from None
+    if not isinstance(record, dict) or not {"config", "arms", "trials"} <= set(record):
+        raise ExperimentError(f"--from {path}: not a results.json of vsplant experiment")
+    return record
+
+
+def merged_runs(
+    paths: Sequence[Path],
+) -> tuple[list[Trial], tuple[Arm, ...], list[ExperimentSettings], list[str], str | None]:
+    """The trials, arms, settings per world, cards and registry of several runs' results.json
+    (``--from``), which must have run the same arms and settings on different cards."""
+    trials: list[Trial] = []
+    names: list[str] = []
+    first: dict[str, Any] | None = None
+    for path in paths:
+        record = _read_results(path)
+        config = record["config"]
+        settings = config["settings"]
+        key = {
+            "arms": [a["spec"] for a in record["arms"]],
+            "settings": settings if isinstance(settings, list) else [settings],
+        }
+        if first is None:
+            first = {**key, "registry": config.get("registry")}
+        elif {k: first[k] for k in key} != key:
+            raise ExperimentError(
+                f"--from {path}: other arms or settings than {paths[0]} (only the cards may differ)"
+            )
+        again = sorted(set(names) & set(config["cards"]))
+        if again:
+            raise ExperimentError(f"--from {path}: card {again[0]} is in two runs")
+        names += config["cards"]
+        trials += [Trial.from_dict(t) for t in record["trials"]]
+    assert first is not None
+    arms = tuple(Arm.parse(spec) for spec in first["arms"])
+    runs = [ExperimentSettings(**s) for s in first["settings"]]
+    return trials, arms, runs, names, first["registry"]
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run the experiment, write the report, print the table."""
+    """Run the experiment (or merge runs' trials, ``--from``), write the report, print it."""
+    if args.sources:
+        trials, arms, runs, names, registry = merged_runs(args.sources)
+        registry = args.registry or registry
+        cards = [load_card(n) for n in names]
+        models = {card.name: load_models(arms, card, registry) for card in cards}
+        worlds = tuple(parse_world(s.world) for s in runs)
+    else:
+        trials, arms, runs, names, cards, models, worlds = _run_trials(args)
+        registry = args.registry
+    timing = {s.world: timing_model(cards, arms, models, s) for s in runs}
+    config: dict[str, Any] = {
+        "cards": names,
+        "arms": [a.spec() for a in arms],
+        "settings": runs[0].to_dict() if len(runs) == 1 else [s.to_dict() for s in runs],
+        "worlds": [w.to_dict() for w in worlds],
+        "models": {name: resolved_refs(m) for name, m in models.items()},
+        "registry": str(registry) if registry else None,
+    }
+    if args.sources:
+        config["merged_from"] = [str(p) for p in args.sources]
+    paths = write_report(trials, args.out, timing, config, arms)
+    if args.json:
+        record = results_record(trials, timing, config, arms)
+        record["files"] = {k: str(v) for k, v in paths.items()}
+        json.dump(record, sys.stdout, indent=2, allow_nan=False)
+        print()
+    else:
+        print(report_markdown(trials, timing, arms))
+        print(f"\nwrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
+    return 0
+
+
+def _run_trials(
+    args: argparse.Namespace,
+) -> tuple[
+    list[Trial],
+    tuple[Arm, ...],
+    list[ExperimentSettings],
+    list[str],
+    list[Card],
+    dict[str, ArmModels],
+    tuple[World, ...],
+]:
+    """Every trial of the run the arguments describe, and what the report needs of it."""
     names = [c.strip() for c in args.cards.split(",") if c.strip()]
     if not names:
         raise ExperimentError("--cards names no card")
@@ -256,22 +354,4 @@ def run(args: argparse.Namespace) -> int:
         else:
             done = _run_in_processes(jobs, arms, args.registry, args.jobs, bar)
     trials = [t for part in done for t in part]
-    timing = {s.world: timing_model(cards, arms, models, s) for s in runs}
-    config = {
-        "cards": names,
-        "arms": [a.spec() for a in arms],
-        "settings": runs[0].to_dict() if len(runs) == 1 else [s.to_dict() for s in runs],
-        "worlds": [w.to_dict() for w in worlds],
-        "models": {name: resolved_refs(m) for name, m in models.items()},
-        "registry": str(args.registry) if args.registry else None,
-    }
-    paths = write_report(trials, args.out, timing, config, arms)
-    if args.json:
-        record = results_record(trials, timing, config, arms)
-        record["files"] = {k: str(v) for k, v in paths.items()}
-        json.dump(record, sys.stdout, indent=2, allow_nan=False)
-        print()
-    else:
-        print(report_markdown(trials, timing, arms))
-        print(f"\nwrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
-    return 0
+    return trials, tuple(arms), runs, names, cards, models, worlds

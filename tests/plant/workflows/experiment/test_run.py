@@ -318,7 +318,7 @@ def test_vsplant_experiment_on_two_cards_with_three_arms(registry: Path, tmp_pat
 
 
 def test_vsplant_experiment_over_worlds_and_model_variants_writes_table_ii(
-    registry: Path, tmp_path: Path
+    registry: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "t2"
     proc = _run_cli(
@@ -363,6 +363,38 @@ def test_vsplant_experiment_over_worlds_and_model_variants_writes_table_ii(
     assert (out / "covered.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for world in ("none", "occluders", "all"):
         assert (out / "worlds" / world / "table.md").is_file()
+
+    # runs on different cards (e.g. on two machines) merge into one report: --from
+    other = json.loads(json.dumps(results).replace('"LED"', '"C1"'))
+    (tmp_path / "c1.json").write_text(json.dumps(other))
+    merged = tmp_path / "merged"
+    sources = ["--from", str(out / "results.json"), "--from", str(tmp_path / "c1.json")]
+    assert vsplant(["experiment", *sources, "--out", str(merged), "--quiet"]) == 0
+    both = json.loads((merged / "results.json").read_text())
+    assert both["config"]["cards"] == ["LED", "C1"]
+    assert both["trials"] == results["trials"] + other["trials"]
+    assert both["config"]["models"]["C1"] == {
+        "deployed": {"servo": "C1/1"},
+        "candidate": {"servo": "C1/1"},
+    }
+    assert both["config"]["merged_from"] == sources[1::2]
+    assert "| C1 | all | deployed | 2 |" in (merged / "table2.md").read_text()
+    # the same card twice, other settings, not a results file: one line, exit 2
+    again = [*sources[:2], *sources[:2]]
+    changed = json.loads(json.dumps(other))
+    changed["config"]["settings"][0]["seed"] = 7
+    (tmp_path / "seed7.json").write_text(json.dumps(changed))
+    (tmp_path / "junk.json").write_text("[1, 2]")
+    for bad, message in [
+        (again, "card LED is in two runs"),
+        ([*sources[:2], "--from", str(tmp_path / "seed7.json")], "other arms or settings"),
+        (["--from", str(tmp_path / "junk.json")], "not a results.json"),
+    ]:
+        capsys.readouterr()
+        rc = vsplant(["experiment", *bad, "--out", str(tmp_path / "bad"), "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and message in err and err.count("\n") == 1, err
+        assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.parametrize(
