@@ -301,6 +301,8 @@ def write_report(
     worlds = worlds_of(trials)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"results": out / "results.json"}
+    # the trials first: whatever fails after, `vsplant experiment --from` writes the rest
+    write_atomic(paths["results"], (json.dumps(results, indent=2, allow_nan=False) + "\n").encode())
     if len(worlds) == 1:
         paths |= {"table": out / "table.md", "fig7": out / "fig7.png"}
         write_atomic(paths["table"], report_markdown(trials, timing_models, arms).encode())
@@ -318,5 +320,4 @@ def write_report(
                 table_markdown(chosen, timing_models[world], arms).encode(),
             )
             plot_fig7(chosen, where / "fig7.png")
-    write_atomic(paths["results"], (json.dumps(results, indent=2, allow_nan=False) + "\n").encode())
     return paths

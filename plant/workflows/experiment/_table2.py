@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from plant.workflows.experiment import stats
 from plant.workflows.experiment._arms import Arm
@@ -175,6 +176,12 @@ def covered_bins(trials: list[Trial], arm: str) -> list[dict[str, Any]]:
     return out
 
 
+def _error_bars(y: NDArray[np.float64], ci: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Matplotlib's ``yerr`` of intervals ``ci`` around ``y`` (rounding can put a bound a
+    hair inside its value: 20/20 has a Wilson upper bound of 1 - 1e-16)."""
+    return np.maximum(0.0, np.stack([y - ci[:, 0], ci[:, 1] - y]))
+
+
 def plot_covered(trials: list[Trial], path: Path) -> None:
     """True residual and share at the centre against the covered fraction, one line per arm."""
     import matplotlib
@@ -193,12 +200,10 @@ def plot_covered(trials: list[Trial], path: Path) -> None:
             xr = np.array([b["mean_covered"] for b in with_res]) * 100
             y = np.array([b["true_residual"] for b in with_res]) * 1e3
             ci = np.array([b["true_residual_ci"] for b in with_res]) * 1e3
-            top.errorbar(xr, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="o", capsize=3, label=arm)
+            top.errorbar(xr, y, yerr=_error_bars(y, ci), marker="o", capsize=3, label=arm)
         share = np.array([b["centre_share"] for b in bins]) * 100
         sci = np.array([b["centre_ci"] for b in bins]) * 100
-        bottom.errorbar(
-            x, share, yerr=[share - sci[:, 0], sci[:, 1] - share], marker="o", capsize=3, label=arm
-        )
+        bottom.errorbar(x, share, yerr=_error_bars(share, sci), marker="o", capsize=3, label=arm)
         for xi, b in zip(x, bins, strict=True):
             bottom.annotate(str(b["trials"]), (xi, 2), fontsize=7, ha="center", alpha=0.6)
     top.set_ylabel("mean true residual [mm]")

@@ -65,7 +65,10 @@ def wilson(successes: int, n: int, level: float = LEVEL) -> Interval:
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return Interval(max(0.0, centre - half), min(1.0, centre + half))
+    # at 0/n and n/n the bound is exactly 0 or 1 (rounding leaves 1e-16 inside otherwise)
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == n else min(1.0, centre + half)
+    return Interval(low, high)
 
 
 Statistic = Callable[[list[NDArray[np.float64]]], NDArray[np.float64]]

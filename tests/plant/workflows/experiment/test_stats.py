@@ -87,3 +87,10 @@ def test_the_method_is_stated() -> None:
     text = stats.describe()
     assert text["level"] == "95%" and text["shares"] == "Wilson score interval"
     assert f"{stats.RESAMPLES} resamples" in text["means"] and str(stats.SEED) in text["means"]
+
+
+@pytest.mark.parametrize("n", [13, 15, 19, 33, 50])
+def test_wilson_holds_the_observed_share_at_0_and_n(n: int) -> None:
+    # sizes whose bound rounded to a hair inside 0 or 1
+    assert stats.wilson(n, n).high == 1.0 and stats.wilson(0, n).low == 0.0
+    assert stats.wilson(n, n).low < 1.0 and stats.wilson(0, n).high > 0.0

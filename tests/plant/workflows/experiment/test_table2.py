@@ -10,7 +10,7 @@ import pytest
 
 from plant.workflows.experiment import Arm, Trial, stats, table_ii
 from plant.workflows.experiment._report import report_markdown, write_report
-from plant.workflows.experiment._table2 import POOLED, covered_bins
+from plant.workflows.experiment._table2 import POOLED, covered_bins, plot_covered
 
 ARMS = (
     Arm("plain", ("servo", "spiral"), {"servo": "CARD@plain"}),
@@ -105,3 +105,11 @@ def test_a_run_over_worlds_writes_table_ii_and_each_worlds_table_i(
     image = cv2.imread(str(paths["covered"]))
     assert image is not None and image.shape[0] > 300
     assert not list(out.rglob(".*"))
+
+
+def test_the_figure_draws_shares_of_n_out_of_n(tmp_path: Path) -> None:
+    # 13/13 at the centre: an interval whose bound once rounded past its share broke the plot
+    trials = [_trial("LED", "plain", "all", i, 1, 0.03e-3, 0.12) for i in range(13)]
+    trials += [_trial("LED", "plain", "none", i, 1, 0.02e-3, 0.0) for i in range(13)]
+    plot_covered(trials, tmp_path / "covered.png")
+    assert cv2.imread(str(tmp_path / "covered.png")) is not None
