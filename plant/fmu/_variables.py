@@ -32,6 +32,8 @@ VR_INSERTED = 16
 VR_TRUE_HOLE = (17, 18, 19)
 VR_SIM_TIME = 20
 VR_STEPS = 21
+VR_EXPOSE = 22
+VR_CAPTURE_TIME = 23
 VR_SEED = 100
 VR_VARIATION0 = 101
 VR_CROP0 = 1000
@@ -343,6 +345,33 @@ def fmu_variables(
             )
         )
     if fmi_version == 3 and cameras:
+        out.append(
+            Var(
+                "camera.expose",
+                VR_EXPOSE,
+                "Integer",
+                "input",
+                "discrete",
+                "Exposure trigger: each increment starts an exposure of the card's exposure"
+                " time at the next doStep, the mean of its sub-frames along the moving TCP"
+                " (motion blur); from then on the crops are those of the last finished"
+                " exposure",
+                start=0,
+                min=0,
+                max=2147483647,
+            )
+        )
+        out.append(
+            Var(
+                "camera.capture_time",
+                VR_CAPTURE_TIME,
+                "Real",
+                "output",
+                "discrete",
+                "Middle of the last finished exposure (-1: none yet)",
+                unit="s",
+            )
+        )
         r = card.cameras.resolution
         for j in range(card.cameras.count):
             out.append(

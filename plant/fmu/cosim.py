@@ -28,9 +28,11 @@ from plant.cell.loop import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_in
 from plant.errors import FmuError
 from plant.fmu._variables import (
     CONDITION_PARAMETERS,
+    VR_CAPTURE_TIME,
     VR_CROP0,
     VR_CROP_BINARY0,
     VR_DEPTH,
+    VR_EXPOSE,
     VR_FORCE,
     VR_INSERTED,
     VR_SEED,
@@ -109,6 +111,9 @@ class FmuPlant:
             self.close()
             raise
         self._steps = 0
+        self._exposures = 0
+        if "camera.expose" in self.vr:  # an FMU made before exposures: crops at mid-exposure
+            self.begin_exposure = self._begin_exposure
 
     # --- set-up ---------------------------------------------------------------
 
@@ -245,6 +250,29 @@ class FmuPlant:
         except Exception as exc:
             raise FmuError(f"doStep at t = {t:.6f} s failed: {exc}") from None
         self._steps += n
+
+    def _begin_exposure(self) -> None:
+        """Trigger an exposure at the current state (the FMU's ``camera.expose``): the FMU
+        renders the card's ``subframes`` along the TCP as it steps and averages them
+        (:meth:`plant.sim.physics.Plant.begin_exposure` does the same)."""
+        self._exposures += 1
+        try:
+            self._fmu.setInt32([VR_EXPOSE], [self._exposures])
+        except Exception as exc:
+            raise FmuError(f"the FMU refused an exposure: {exc}") from None
+
+    def add_subframe(self) -> None:
+        """Nothing: the FMU takes its sub-frames itself while it steps."""
+
+    def end_exposure(self) -> NDArray[np.uint8]:
+        """The crops of the last finished exposure."""
+        return self.crops()
+
+    @property
+    def capture_time(self) -> float:
+        """The FMU's mid-exposure time of its last finished exposure (-1: none yet)."""
+        (value,) = self._fmu.getFloat64([VR_CAPTURE_TIME])
+        return float(value)
 
     def crops(self, via: str = "binary") -> NDArray[np.uint8]:
         """Every camera's crop ``uint8 [cams, r, r, 3]``, rendered inside the FMU (FMI 3.0).

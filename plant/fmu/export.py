@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
 import uuid
@@ -121,6 +122,8 @@ def config_text(
         "sensor_force force 2",
         "sensor_depth depth 2",
         f"inserted_depth {_g(INSERTED_FRACTION * card.hole.board_thickness)}",
+        # an exposure while moving: its physics steps and sub-frames (plant.cell.loop)
+        f"exposure {_exposure_steps(card, plant.timestep)} {card.cameras.subframes}",
         "hole_site board_top",
         "nominal_hole " + " ".join(_g(v) for v in NOMINAL_HOLE),
         # Plant._sync: sensors and renders describe the state at the current time.
@@ -355,3 +358,9 @@ def _write_zip_atomically(out: Path, files: list[tuple[str, bytes]]) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _exposure_steps(card: Card, timestep: float) -> int:
+    """Physics steps of the card's exposure, as :func:`plant.cell.loop.run_controller` counts
+    them (rounded up, a hair of slack for rounding)."""
+    return math.ceil(card.robot.exposure_time / timestep - 1e-9)

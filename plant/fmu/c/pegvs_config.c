@@ -69,6 +69,7 @@ int pv_config_load(pv_instance* inst, const char* path) {
   memset(cfg, 0, sizeof(*cfg));
   cfg->crop_oversample = 1;
   cfg->render = 1;
+  cfg->subframes = 1;
   FILE* f = fopen(path, "r");
   if (!f) {
     pv_log(inst, PV_ERROR, "logError", "cannot open %s: %s", path, strerror(errno));
@@ -115,6 +116,14 @@ int pv_config_load(pv_instance* inst, const char* path) {
       copy_name(force ? cfg->sensor_force : cfg->sensor_depth, tok[1]);
       if (force) cfg->force_component = (int)comp;
       else cfg->depth_component = (int)comp;
+    } else if (strcmp(key, "exposure") == 0) {
+      /* exposure STEPS SUBFRAMES; absent in the pegvs.cfg of an FMU made before: 0 1 */
+      NEED(3);
+      int64_t steps, sub;
+      if (!parse_int(tok[1], &steps) || steps < 0 || steps > 1000000) FAIL("bad exposure %s", tok[1]);
+      if (!parse_int(tok[2], &sub) || sub < 1 || sub > 1000) FAIL("bad subframes %s", tok[2]);
+      cfg->exposure_steps = (int)steps;
+      cfg->subframes = (int)sub;
     } else if (strcmp(key, "inserted_depth") == 0) {
       NEED(2);
       DOUBLE(1, cfg->inserted_depth);

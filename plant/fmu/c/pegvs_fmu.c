@@ -314,6 +314,23 @@ typedef struct {
   double t, h;
 } pv_step_args;
 
+/* Take the sub-frames due after exp_elapsed steps of the open exposure, and finish it once
+ * the exposure time is over (plant/cell/loop.py _Exposure: the same offsets). */
+static int pv_exposure_advance(pv_instance* inst) {
+  const int64_t k = inst->cfg.subframes, n = inst->cfg.exposure_steps;
+  while (inst->exp_next < k && (2 * inst->exp_next + 1) * n / (2 * k) <= inst->exp_elapsed) {
+    mj_forward(inst->m, inst->d); /* the state as it is now (Plant._sync) */
+    if (pv_exposure_subframe(inst) != PV_OK) return PV_ERROR;
+    inst->exp_next++;
+  }
+  if (inst->exp_next == k && inst->exp_elapsed >= n) {
+    if (pv_exposure_finish(inst) != PV_OK) return PV_ERROR;
+    inst->exposing = 0;
+    inst->capture_time = inst->exp_t0 + 0.5 * (double)n * inst->m->opt.timestep;
+  }
+  return PV_OK;
+}
+
 static int pv_do_step_impl(pv_instance* inst, void* arg) {
   pv_step_args* a = (pv_step_args*)arg;
   const double dt = inst->m->opt.timestep;
@@ -324,9 +341,23 @@ static int pv_do_step_impl(pv_instance* inst, void* arg) {
   int before[mjNWARNING];
   for (int w = 0; w < mjNWARNING; w++) before[w] = inst->d->warning[w].number;
   int status = PV_OK;
+  if (inst->expose != inst->expose_seen) { /* the master triggered an exposure */
+    inst->expose_seen = inst->expose;
+    if (pv_exposure_begin(inst) != PV_OK) return PV_ERROR;
+    inst->exposing = 1;
+    inst->exposed = 1;
+    inst->exp_elapsed = 0;
+    inst->exp_next = 0;
+    inst->exp_t0 = inst->d->time;
+    if (pv_exposure_advance(inst) != PV_OK) return PV_ERROR;
+  }
   for (int64_t i = 0; i < n; i++) {
     mj_step(inst->m, inst->d);
     inst->steps_done++;
+    if (inst->exposing) {
+      inst->exp_elapsed++;
+      if (pv_exposure_advance(inst) != PV_OK) return PV_ERROR;
+    }
   }
   if (n > 0) {
     status = pv_check_warnings(inst, before);
@@ -462,6 +493,9 @@ static void pv_set_defaults(pv_instance* inst) {
   for (int i = 0; i < cfg->nparam; i++) inst->var[i] = cfg->param[i].start;
   inst->t_start = 0.0;
   inst->t_master = 0.0;
+  inst->expose = inst->expose_seen = 0;
+  inst->exposing = inst->exposed = 0;
+  inst->capture_time = -1.0;
 }
 
 pv_instance* pv_new(const char* instance_name, const char* resource_dir, int want_render,
@@ -626,6 +660,9 @@ int pv_get_real(pv_instance* inst, uint32_t vr, double* value) {
     case PV_VR_SIM_TIME:
       *value = d->time;
       return PV_OK;
+    case PV_VR_CAPTURE_TIME:
+      *value = inst->capture_time;
+      return PV_OK;
     default:
       break;
   }
@@ -696,11 +733,28 @@ int pv_get_int(pv_instance* inst, uint32_t vr, int64_t* value) {
     *value = inst->steps_done;
     return PV_OK;
   }
+  if (vr == PV_VR_EXPOSE) {
+    *value = inst->expose;
+    return PV_OK;
+  }
   pv_log(inst, PV_ERROR, "logError", "no Integer variable with value reference %u", vr);
   return PV_ERROR;
 }
 
 int pv_set_int(pv_instance* inst, uint32_t vr, int64_t value) {
+  if (vr == PV_VR_EXPOSE) {
+    if (!inst->want_render) {
+      pv_log(inst, PV_ERROR, "logError", "camera.expose: this instance renders no cameras");
+      return PV_ERROR;
+    }
+    if (value < 0) {
+      pv_log(inst, PV_ERROR, "logError", "camera.expose = %lld rejected: a counter >= 0",
+             (long long)value);
+      return PV_ERROR;
+    }
+    inst->expose = value;
+    return PV_OK;
+  }
   if (vr != PV_VR_SEED) {
     pv_log(inst, PV_ERROR, "logError", "no settable Integer variable with value reference %u", vr);
     return PV_ERROR;

@@ -35,6 +35,8 @@ enum {
   PV_VR_FORCE = 14, PV_VR_DEPTH = 15, PV_VR_INSERTED = 16,
   PV_VR_TRUE_HOLE_X = 17, PV_VR_TRUE_HOLE_Y = 18, PV_VR_TRUE_HOLE_Z = 19,
   PV_VR_SIM_TIME = 20, PV_VR_STEPS = 21,
+  PV_VR_EXPOSE = 22,           /* input: each increment starts an exposure (FMI 3.0 cameras) */
+  PV_VR_CAPTURE_TIME = 23,     /* output: mid-exposure time of the last finished exposure */
   PV_VR_SEED = 100,
   PV_VR_VARIATION0 = 101,      /* 101 .. 101 + nvariation - 1 */
   PV_VR_CROP0 = 1000,          /* UInt8 array [r, r, 3] of camera j at 1000 + j (FMI 3.0) */

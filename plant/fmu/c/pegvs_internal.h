@@ -68,6 +68,8 @@ typedef struct {
   int ncam;
   pv_camera_cfg cam[PV_MAX_CAMERAS];
   int crop_r, crop_oversample;
+  int exposure_steps;         /* physics steps of an exposure (the card's exposure time) */
+  int subframes;              /* renders averaged over an exposure (motion blur), >= 1 */
   int render_shadows;
   int render;                 /* 0: exported without camera outputs, never renders */
   /* conditions (plant/sim/conditions.py); 0 in the pegvs.cfg of an FMU made before them */
@@ -134,6 +136,19 @@ struct pv_instance {
   int64_t capture_index;    /* the index of the capture at capture_gen */
   uint64_t capture_gen;     /* the generation last captured (0: none) */
 
+  /* exposures while moving (plant/cell/loop.py _Exposure): sub-frames at the steps
+   * (2k + 1) n / 2K of the n = exposure_steps after the trigger, averaged per camera */
+  int64_t expose;            /* the input counter */
+  int64_t expose_seen;       /* its value when the last exposure began */
+  int exposing;              /* an exposure is open */
+  int exposed;               /* an exposure was triggered since the reset: the crop
+                                outputs are those of the last finished exposure */
+  int64_t exp_elapsed;       /* steps since the exposure began */
+  int exp_next;              /* the next sub-frame */
+  int64_t exp_capture;       /* the exposure's capture index (its noise) */
+  double exp_t0;             /* time the exposure began */
+  double capture_time;       /* mid-exposure time of the last finished exposure, -1: none */
+
   pv_mode mode;
   uint64_t warned_bits;     /* MuJoCo warnings already logged once */
 
@@ -152,6 +167,12 @@ void pv_config_free(pv_config* cfg);
 
 /* pegvs_render.c */
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n);
+/* an exposure: its capture and the renderer (begin), one sub-frame of every camera added
+ * to the sums (subframe), the rounded means through noise and crop into the outputs
+ * (finish); called inside a guarded step */
+int pv_exposure_begin(pv_instance* inst);
+int pv_exposure_subframe(pv_instance* inst);
+int pv_exposure_finish(pv_instance* inst);
 void pv_render_free(pv_instance* inst);
 
 /* pegvs_conditions.c: the per-insertion condition writes (after the variation's), the

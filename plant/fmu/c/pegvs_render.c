@@ -306,6 +306,7 @@ typedef struct pv_render {
   uint8_t* rgb;   /* raw read-back, bottom-up rows */
   uint8_t* scratch; /* the read-back before the sensor noise (pegvs_conditions.c) */
   uint8_t* big;   /* oversampled crop */
+  uint32_t* acc[PV_MAX_CAMERAS]; /* an exposure's sums of its sub-frames (made on need) */
   int max_w, max_h;
   int ready;      /* pv_render_create finished */
 } pv_render;
@@ -451,7 +452,10 @@ void pv_render_free(pv_instance* inst) {
   free(r->rgb);
   free(r->scratch);
   free(r->big);
-  for (int j = 0; j < PV_MAX_CAMERAS; j++) free(r->crop[j]);
+  for (int j = 0; j < PV_MAX_CAMERAS; j++) {
+    free(r->crop[j]);
+    free(r->acc[j]);
+  }
   free(r);
   inst->render = NULL;
 }
@@ -544,20 +548,23 @@ typedef struct {
   int cam;
 } pv_render_args;
 
-static int pv_render_impl(pv_instance* inst, void* arg) {
-  int j = ((pv_render_args*)arg)->cam;
-  const pv_config* cfg = &inst->cfg;
+/* The renderer, made on first need. */
+static int pv_render_ready(pv_instance* inst) {
   if (!inst->render && pv_render_create(inst) != PV_OK) {
     pv_render_free(inst);
     return PV_ERROR;
   }
+  return PV_OK;
+}
+
+/* Camera j's image of the current state into r->rgb (bottom-up rows), no noise. */
+static int pv_render_raw(pv_instance* inst, int j) {
   pv_render* r = inst->render;
-  const pv_camera_cfg* c = &cfg->cam[j];
+  const pv_camera_cfg* c = &inst->cfg.cam[j];
   if (!pv_make_current(r)) {
     pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
     return PV_ERROR;
   }
-  pv_capture(inst); /* a new state: its lights and occluders (pegvs_conditions.c) */
   r->cam.type = mjCAMERA_FIXED;
   r->cam.fixedcamid = r->cam_id[j];
   mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
@@ -565,6 +572,14 @@ static int pv_render_impl(pv_instance* inst, void* arg) {
   mjr_render(rect, &r->scn, &r->con);
   mjr_readPixels(r->rgb, NULL, rect, &r->con);
   pv_restore_current(r);
+  return PV_OK;
+}
+
+/* r->rgb of camera j through the current capture's sensor noise into its crop. */
+static void pv_finish_crop(pv_instance* inst, int j) {
+  pv_render* r = inst->render;
+  const pv_config* cfg = &inst->cfg;
+  const pv_camera_cfg* c = &cfg->cam[j];
   pv_noise(inst, j, r->rgb, c->width, c->height, r->scratch); /* before the crop */
   int s = cfg->crop_oversample, big = cfg->crop_r * s;
   if (s == 1) {
@@ -573,12 +588,67 @@ static int pv_render_impl(pv_instance* inst, void* arg) {
     pv_warp(r->rgb, c->width, c->height, c->homography, big, r->big);
     pv_area_down(r->big, cfg->crop_r, s, r->crop[j]);
   }
-  r->crop_gen[j] = inst->generation;
+}
+
+static int pv_render_impl(pv_instance* inst, void* arg) {
+  int j = ((pv_render_args*)arg)->cam;
+  if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
+  pv_capture(inst); /* a new state: its lights and occluders (pegvs_conditions.c) */
+  if (pv_render_raw(inst, j) != PV_OK) return PV_ERROR;
+  pv_finish_crop(inst, j);
+  inst->render->crop_gen[j] = inst->generation;
+  return PV_OK;
+}
+
+int pv_exposure_begin(pv_instance* inst) {
+  if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
+  pv_render* r = inst->render;
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    if (!r->acc[j]) r->acc[j] = malloc((size_t)r->max_w * (size_t)r->max_h * 3 * sizeof(uint32_t));
+    if (!r->acc[j]) return PV_ERROR;
+    const pv_camera_cfg* c = &inst->cfg.cam[j];
+    memset(r->acc[j], 0, (size_t)c->width * (size_t)c->height * 3 * sizeof(uint32_t));
+  }
+  pv_capture(inst); /* the exposure is one capture: its lights, occluders and noise */
+  inst->exp_capture = inst->capture_index;
+  return PV_OK;
+}
+
+int pv_exposure_subframe(pv_instance* inst) {
+  pv_render* r = inst->render;
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    if (pv_render_raw(inst, j) != PV_OK) return PV_ERROR;
+    const pv_camera_cfg* c = &inst->cfg.cam[j];
+    size_t n = (size_t)c->width * (size_t)c->height * 3;
+    uint32_t* acc = r->acc[j];
+    for (size_t i = 0; i < n; i++) acc[i] += r->rgb[i];
+  }
+  return PV_OK;
+}
+
+int pv_exposure_finish(pv_instance* inst) {
+  pv_render* r = inst->render;
+  const uint32_t k = (uint32_t)inst->cfg.subframes;
+  int64_t index = inst->capture_index;
+  inst->capture_index = inst->exp_capture; /* the noise of the exposure's capture */
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    const pv_camera_cfg* c = &inst->cfg.cam[j];
+    size_t n = (size_t)c->width * (size_t)c->height * 3;
+    const uint32_t* acc = r->acc[j];
+    for (size_t i = 0; i < n; i++) r->rgb[i] = (uint8_t)((acc[i] + k / 2) / k); /* half up */
+    pv_finish_crop(inst, j);
+  }
+  inst->capture_index = index;
   return PV_OK;
 }
 
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n) {
   pv_render* r = inst->render;
+  if (inst->exposed && r) { /* a triggered camera: its last finished exposure */
+    *bytes = r->crop[cam];
+    *n = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+    return PV_OK;
+  }
   if (!r || r->crop_gen[cam] != inst->generation) {
     pv_render_args a = {cam};
     int status = pv_guarded(inst, pv_render_impl, &a);

@@ -126,12 +126,13 @@ def test_servo_through_fmu_cameras_matches_python_plant(card: Card, fmu3: Path) 
 
 @pytest.mark.slow
 def test_continuous_servo_through_fmu_cameras_matches_python_plant(card: Card, fmu3: Path) -> None:
-    """Captures while moving: the FMU gives the crops of mid-exposure, which is what the
-    Python plant renders with one sub-frame; so the two runs agree."""
-    import dataclasses
-
+    """Captures while moving: the FMU renders the card's sub-frames along the moving TCP
+    and averages them as the Python plant does (motion blur), and outputs the
+    mid-exposure time; so the two runs agree."""
     from plant.cell.controllers.chain import Chain
     from plant.cell.controllers.continuous import ContinuousServo
+
+    assert card.cameras.subframes > 1
 
     def controller(plant: Plant) -> Chain:
         info = DatasetInfo(
@@ -162,21 +163,51 @@ def test_continuous_servo_through_fmu_cameras_matches_python_plant(card: Card, f
             plant.nominal_hole,
         )
 
-    one = dataclasses.replace(card, cameras=dataclasses.replace(card.cameras, subframes=1))
-    ref_plant = Plant(one, sample_variation(one, 1))
+    ref_plant = Plant(card, sample_variation(card, 1))
     start = ref_plant.start_position + np.array([3e-4, 2e-4, 0.0])
     ref_plant.reset(start)
     ref = run_controller(ref_plant, controller(ref_plant), start=start)
     with FmuPlant(fmu3, seed=1, start=start) as fmu:
         got = run_controller(fmu, controller(ref_plant), start=start)  # type: ignore[arg-type]
+        fmu_capture_time = fmu.capture_time
     assert got.captures == ref.captures >= 2
     assert got.time.capture == ref.time.capture == 0.0  # nothing held the robot
     assert got.success == ref.success
     got_info, ref_info = got.info["continuous"], ref.info["continuous"]
     np.testing.assert_allclose(got_info["capture_times"], ref_info["capture_times"], atol=1e-12)
+    assert fmu_capture_time == pytest.approx(ref_info["capture_times"][-1], abs=1e-12)
     np.testing.assert_allclose(
         np.array(got_info["predictions"]), np.array(ref_info["predictions"]), atol=2e-5
     )
     assert got.trajectory is not None and ref.trajectory is not None
     n = min(len(got.trajectory), len(ref.trajectory))
     assert np.abs(got.trajectory.tcp[:n] - ref.trajectory.tcp[:n]).max() < 1e-5
+
+
+def test_the_fmu_blurs_a_moving_exposure_as_the_python_plant(card: Card, fmu3: Path) -> None:
+    """One exposure while the TCP sweeps 0.3 mm: the FMU's blurred crops equal the Python
+    plant's within a grey level, and differ from a still crop."""
+    from plant.cell.loop import _Exposure
+
+    ref = Plant(card, sample_variation(card, 1))
+    start = ref.start_position + np.array([0.0, 0.0, -1.0e-3])
+    ref.reset(start)
+    n = round(card.robot.exposure_time / ref.timestep)
+    with FmuPlant(fmu3, seed=1, start=start) as fmu:
+        out = []
+        for plant in (ref, fmu):
+            plant.step(20)
+            plant.set_target(start + np.array([0.3e-3, 0.0, 0.0]))
+            exposure = _Exposure(plant, n, card.cameras.subframes)  # type: ignore[arg-type]
+            exposure.run(n + 5)
+            assert exposure.done
+            crops, t_mid = exposure.finish()
+            out.append((crops.astype(np.int16), t_mid))
+        fmu_time = fmu.capture_time
+        still = fmu.end_exposure()  # the last exposure's, not re-rendered
+    (a, ta), (b, tb) = out
+    assert ta == tb == pytest.approx(fmu_time, abs=1e-12)
+    assert np.abs(a - b).max() <= 1
+    np.testing.assert_array_equal(still, b.astype(np.uint8))
+    ref.set_target(start + np.array([0.3e-3, 0.0, 0.0]))
+    assert np.abs(ref.crops().astype(np.int16) - a).max() > 10  # blurred, not the still
