@@ -7,9 +7,9 @@ every lever taken out (the card of before: an 80 ms exposure, the search's defau
 descent); each variant adds one lever to it, and ``all`` is the shipped card.  Every
 variant runs the same experiment draws (``plant.workflows.experiment``: seed, trials per
 card, the clean-world models of ``--registry``, a fixed inference time) with the
-stop-and-go servo, and ``all`` also with the continuous servo; the figures are mean
-insertion times, success and the share at the centre, and each variant's time as a ratio
-to the baseline measured in the same run.
+stop-and-go and the continuous servo; the figures are mean insertion times, success and
+the share at the centre, and each variant's time as a ratio to the same servo's baseline
+measured in the same run.
 
 Prints the figures and writes ``bench/levers.json``.
 
@@ -122,22 +122,20 @@ def main() -> None:
             for c in cards:
                 text = load_card(c).path.read_text()
                 (folder / f"{c}.toml").write_text(variant(text, keep))
-            arms = [STOP_AND_GO, CONTINUOUS] if name == "all" else [STOP_AND_GO]
+            arms = [STOP_AND_GO, CONTINUOUS]
             results[name] = run_variant(folder, cards, arms, settings, args.registry)
             results[name]["keys"] = list(keep)
-    base = results["baseline"]["stop-and-go"]["mean_time_s"]
     print(
         f"== issue 15's levers: {', '.join(cards)}, {args.trials} trials per card,"
         f" world {args.conditions}, seed {args.seed}, {args.inference_ms:g} ms per inference"
     )
-    for name, r in results.items():
-        for arm in ("stop-and-go", "continuous"):
-            if arm not in r:
-                continue
+    for arm in ("stop-and-go", "continuous"):
+        base = results["baseline"][arm]["mean_time_s"]
+        for name, r in results.items():
             row = r[arm]
             row["ratio_to_baseline"] = row["mean_time_s"] / base
             print(
-                f"  {name:15s} {arm:12s} {row['mean_time_s']:.3f} s"
+                f"  {arm:12s} {name:15s} {row['mean_time_s']:.3f} s"
                 f" (x{row['ratio_to_baseline']:.2f}, {row['mean_time_s'] - base:+.3f} s)"
                 f"  inserted {row['success']:.0%}, at centre {row['at_centre']:.0%},"
                 f" true residual {row['true_residual_mm']:.3f} mm"
