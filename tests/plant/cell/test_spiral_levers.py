@@ -12,6 +12,7 @@ import pytest
 
 from plant import Plant
 from plant.cell.controllers import SpiralSearch
+from plant.cell.controllers.spiral import GUARD_HEIGHT
 from plant.cell.loop import VERIFY_DEPTH, Outcome, run_controller
 from plant.sim import conditions as cond
 from plant.sim.variation import no_variation
@@ -29,8 +30,15 @@ def _insert(start_height: float, dz: float = 0.0, off: float = 0.0, **options: o
     centre = plant.nominal_hole + np.array([off, 0.0, 0.0])
     start = centre - plant.l * start_height
     plant.reset(start)
+    levers: dict[str, object] = {  # the descent of before, unless the test turns one on
+        "guard_height": GUARD_HEIGHT,
+        "in_hole_speed": None,
+        "declare_depth": None,
+        "direct_descent": False,
+    }
+    levers.update(options)
     search = SpiralSearch.from_card(
-        card, centre, plant.l, height_range=0.0, search_radius=0.1e-3, **options
+        card, centre, plant.l, height_range=0.0, search_radius=0.1e-3, **levers
     )
     outcome = run_controller(plant, search, start=start, record=True, max_time=5.0)
     outcome.info["depth"] = plant.insertion_depth
@@ -75,8 +83,14 @@ def test_a_declared_insertion_the_plant_does_not_confirm_fails() -> None:
     assert not o.success
 
 
+_LEVER_KEYS = ("guard_height", "in_hole_speed", "entry_depth", "declare_depth", "direct_descent")
+
+
 def test_the_card_sets_the_levers(tmp_path: Path) -> None:
-    text = load_card("LED").path.read_text()
+    shipped = load_card("LED").path.read_text()
+    text = "\n".join(  # the card without the levers: the descent of before
+        line for line in shipped.splitlines() if line.split("=")[0].strip() not in _LEVER_KEYS
+    )
     levers = (
         'contact_force = "2 N"\nguard_height = "0.05 mm"\nin_hole_speed = "20 mm/s"\n'
         'entry_depth = "0.1 mm"\ndeclare_depth = "0.2 mm"\ndirect_descent = true'
@@ -89,8 +103,11 @@ def test_the_card_sets_the_levers(tmp_path: Path) -> None:
     assert s.in_hole_speed == pytest.approx(20e-3)
     assert s.declare_depth == pytest.approx(0.2e-3) and s.board_range == pytest.approx(0.3e-3)
     assert s.direct_descent
-    old = SpiralSearch.from_card(load_card("LED"), np.zeros(3), height_range=0.0)
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "LED.toml").write_text(text)
+    old = SpiralSearch.from_card(load_card(tmp_path / "old" / "LED.toml"), np.zeros(3))
     assert old.in_hole_speed is None and old.declare_depth is None and not old.direct_descent
+    assert old.guard_height == pytest.approx(GUARD_HEIGHT + old.board_range)
     path.write_text(
         text.replace('contact_force = "2 N"', 'contact_force = "2 N"\ndeclare_depth = "2 mm"', 1)
     )

@@ -43,11 +43,12 @@ def test_from_card_raises_the_guard_by_the_height_range() -> None:
     card = load_card("LED")
     h = card.conditions.height
     s = SpiralSearch.from_card(card, np.zeros(3))  # default: the card's whole range
-    assert s.guard_height == pytest.approx(GUARD_HEIGHT + h)
+    guard = GUARD_HEIGHT if card.robot.guard_height is None else card.robot.guard_height
+    assert s.guard_height == pytest.approx(guard + h)
     assert s.hop_height == pytest.approx(card.robot.approach_height + h)
     assert s.descent_depth == pytest.approx(card.hole.board_thickness + h)
     clean = SpiralSearch.from_card(card, np.zeros(3), height_range=0.0)
-    assert clean.guard_height == GUARD_HEIGHT  # the clean world: the search of before
+    assert clean.guard_height == guard  # the clean world: the card's stand-off alone
     assert clean.hop_height == card.robot.approach_height
     plant = Plant(card, world="height:0.5")
     assert plant.board_height_range == pytest.approx(0.5 * h)
