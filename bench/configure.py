@@ -8,7 +8,9 @@ first model that passes the card's deploy gate on its test insertions), read
 off the loop's own ``--json`` report.  It runs in the card's default world of
 conditions (``--conditions default``); ``--worlds default,none`` adds the clean
 world as the baseline of the same run (the ratio is the cost of the conditions).
-Each configure stops after one servoed insertion (``--servo-insertions 1``).
+Each configure collects at most the card's own collection size (``--max-collected``,
+as the README's main job does) and stops after one servoed insertion
+(``--servo-insertions 1``).
 
 Figure to reach (issue 11): <= 300 s per card in the default world, on this
 2-core machine when it is otherwise quiet.  The load average before and after
@@ -35,13 +37,17 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+from vsdata.cards import load_card
+
 HERE = Path(__file__).resolve().parent
 TARGET_SECONDS = 300.0
 CARDS = ("PH", "LED", "C1", "DSUB", "C2")
 
 
 def configure_once(card: str, world: str, seed: int, tmp: Path) -> dict[str, Any]:
-    """Configure ``card`` from nothing in ``world``; the loop's figures and the wall time."""
+    """Configure ``card`` from nothing in ``world``, collecting at most the card's own
+    collection size (as the README's main job does); the loop's figures and the wall time."""
+    max_collected = load_card(card).collection.insertions
     cmd = [
         sys.executable,
         "-c",
@@ -49,7 +55,7 @@ def configure_once(card: str, world: str, seed: int, tmp: Path) -> dict[str, Any
         "configure",
         *("--card", card, "--conditions", world, "--seed", str(seed)),
         *("--registry", str(tmp / "registry"), "--data", str(tmp / card)),
-        *("--servo-insertions", "1", "--json"),
+        *("--servo-insertions", "1", "--max-collected", str(max_collected), "--json"),
     ]
     load_before = list(os.getloadavg())
     t0 = time.perf_counter()
@@ -70,6 +76,7 @@ def configure_once(card: str, world: str, seed: int, tmp: Path) -> dict[str, Any
         "deployed": report["deployed"],
         "seconds_to_gate": on[0]["wall_time"] if on else None,
         "insertions_to_gate": on[0]["insertion"] if on else None,
+        "max_collected": max_collected,
         "collected_insertions": len(spiral),
         "trainings": len(trainings),
         "events": [f"{e['kind']}: {e['message']}" for e in report["events"]],
