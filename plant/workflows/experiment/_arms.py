@@ -140,16 +140,20 @@ def _continuous_timing(controller: Controller) -> Timing:
     )
     return (
         "The continuous servo moves straight towards {end_height} above the contact plane"
-        " and captures while moving whenever the camera is free below {band} (each exposure"
-        " the mean of its sub-frames along the moving TCP, charged to no category); each"
-        " estimate, available {inference} after its exposure, corrects the target relative to"
-        " the TCP at mid-exposure; it stops at rest on the target after an estimate that moved"
-        " it by less than {threshold}, after {max_captures} estimates or {budget} after its"
-        " start.",
+        " and captures while moving (the first capture once below {band}, the next ones once"
+        " within {close} of the target; each exposure the mean of the card's sub-frames"
+        " along the moving TCP, charged to no category); each estimate, available"
+        " {inference} after its exposure, corrects the target relative to the TCP at"
+        " mid-exposure, estimates within {agree} of it averaged; it stops at rest on the"
+        " target once {min_agree} close estimates agree and the last moved it by less than"
+        " {threshold}, after {max_captures} estimates, or {budget} after its start.",
         {
             "end_height": quantity(c.end_height, "mm"),
             "band": quantity(c.capture_band, "mm"),
+            "close": quantity(c.close_radius, "mm"),
             "inference": inference,
+            "agree": quantity(c.agree_radius, "mm"),
+            "min_agree": str(c.min_agree),
             "threshold": quantity(c.stop_threshold, "mm"),
             "max_captures": str(c.max_captures),
             "budget": quantity(c.time_budget, "s"),

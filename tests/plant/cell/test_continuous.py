@@ -257,3 +257,11 @@ def test_the_continuous_stage_is_registered_beside_the_servo() -> None:
     assert arm.chain == ("continuous", "spiral")
     with pytest.raises(ExperimentError, match="needs a model"):
         Arm.parse("c: continuous > spiral")
+
+
+def test_the_timing_sentence_states_the_servos_own_settings() -> None:
+    servo = _servo(lambda c: np.zeros(2), max_captures=5, stop_threshold=0.03e-3, end_height=4e-4)
+    template, fields = POSITIONING_STAGES["continuous"].timing(servo)
+    text = template.format(**fields)
+    for part in ("0.4 mm above", "5 estimates", "0.03 mm", "4 ms per forward pass", "0.4 s"):
+        assert part in text, (part, text)
