@@ -34,6 +34,7 @@ from plant.workflows.experiment._records import (
 )
 from plant.workflows.experiment._table2 import (
     covered_bins,
+    covered_groups,
     plot_covered,
     table2_markdown,
     table_ii,
@@ -281,7 +282,10 @@ def results_record(
     else:
         record["worlds"] = per_world
         record["table_ii"] = table_ii(trials)
-        record["covered"] = {a: covered_bins(trials, a) for a in arms_of(trials)}
+        record["covered"] = {
+            label: covered_bins(group, group[0].arm)
+            for label, group in covered_groups(trials).items()
+        }
     record["trials"] = [t.to_dict() for t in trials]
     return record
 

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from plant.sim.conditions import parse_world
 from plant.workflows.experiment import stats
 from plant.workflows.experiment._arms import Arm
 from plant.workflows.experiment._records import (
@@ -182,16 +183,34 @@ def _error_bars(y: NDArray[np.float64], ci: NDArray[np.float64]) -> NDArray[np.f
     return np.maximum(0.0, np.stack([y - ci[:, 0], ci[:, 1] - y]))
 
 
+def covered_groups(trials: list[Trial]) -> dict[str, list[Trial]]:
+    """The trials of the figure's lines: per arm, those of worlds that draw their conditions
+    within the card's ranges, and apart from them those of worlds at the maximum (``all``),
+    whose every other condition is extreme too and would otherwise pass for the occluders'
+    effect."""
+    groups: dict[str, list[Trial]] = {}
+    for arm in arms_of(trials):
+        mine = [t for t in trials if t.arm == arm]
+        drawn = [t for t in mine if not parse_world(t.world).extreme]
+        extreme = [t for t in mine if parse_world(t.world).extreme]
+        if drawn:
+            groups[arm] = drawn
+        if extreme:
+            groups[f"{arm}, every condition at its maximum"] = extreme
+    return groups
+
+
 def plot_covered(trials: list[Trial], path: Path) -> None:
-    """True residual and share at the centre against the covered fraction, one line per arm."""
+    """True residual and share at the centre against the covered fraction, one line per
+    group of :func:`covered_groups`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 6.5), dpi=120, sharex=True)
-    for arm in arms_of(trials):
-        bins = covered_bins(trials, arm)
+    for label, group in covered_groups(trials).items():
+        bins = covered_bins(group, group[0].arm)
         if not bins:
             continue
         x = np.array([b["mean_covered"] for b in bins]) * 100
@@ -200,16 +219,16 @@ def plot_covered(trials: list[Trial], path: Path) -> None:
             xr = np.array([b["mean_covered"] for b in with_res]) * 100
             y = np.array([b["true_residual"] for b in with_res]) * 1e3
             ci = np.array([b["true_residual_ci"] for b in with_res]) * 1e3
-            top.errorbar(xr, y, yerr=_error_bars(y, ci), marker="o", capsize=3, label=arm)
+            top.errorbar(xr, y, yerr=_error_bars(y, ci), marker="o", capsize=3, label=label)
         share = np.array([b["centre_share"] for b in bins]) * 100
         sci = np.array([b["centre_ci"] for b in bins]) * 100
-        bottom.errorbar(x, share, yerr=_error_bars(share, sci), marker="o", capsize=3, label=arm)
+        bottom.errorbar(x, share, yerr=_error_bars(share, sci), marker="o", capsize=3, label=label)
         for xi, b in zip(x, bins, strict=True):
             bottom.annotate(str(b["trials"]), (xi, 2), fontsize=7, ha="center", alpha=0.6)
     top.set_ylabel("mean true residual [mm]")
     top.set_title(
-        "After the servo, against the covered fraction of its crops"
-        f" ({', '.join(components_of(trials))}; {', '.join(worlds_of(trials))})",
+        "After the servo, against the covered fraction of its crops\n"
+        f"({', '.join(components_of(trials))}; {len(worlds_of(trials))} worlds pooled)",
         fontsize=9,
     )
     bottom.set_ylabel("inserted at the spiral centre [%]")

@@ -10,7 +10,7 @@ import pytest
 
 from plant.workflows.experiment import Arm, Trial, stats, table_ii
 from plant.workflows.experiment._report import report_markdown, write_report
-from plant.workflows.experiment._table2 import POOLED, covered_bins, plot_covered
+from plant.workflows.experiment._table2 import POOLED, covered_bins, covered_groups, plot_covered
 
 ARMS = (
     Arm("plain", ("servo", "spiral"), {"servo": "CARD@plain"}),
@@ -113,3 +113,15 @@ def test_the_figure_draws_shares_of_n_out_of_n(tmp_path: Path) -> None:
     trials += [_trial("LED", "plain", "none", i, 1, 0.02e-3, 0.0) for i in range(13)]
     plot_covered(trials, tmp_path / "covered.png")
     assert cv2.imread(str(tmp_path / "covered.png")) is not None
+
+
+def test_the_figure_keeps_worlds_at_their_maximum_apart(trials: list[Trial]) -> None:
+    groups = covered_groups(trials)
+    assert list(groups) == [
+        "plain",
+        "plain, every condition at its maximum",
+        "perturbed",
+        "perturbed, every condition at its maximum",
+    ]
+    assert {t.world for t in groups["plain"]} == {"none"}
+    assert {t.world for t in groups["perturbed, every condition at its maximum"]} == {"all"}
