@@ -105,7 +105,8 @@ def test_what_the_fit_cannot_mend_is_one_line_and_exit_2(
 ) -> None:
     led = (REPO / "cards" / "LED.toml").read_text()
     bad = tmp_path / "PINS.toml"
-    bad.write_text(re.sub(r"(?m)^resolution = .*$", "resolution = 10", led))
+    # the [cameras] resolution (the first; [eye_in_hand] has one of its own)
+    bad.write_text(re.sub(r"(?m)^resolution = .*$", "resolution = 10", led, count=1))
     code, out, err = _vsplant(capsys, "--card", str(bad))
     assert code == 2 and out == ""
     assert err.startswith(f"vsplant cameras: error: {bad}: cameras.resolution: ")
