@@ -8,6 +8,9 @@ Registry("zoo").promote("LED/1", "deployed")        # the gate (test split; forc
 regressor = load_regressor("LED", registry="zoo")   # LED@deployed, sha256-checked, ONNX Runtime
 y = regressor(crops)                                # uint8 [cams, r, r, 3] -> y [cams]
 e = regressor.in_plane_error(crops)                 # least squares over the cameras
+
+train_pose("data/LED-pose", card="LED")             # a pose dataset: the 6-output regressor
+pose = load_pose("LED-pose", registry="zoo")        # LED-pose@deployed: view -> (c0tc, θu)
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ _EXPORTS: dict[str, str] = {
     "ModelRefError": "models.errors",
     "ModelsError": "models.errors",
     "RegistryError": "models.errors",
+    "TaskError": "models.errors",
     "TrainingError": "models.errors",
     "OnnxModel": "models.export",
     "load_torchscript": "models.export",
@@ -57,6 +61,11 @@ _EXPORTS: dict[str, str] = {
     "Registry": "models.registry",
     "VersionRow": "models.registry",
     "default_root": "models.registry",
+    "PoseRegressor": "models.pose",
+    "PoseTrainResult": "models.pose",
+    "evaluate_pose": "models.pose",
+    "pose_loss": "models.pose",
+    "train_pose": "models.pose",
     "Regressor": "models.regressor",
     "TrainConfig": "models.training",
     "TrainResult": "models.training",
@@ -88,6 +97,7 @@ if TYPE_CHECKING:
         ModelRefError,
         ModelsError,
         RegistryError,
+        TaskError,
         TrainingError,
     )
     from models.export import (
@@ -97,6 +107,7 @@ if TYPE_CHECKING:
         to_torchscript,
         torchscript_bytes,
     )
+    from models.pose import PoseRegressor, PoseTrainResult, evaluate_pose, pose_loss, train_pose
     from models.preprocess import Preprocessing
     from models.registry import (
         DEPLOYED,
@@ -134,6 +145,16 @@ def load_regressor(
     return Registry(registry).load(ref, form=form)
 
 
+def load_pose(
+    ref: str, registry: str | os.PathLike[str] | None = None, form: str = "deployed"
+) -> PoseRegressor:
+    """The sha256-checked pose model ``ref`` names (``LED-pose`` = ``LED-pose@deployed``);
+    an in-plane regressor is refused (:class:`TaskError`)."""
+    from models.registry import Registry
+
+    return Registry(registry).load_pose(ref, form=form)
+
+
 def regressor_from_training(result: TrainResult) -> Regressor:
     """A :class:`Regressor` of a model straight from :func:`train` (not published)."""
     from models.regressor import Regressor, geometry_record
@@ -167,12 +188,15 @@ __all__ = [
     "ModelRefError",
     "ModelsError",
     "OnnxModel",
+    "PoseRegressor",
+    "PoseTrainResult",
     "Preprocessing",
     "Promotion",
     "Registry",
     "RegistryError",
     "Regressor",
     "RegressorNet",
+    "TaskError",
     "TrainConfig",
     "TrainResult",
     "TrainingError",
@@ -181,15 +205,19 @@ __all__ = [
     "build_model",
     "count_parameters",
     "default_root",
+    "evaluate_pose",
     "get_architecture",
+    "load_pose",
     "load_regressor",
     "load_torchscript",
     "load_torchvision_checkpoint",
     "model_config",
     "model_from_config",
     "onnx_bytes",
+    "pose_loss",
     "regressor_from_training",
     "to_torchscript",
     "torchscript_bytes",
     "train",
+    "train_pose",
 ]

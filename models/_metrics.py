@@ -22,7 +22,8 @@ EVAL_BATCH = 512
 
 
 def predict_images(net: torch.nn.Module, crops: NDArray[np.uint8]) -> NDArray[np.float32]:
-    """``y [S, cams]`` of crops ``uint8 [S, cams, r, r, 3]`` (eval mode, no gradients)."""
+    """``y [S, cams]`` of crops ``uint8 [S, cams, r, r, 3]`` (eval mode, no gradients);
+    ``[S, cams, k]`` for a net of ``k`` outputs."""
     s, cams = crops.shape[:2]
     flat = torch.from_numpy(np.ascontiguousarray(crops)).reshape(s * cams, *crops.shape[2:])
     was_training = net.training
@@ -34,8 +35,9 @@ def predict_images(net: torch.nn.Module, crops: NDArray[np.uint8]) -> NDArray[np
             chunk = flat[begin : begin + EVAL_BATCH].permute(0, 3, 1, 2).float().div_(255.0)
             out.append(net(chunk.to(device)).cpu())
     net.train(was_training)
-    y = torch.cat(out) if out else torch.zeros(0)
-    result: NDArray[np.float32] = y.reshape(s, cams).numpy().astype(np.float32)
+    outputs = int(getattr(net, "outputs", 1))
+    y = torch.cat(out) if out else torch.zeros((0,) if outputs == 1 else (0, outputs))
+    result: NDArray[np.float32] = y.reshape(s, cams, *y.shape[1:]).numpy().astype(np.float32)
     return result
 
 

@@ -212,3 +212,146 @@ def parse_header(text: str) -> dict[str, Any]:
         except json.JSONDecodeError:
             raise RegistryError(f"model card header {key!r}: value is not JSON") from None
     return out
+
+
+POSE_HEADER_KEYS = (
+    "task",
+    "component",
+    "version",
+    "architecture",
+    "parameters",
+    "created",
+    "dataset_fingerprint",
+    "dataset_source",
+    "card_fingerprint",
+    "gate_draw",
+    "test_lateral_rmse_mm",
+    "test_depth_rmse_mm",
+    "test_rz_rmse_deg",
+    "test_rotation_rmse_deg",
+    "gate_translation_mm",
+    "gate_rotation_deg",
+    "gate_dof",
+    "passes_gate",
+    "passes_gate_4dof",
+    "passes_gate_6dof",
+    "beta_mm_per_deg",
+    "deploy_form",
+    "resolution",
+)
+
+_POSE_ROWS = (
+    ("lateral (tx, ty) RMSE", "lateral_rmse_mm", "mm"),
+    ("depth (tz) RMSE", "depth_rmse_mm", "mm"),
+    ("translation RMSE", "translation_rmse_mm", "mm"),
+    ("rz RMSE", "rz_rmse_deg", "deg"),
+    ("tilt (rx, ry) RMSE", "tilt_rmse_deg", "deg"),
+    ("rotation (angle of R_hat^T R) RMSE", "rotation_rmse_deg", "deg"),
+)
+
+
+def _pose_table(figures: dict[str, Any], draw: str) -> list[str]:
+    """The val and test figures of one draw, with the predict-r0 spread beside them."""
+    val = figures.get("val", {}).get(draw, {})
+    test = figures.get("test", {}).get(draw, {})
+    lines = [
+        f"| {draw} draw | val (chose the epoch) | test | predict r0 (test) |",
+        "| --- | --- | --- | --- |",
+        f"| views | {int(val.get('views', 0))} | {int(test.get('views', 0))} | |",
+    ]
+    for name, key, unit in _POSE_ROWS:
+        zero = key.replace("_rmse_", "_zero_rmse_")
+        lines.append(
+            f"| {name} | {_num(val.get(key), '.4f')} {unit} | {_num(test.get(key), '.4f')} {unit}"
+            f" | {_num(test.get(zero), '.4f')} {unit} |"
+        )
+    return lines
+
+
+def render_pose_model_card(meta: dict[str, Any]) -> str:
+    """The Markdown model card of a pose model's metadata record (:mod:`models.pose`)."""
+    m = meta["metrics"]
+    d = meta["dataset"]
+    t = meta["training"]
+    pre = meta["preprocessing"]
+    header = {
+        "task": "pose",
+        "component": meta["component"],
+        "version": meta["version"],
+        "architecture": meta["arch"],
+        "parameters": m.get("parameters"),
+        "created": meta["created"],
+        "dataset_fingerprint": d["fingerprint"],
+        "dataset_source": d["source"],
+        "card_fingerprint": meta["card"]["fingerprint"],
+        **{k: m.get(k) for k in POSE_HEADER_KEYS[9:21]},
+        "deploy_form": meta.get("deploy_form", "onnx"),
+        "resolution": pre["resolution"],
+    }
+    rot = "rotation" if m.get("gate_dof") == 6 else "rz"
+    rot_key = f"test_{rot}_rmse_deg"
+    figures = m.get("figures", {})
+    draws = [str(x["name"]) for x in d.get("draws", [])] if isinstance(d.get("draws"), list) else []
+    lines = ["---", *(f"{k}: {json.dumps(header[k])}" for k in POSE_HEADER_KEYS), "---", ""]
+    lines += [
+        f"# {meta['component']}/{meta['version']} — pose regressor ({meta['arch']})",
+        "",
+        "## Intended use",
+        "",
+        f"The coarse 6-DOF stage of the {meta['card']['name']} insertion (Bateux et al.): given "
+        f"the eye-in-hand camera's view (uint8 RGB, {pre['resolution']} x {pre['resolution']} px,"
+        " the dataset's intrinsics K_view), predict (c0tc, thetau) — the pose of the camera in "
+        "the reference camera c0 at r0, metres and radians — for a pose-based visual servo "
+        "(plant.cell.controllers.pbvs) that hands over to the in-plane stage.",
+        "",
+        f"Deployment form: {_FORM_TEXT.get(header['deploy_form'], header['deploy_form'])}, input "
+        "`images` [B, r, r, 3], output `pose` [B, 6]; normalisation inside the graph.",
+        "",
+        "## Data",
+        "",
+        f"- dataset fingerprint (manifest sha256): `{d['fingerprint']}` (source: {d['source']})",
+        f"- views: {m.get('train_samples')} train, {m.get('val_samples')} val, "
+        f"{m.get('test_samples')} test ({d['split_source']})",
+        "",
+        "## Metrics (views never seen in training)",
+        "",
+        *_pose_table(figures, str(m.get("gate_draw", "all"))),
+        "",
+        f"- pose gate (the {m.get('gate_draw')} draw's test views, {m.get('gate_views')} of them):"
+        f" lateral RMSE below {_num(m.get('gate_translation_mm'), '.4f')} mm and {rot} RMSE below"
+        f" {_num(m.get('gate_rotation_deg'), '.4f')} deg; it is"
+        f" **{_num(m.get('test_lateral_rmse_mm'), '.4f')} mm /"
+        f" {_num(m.get(rot_key), '.4f')} deg**"
+        f" — {'passes' if m.get('passes_gate') else 'does not pass'}"
+        + (f" ({m['gate_note']})" if m.get("gate_note") else ""),
+        f"- 4-DOF (x, y, z, rz): {'passes' if m.get('passes_gate_4dof') else 'does not pass'};"
+        f" 6-DOF: {'passes' if m.get('passes_gate_6dof') else 'does not pass'}"
+        " (depth reported, not gated)",
+    ]
+    for draw in draws:
+        if draw != m.get("gate_draw"):
+            lines += ["", *_pose_table(figures, draw)]
+    lines += [
+        "",
+        "## Training",
+        "",
+        f"- loss: {t.get('loss')}, beta {t.get('beta_mm_per_deg')} mm/deg (the paper's"
+        f" {t.get('beta_paper_m_per_deg')} m/deg)",
+        f"- architecture `{meta['arch']}`, {m.get('parameters')} parameters, "
+        f"{t['optimizer']} lr {t['learning_rate']:g}, batch {t['batch_size']}, "
+        f"best epoch {m.get('best_epoch')} of {m.get('epochs')} ({m.get('stop_reason')}), "
+        f"{m.get('train_seconds', 0):.0f} s",
+        f"- augmentation: colour gain {t['augment']['colour_gain']} (no shift or mirror: "
+        "either changes the pose)",
+        _perturb_line(t.get("perturb")),
+        f"- seed {t['seed']}; pretrained: {t.get('pretrained') or 'none (from scratch)'}",
+        "",
+        "## Limits",
+        "",
+        "- Trained on views synthesised from one image by the board plane's homography: parts "
+        "standing off the board, other boards, lenses or reference heights are outside it.",
+        "- Valid within the draws' spread around r0; the servo must abort beyond it.",
+        "- Not an in-plane regressor: the registry refuses to load it as one.",
+        "",
+    ]
+    return "\n".join(lines)

@@ -40,10 +40,12 @@ class Architecture:
     pretrained_format: str | None  # "torchvision" when an ImageNet checkpoint can be loaded
 
 
-def _compact(widths: list[int] | tuple[int, ...] = DEFAULT_WIDTHS) -> nn.Module:
+def _compact(widths: list[int] | tuple[int, ...] = DEFAULT_WIDTHS, grid: int = 1) -> nn.Module:
     if not widths or not all(isinstance(w, int) and w > 0 for w in widths):
         raise ArchitectureError(f"compact: widths must be positive integers, got {widths!r}")
-    return CompactCNN(tuple(widths))
+    if isinstance(grid, bool) or not isinstance(grid, int) or not 1 <= grid <= 8:
+        raise ArchitectureError(f"compact: grid must be an integer in [1, 8], got {grid!r}")
+    return CompactCNN(tuple(widths), grid)
 
 
 ARCHITECTURES: dict[str, Architecture] = {
@@ -51,7 +53,7 @@ ARCHITECTURES: dict[str, Architecture] = {
         "compact",
         "5 stride-2 conv3x3+BN+ReLU, global average pool (about 0.26 M parameters); CPU default",
         _compact,
-        {"widths": list(DEFAULT_WIDTHS)},
+        {"widths": list(DEFAULT_WIDTHS), "grid": 1},
         None,
     ),
     "resnet18": Architecture(
@@ -86,12 +88,21 @@ def get_architecture(name: str) -> Architecture:
         ) from None
 
 
+def _scales(y_scale: float | tuple[float, ...], outputs: int) -> float | list[float]:
+    """The label scale as one float (one output) or a list (several)."""
+    if isinstance(y_scale, tuple | list):
+        return [float(v) for v in y_scale] if outputs != 1 else float(y_scale[0])
+    return float(y_scale) if outputs == 1 else [float(y_scale)]
+
+
 class RegressorNet(nn.Module):
     """Backbone + MLP head: images ``float [N, 3, r, r]`` in ``[0, 1]`` -> ``y [N]``.
 
     The normalisation (mean, std) and the label scale are buffers, so they are
     saved with the weights and exported with the network.  The head predicts
     ``y / y_scale``, which keeps its outputs near unit size whatever the crop.
+    With ``outputs > 1`` (the pose regressor's 6: ``(c0tc, θu)``) it returns
+    ``[N, outputs]`` and ``y_scale`` holds one scale per output.
     """
 
     # Buffers, typed for mypy only: TorchScript cannot resolve postponed class annotations.
@@ -106,22 +117,30 @@ class RegressorNet(nn.Module):
         features: int,
         mean: tuple[float, float, float] = IMAGENET_MEAN,
         std: tuple[float, float, float] = IMAGENET_STD,
-        y_scale: float = 1.0,
+        y_scale: float | tuple[float, ...] = 1.0,
         hidden: int = HEAD_UNITS,
+        outputs: int = 1,
     ) -> None:
         super().__init__()
+        scale = torch.tensor(_scales(y_scale, outputs), dtype=torch.float32)
+        if outputs < 1 or (outputs > 1 and tuple(scale.shape) != (outputs,)):
+            raise ArchitectureError(f"{outputs} outputs need as many label scales, got {y_scale!r}")
+        self.outputs = outputs
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
-        self.register_buffer("y_scale", torch.tensor(float(y_scale), dtype=torch.float32))
+        self.register_buffer("y_scale", scale)
         self.backbone = backbone
         self.head = nn.Sequential(
-            nn.Linear(features, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1)
+            nn.Linear(features, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, outputs)
         )
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """Labels of a batch of single-camera crops."""
+        """Labels of a batch of single-camera crops (``[N]``; ``[N, outputs]`` for several)."""
         x = (images - self.mean) / self.std
-        return self.head(self.backbone(x)).squeeze(1) * self.y_scale
+        out = self.head(self.backbone(x))
+        if self.outputs == 1:
+            out = out.squeeze(1)
+        return out * self.y_scale
 
 
 class DeployModule(nn.Module):
@@ -138,15 +157,31 @@ class DeployModule(nn.Module):
         return self.net(images).reshape(b, c)
 
 
+class PoseDeployModule(nn.Module):
+    """The pose regressor's deployment form: the eye-in-hand view ``uint8 [B, r, r, 3]`` ->
+    ``(c0tc, θu)`` ``float32 [B, 6]`` (metres, radians) in one forward pass."""
+
+    def __init__(self, net: RegressorNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """The pose of every view's camera in the reference camera."""
+        x = images.permute(0, 3, 1, 2).to(torch.float32) / 255.0
+        return self.net(x)
+
+
 def model_config(
     arch: str,
     options: Mapping[str, Any] | None = None,
     *,
     mean: tuple[float, float, float] = IMAGENET_MEAN,
     std: tuple[float, float, float] = IMAGENET_STD,
-    y_scale: float = 1.0,
+    y_scale: float | tuple[float, ...] = 1.0,
+    outputs: int = 1,
 ) -> dict[str, Any]:
-    """The JSON config from which :func:`model_from_config` rebuilds a model."""
+    """The JSON config from which :func:`model_from_config` rebuilds a model (``outputs``
+    and a list ``y_scale`` only where the head has several outputs)."""
     spec = get_architecture(arch)
     merged = dict(spec.defaults)
     unknown = sorted(set(options or {}) - set(spec.defaults))
@@ -154,14 +189,17 @@ def model_config(
         known = ", ".join(sorted(spec.defaults)) or "none"
         raise ArchitectureError(f"{arch}: unknown option {unknown[0]!r} (known: {known})")
     merged.update(options or {})
-    return {
+    config: dict[str, Any] = {
         "arch": arch,
         "options": merged,
         "head_units": HEAD_UNITS,
         "mean": list(mean),
         "std": list(std),
-        "y_scale": float(y_scale),
+        "y_scale": _scales(y_scale, outputs),
     }
+    if outputs != 1:
+        config["outputs"] = int(outputs)
+    return config
 
 
 def model_from_config(config: Mapping[str, Any]) -> RegressorNet:
@@ -171,13 +209,19 @@ def model_from_config(config: Mapping[str, Any]) -> RegressorNet:
         backbone = spec.build(**dict(config.get("options", {})))
         mean = tuple(float(v) for v in config["mean"])
         std = tuple(float(v) for v in config["std"])
+        outputs = int(config.get("outputs", 1))
+        raw_scale = config["y_scale"]
+        y_scale: float | tuple[float, ...] = (
+            float(raw_scale) if outputs == 1 else tuple(float(v) for v in raw_scale)
+        )
         return RegressorNet(
             backbone,
             int(backbone.out_features),  # type: ignore[arg-type]
             mean=(mean[0], mean[1], mean[2]),
             std=(std[0], std[1], std[2]),
-            y_scale=float(config["y_scale"]),
+            y_scale=y_scale,
             hidden=int(config.get("head_units", HEAD_UNITS)),
+            outputs=outputs,
         )
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise ArchitectureError(f"malformed model config: {exc!r}") from None
@@ -187,11 +231,13 @@ def build_model(
     arch: str,
     options: Mapping[str, Any] | None = None,
     *,
-    y_scale: float = 1.0,
+    y_scale: float | tuple[float, ...] = 1.0,
     pretrained: str | os.PathLike[str] | None = None,
+    outputs: int = 1,
 ) -> tuple[RegressorNet, dict[str, Any]]:
-    """A new model of ``arch`` and its config; ``pretrained`` loads a torchvision checkpoint."""
-    config = model_config(arch, options, y_scale=y_scale)
+    """A new model of ``arch`` and its config; ``pretrained`` loads a torchvision checkpoint;
+    ``outputs`` sizes the head (1: the in-plane ``y``; 6: the pose ``(c0tc, θu)``)."""
+    config = model_config(arch, options, y_scale=y_scale, outputs=outputs)
     model = model_from_config(config)
     if pretrained is not None:
         load_torchvision_checkpoint(model, pretrained)

@@ -135,6 +135,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="data-parallel on N processes: launches torchrun --nproc-per-node N with these"
         " arguments (torch.distributed, gloo on the CPU); the card's batch is split between them",
     )
+    t.add_argument(
+        "--beta",
+        type=float,
+        default=None,
+        metavar="MM_PER_DEG",
+        help="pose datasets only: the loss's weight of the rotation error, mm per degree"
+        " (default 10, the paper's 0.01 m/deg)",
+    )
+    t.add_argument(
+        "--dof",
+        type=int,
+        choices=(4, 6),
+        default=None,
+        help="pose datasets only: gate on the 6-DOF rotation (default) or on rz (4-DOF)",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="JSON summary on stdout")
 
@@ -276,11 +291,24 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return _train_and_publish(args, None)
 
 
+def _is_pose_data(path: str) -> bool:
+    from pathlib import Path
+
+    from vsdata._pose_store import is_pose_dataset
+
+    return is_pose_dataset(Path(path))
+
+
 def _train_and_publish(args: argparse.Namespace, replicas: Any) -> int:
     """Train, then (rank 0 of several processes, or the one process) publish and report."""
     from models.augment import AugmentConfig
     from models.registry import DEPLOYED, Registry
     from models.training import train
+
+    if _is_pose_data(args.data):
+        return _train_pose(args, replicas)
+    if args.beta is not None or args.dof is not None:
+        raise ModelsError("--beta and --dof apply to a pose dataset only")
 
     overrides: dict[str, Any] = {
         "arch": args.arch,
@@ -333,6 +361,82 @@ def _train_and_publish(args: argparse.Namespace, replicas: Any) -> int:
     return code
 
 
+def _train_pose(args: argparse.Namespace, replicas: Any) -> int:
+    """``vszoo train`` on a pose dataset: :func:`models.pose.train_pose`, published as
+    ``COMPONENT-pose``."""
+    from models.pose import BETA, train_pose
+    from models.registry import DEPLOYED, Registry
+
+    if args.refresh or args.no_augment:
+        raise ModelsError("--refresh and --no-augment do not apply to a pose dataset")
+    if replicas is not None and replicas.distributed:
+        raise ModelsError("--ddp does not apply to a pose dataset yet")
+    overrides: dict[str, Any] = {
+        "arch": args.arch,
+        "max_epochs": args.epochs,
+        "learning_rate": args.lr,
+        "batch_size": args.batch_size,
+        "patience": args.patience,
+        "seed": args.seed,
+        "max_seconds": args.max_seconds,
+        "pretrained": args.pretrained,
+        "device": args.device,
+        "perturb": _perturb_setting(args),
+    }
+    registry = Registry(args.registry)
+    Registry.check_alias(args.alias)
+    registry.check_writable()
+    result = train_pose(
+        args.data,
+        card=args.card,
+        beta=BETA if args.beta is None else args.beta,
+        dof=6 if args.dof is None else args.dof,
+        progress=not args.quiet,
+        **overrides,
+    )
+    row = registry.publish(result, alias=None if args.alias == DEPLOYED else args.alias)
+    deployed, code = None, 0
+    if args.deploy or args.alias == DEPLOYED:
+        if result.passes_gate:
+            deployed = registry.promote(row.ref, DEPLOYED)
+        else:
+            code = 1
+    m = result.metrics
+    if args.json:
+        print_json(
+            {
+                "published": dataclasses.asdict(row),
+                "deployed": dataclasses.asdict(deployed) if deployed else None,
+                "metrics": m,
+            }
+        )
+    else:
+        print(f"{row.ref}: {_pose_figures(m)}; aliases: {', '.join(row.aliases) or '-'}"
+              + ("; deployed" if deployed else ""))  # fmt: skip
+    if code:
+        print(f"vszoo: {row.ref} fails the pose gate; not deployed", file=sys.stderr)
+    return code
+
+
+def _deg(value: Any) -> str:
+    return f"{value:.4f}" if isinstance(value, int | float) else "-"
+
+
+def _pose_figures(m: dict[str, Any]) -> str:
+    """A pose model's gate figures (the fine draw's test views) and its decisions."""
+    gate = "passes" if m.get("passes_gate") else "fails"
+    return (
+        f"test ({m.get('gate_draw')} draw, {m.get('gate_views')} views) lateral"
+        f" {_mm(m.get('test_lateral_rmse_mm'))} mm, depth {_mm(m.get('test_depth_rmse_mm'))} mm,"
+        f" rz {_deg(m.get('test_rz_rmse_deg'))} deg, rotation"
+        f" {_deg(m.get('test_rotation_rmse_deg'))} deg (val lateral"
+        f" {_mm(m.get('val_lateral_rmse_mm'))} mm); {gate} the gate"
+        f" {_mm(m.get('gate_translation_mm'))} mm / {_deg(m.get('gate_rotation_deg'))} deg"
+        f" ({m.get('gate_dof')}-DOF; 4-DOF {'passes' if m.get('passes_gate_4dof') else 'fails'},"
+        f" 6-DOF {'passes' if m.get('passes_gate_6dof') else 'fails'})"
+    )
+
+
 def _perturb_setting(args: argparse.Namespace) -> Any:
     """``perturb=`` of training: None (the card's), False (off) or the command line's."""
     from vsdata.perturb import DEFAULT_SHARE, PerturbSettings, load_photos
@@ -358,10 +462,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from vsdata import Dataset
     from vsdata.perturb import load_photos, parse_perturb
 
+    if _is_pose_data(args.data):
+        return _eval_pose(args)
     chains = parse_perturb(args.perturb) if args.perturb else ()
     photos = load_photos(args.photos) if any(c.uses_photos for c in chains) else args.photos
+    regressor = Registry(args.registry).load(args.ref)  # a pose model: refused, one line
     dataset = Dataset.open(args.data)
-    regressor = Registry(args.registry).load(args.ref)
     report = evaluate_perturbed(
         regressor, dataset, chains, photos=photos, seed=args.seed, split=args.split
     )
@@ -369,6 +475,31 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         print(render(report))
+    return 0
+
+
+def _eval_pose(args: argparse.Namespace) -> int:
+    """``vszoo eval`` of a pose model on a pose dataset's held-out views (clean)."""
+    from models.pose import evaluate_pose
+    from models.registry import Registry
+    from vsdata import PoseDataset
+
+    if args.perturb:
+        raise ModelsError("--perturb is not evaluated on a pose dataset yet")
+    regressor = Registry(args.registry).load_pose(args.ref)  # an in-plane model: refused
+    report = evaluate_pose(regressor, PoseDataset.open(args.data), split=args.split)
+    if args.json:
+        print_json(report)
+    else:
+        lines = [f"{report['ref']} on {report['split']} views of {report['dataset']}:"]
+        for draw, f in report["draws"].items():
+            lines.append(
+                f"  {draw:<7} {int(f.get('views', 0)):>5} views: lateral"
+                f" {_mm(f.get('lateral_rmse_mm'))} mm, depth {_mm(f.get('depth_rmse_mm'))} mm,"
+                f" rz {_deg(f.get('rz_rmse_deg'))} deg, rotation"
+                f" {_deg(f.get('rotation_rmse_deg'))} deg"
+            )
+        print("\n".join(lines))
     return 0
 
 
@@ -402,6 +533,24 @@ def _cmd_show(args: argparse.Namespace) -> int:
         print_json(meta)
         return 0
     m = meta["metrics"]
+    if meta.get("task") == "pose":
+        pre, data = meta["preprocessing"], meta["dataset"]
+        aliases = ", ".join(meta["aliases"]) or "no alias"
+        print(
+            "\n".join(
+                [
+                    f"{meta['component']}/{meta['version']}  ({aliases})",
+                    "  task           pose (the eye-in-hand view -> (c0tc, thetau))",
+                    f"  architecture   {meta['arch']} ({m.get('parameters')} parameters)",
+                    f"  created        {meta['created']}",
+                    f"  input          {pre['resolution']} x {pre['resolution']} px view",
+                    f"  figures        {_pose_figures(m)}",
+                    f"  form           {meta.get('deploy_form', 'onnx')}",
+                    f"  dataset        {data['fingerprint']} ({data['source']})",
+                ]
+            )
+        )
+        return 0
     pre = meta["preprocessing"]
     lines = [
         f"{meta['component']}/{meta['version']}  ({', '.join(meta['aliases']) or 'no alias'})",

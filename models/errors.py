@@ -42,3 +42,8 @@ class GateError(RegistryError):
 
 class ExportError(ModelsError):
     """A model cannot be exported to the requested form (or the form needs a missing package)."""
+
+
+class TaskError(ModelsError):
+    """A model of one task used as the other: a pose model where an in-plane regressor is
+    wanted, or the reverse (also a dataset of the other task)."""

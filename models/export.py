@@ -33,7 +33,6 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from models.architectures import DeployModule
 from models.errors import ExportError
 from vsdata import write_atomic
 
@@ -44,7 +43,7 @@ def _example(n_cameras: int, resolution: int, batch: int = 1) -> torch.Tensor:
     return torch.zeros((batch, n_cameras, resolution, resolution, 3), dtype=torch.uint8)
 
 
-def to_torchscript(module: DeployModule) -> torch.jit.ScriptModule:
+def to_torchscript(module: torch.nn.Module) -> torch.jit.ScriptModule:
     """A frozen TorchScript copy of ``module`` (eval mode)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
@@ -56,7 +55,7 @@ def to_torchscript(module: DeployModule) -> torch.jit.ScriptModule:
     return frozen
 
 
-def torchscript_bytes(module: DeployModule) -> bytes:
+def torchscript_bytes(module: torch.nn.Module) -> bytes:
     """The serialised frozen TorchScript form of ``module``."""
     buffer = io.BytesIO()
     with warnings.catch_warnings():
@@ -90,8 +89,21 @@ def _quiet_exporter() -> Iterator[None]:
         logger.setLevel(level)
 
 
-def onnx_bytes(module: DeployModule, n_cameras: int, resolution: int) -> bytes:
-    """The ONNX form of ``module`` (dynamic batch axis, input ``crops``, output ``y``)."""
+def onnx_bytes(
+    module: torch.nn.Module,
+    n_cameras: int,
+    resolution: int,
+    *,
+    sample_shape: tuple[int, ...] | None = None,
+    names: tuple[str, str] = ("crops", "y"),
+    example_batch: int = 1,
+) -> bytes:
+    """The ONNX form of ``module`` (dynamic batch axis, input ``crops``, output ``y``).
+
+    ``sample_shape`` (one sample's input shape; default ``(cams, r, r, 3)``) and ``names``
+    (input, output) serve other deployment forms, e.g. the pose model's ``images``
+    ``[B, r, r, 3]`` -> ``pose``, which traces with an ``example_batch`` of 2 (torch.export
+    would specialise its batch axis to an example of 1)."""
     for package in ("onnx", "onnxscript"):
         try:
             __import__(package)
@@ -100,16 +112,17 @@ def onnx_bytes(module: DeployModule, n_cameras: int, resolution: int) -> bytes:
                 f"ONNX export needs the {package!r} package: pip install {package}"
             ) from None
     model = copy.deepcopy(module).eval()
-    example = (_example(n_cameras, resolution),)
+    shape = sample_shape or (n_cameras, resolution, resolution, 3)
+    example = (torch.zeros((example_batch, *shape), dtype=torch.uint8),)
     with _quiet_exporter():
         try:
             program = torch.onnx.export(
                 model,
                 example,
                 dynamo=True,
-                input_names=["crops"],
-                output_names=["y"],
-                dynamic_shapes={"crops": {0: torch.export.Dim("batch")}},
+                input_names=[names[0]],
+                output_names=[names[1]],
+                dynamic_shapes={names[0]: {0: torch.export.Dim("batch")}},
                 verbose=False,
             )
         except Exception as exc:  # the exporter raises many types
@@ -137,10 +150,12 @@ class OnnxModel:
     setting it belongs to the session, not the process: one session per count,
     made on first use.  The session of ``threads`` given here is made now, so a
     file ONNX Runtime cannot load fails at load, not in the first servo iteration.
+    ``input_name`` is the graph's input (``images`` for a pose model).
     """
 
-    def __init__(self, data: bytes, threads: int | None = 1) -> None:
+    def __init__(self, data: bytes, threads: int | None = 1, input_name: str = "crops") -> None:
         self.data = data
+        self.input_name = input_name
         self._sessions: dict[int | None, Any] = {}
         self.session(threads)
 
@@ -160,29 +175,33 @@ class OnnxModel:
             except Exception as exc:  # onnxruntime raises its own, unexported types
                 raise ExportError(f"not a loadable ONNX model: {exc}") from None
             names = [i.name for i in session.get_inputs()]
-            if names != ["crops"]:
-                raise ExportError(f"the ONNX model takes {names}, expected ['crops']")
+            if names != [self.input_name]:
+                raise ExportError(f"the ONNX model takes {names}, expected [{self.input_name!r}]")
             self._sessions[threads] = session
         return self._sessions[threads]
 
     def __call__(self, crops: NDArray[np.uint8], threads: int | None = 1) -> NDArray[np.float32]:
         """``y`` of a batch of crops (C-contiguous uint8)."""
-        (y,) = self.session(threads).run(None, {"crops": crops})
+        (y,) = self.session(threads).run(None, {self.input_name: crops})
         out: NDArray[np.float32] = np.asarray(y, dtype=np.float32)
         return out
 
 
 def check_equal(
-    module: DeployModule,
+    module: torch.nn.Module,
     form: OnnxModel | torch.jit.ScriptModule,
     n_cameras: int,
     resolution: int,
     what: str,
+    *,
+    sample_shape: tuple[int, ...] | None = None,
 ) -> None:
-    """Refuse an exported form whose ``y`` differs from the eager model's (batches of 1 and 3)."""
+    """Refuse an exported form whose ``y`` differs from the eager model's (batches of 1 and 3);
+    ``sample_shape`` as in :func:`onnx_bytes`."""
     gen = torch.Generator().manual_seed(0)
+    shape = sample_shape or (n_cameras, resolution, resolution, 3)
     for batch in (1, 3):
-        crops = torch.randint(0, 256, (batch, n_cameras, resolution, resolution, 3), generator=gen)
+        crops = torch.randint(0, 256, (batch, *shape), generator=gen)
         crops = crops.to(torch.uint8)
         with torch.inference_mode():
             expected = module(crops)

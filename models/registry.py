@@ -68,13 +68,21 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from models import _gate
-from models._modelcard import render_model_card
-from models.errors import ExportError, GateError, IntegrityError, ModelRefError, RegistryError
+from models._modelcard import render_model_card, render_pose_model_card
+from models.errors import (
+    ExportError,
+    GateError,
+    IntegrityError,
+    ModelRefError,
+    RegistryError,
+    TaskError,
+    TrainingError,
+)
 from models.preprocess import Preprocessing
 from vsdata import write_atomic
 from vsdata.cards import load_card
@@ -83,8 +91,8 @@ from vsdata.errors import VsdataError
 if TYPE_CHECKING:  # torch loads only where a model is built, loaded or exported
     import torch
 
-    from models.architectures import DeployModule
     from models.export import OnnxModel
+    from models.pose import PoseRegressor, PoseTrainResult
     from models.regressor import Regressor
     from models.training import TrainResult
 
@@ -107,6 +115,10 @@ MODEL_CARD = "MODEL_CARD.md"
 MANIFEST = "manifest.json"
 
 MODEL_FORMAT_VERSION = 2  # 1: TorchScript deployment form; 2: ONNX
+
+IN_PLANE = "in-plane"  # metadata "task": absent in versions before the pose task
+POSE = "pose"  # the pose regressor (models.pose): the eye-in-hand view -> (c0tc, thetau)
+POSE_IO = ("images", "pose")  # the pose model's ONNX input and output
 
 DEPLOYED = "deployed"
 LATEST = "latest"  # virtual alias: the newest version
@@ -177,6 +189,10 @@ class VersionRow:
     passes_gate: bool | None
     aliases: tuple[str, ...]
     created: str | None
+    # "pose" for a pose model (models.pose): val/test_rmse_mm and gate_threshold_mm are then
+    # its lateral RMSE on the fine draw and the card's gate_translation; its rotation beside
+    task: str = "in-plane"
+    test_rotation_rmse_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -193,10 +209,27 @@ class GateDecision:
     threshold_source: str
     passed: bool
     note: str | None = None
+    # a pose model's gate (models.pose): val/test_rmse_mm and threshold_mm are the lateral
+    # RMSE and its threshold; the rotation RMSE (6-DOF, or rz for dof 4) beside them
+    task: str = "in-plane"
+    rotation_deg: float | None = None
+    rotation_threshold_deg: float | None = None
+    dof: int | None = None
 
     def describe(self) -> str:
         """One line: both figures and the decision."""
         val = f"{self.val_rmse_mm:.4f} mm" if self.val_rmse_mm is not None else "n/a"
+        if self.task == POSE:
+            if self.test_rmse_mm is None or self.rotation_deg is None:
+                return f"{self.ref}: val lateral {val}, test n/a ({self.note})"
+            verdict = "pass" if self.passed else "do not pass"
+            rot = "rotation" if self.dof == 6 else "rz"
+            return (
+                f"{self.ref}: test lateral RMSE {self.test_rmse_mm:.4f} mm and {rot} RMSE"
+                f" {self.rotation_deg:.4f} deg (fine draw; val lateral {val}) {verdict} the gate"
+                f" {self.threshold_mm:.4f} mm / {self.rotation_threshold_deg:.4f} deg"
+                f" ({self.threshold_source})"
+            )
         if self.test_rmse_mm is None:
             return f"{self.ref}: val {val}, test n/a ({self.note})"
         verdict = "below" if self.passed else "not below"
@@ -436,8 +469,30 @@ class Registry:
         ``form="deployed"`` (the default) runs the form the version deploys:
         ONNX under ONNX Runtime, or TorchScript for a version published before
         ONNX deployment.  ``"onnx"`` and ``"torchscript"`` ask for that stored
-        file; ``"eager"`` rebuilds the network from ``weights.pt``.
+        file; ``"eager"`` rebuilds the network from ``weights.pt``.  A pose model
+        is refused (:class:`TaskError`): see :meth:`load_pose`.
         """
+        _, meta, module, form = self._load_module(ref, form, IN_PLANE)
+        from models.regressor import Regressor
+
+        preprocessing = Preprocessing.from_dict(meta["preprocessing"])
+        return Regressor(module, preprocessing, meta, form=form)
+
+    def load_pose(self, ref: str | ModelRef, form: str = DEPLOY_FORM) -> PoseRegressor:
+        """The pose model of ``ref`` (``LED-pose``, ``LED-pose/1``), every file's sha256
+        checked, as :meth:`load` does; an in-plane regressor is refused (:class:`TaskError`).
+        ``form``: ``deployed``/``onnx`` (ONNX Runtime) or ``eager``."""
+        _, meta, module, form = self._load_module(ref, form, POSE)
+        from models.pose import PosePreprocessing, PoseRegressor
+
+        return PoseRegressor(
+            module, PosePreprocessing.from_dict(meta["preprocessing"]), meta, form=form
+        )
+
+    def _load_module(
+        self, ref: str | ModelRef, form: str, task: str
+    ) -> tuple[str, dict[str, Any], Any, str]:
+        """``(ref, metadata, module, form)`` of a checked version of ``task``."""
         if form not in FORMS:
             raise RegistryError(f"unknown form {form!r} (known: {', '.join(FORMS)})")
         self._require()
@@ -449,16 +504,16 @@ class Registry:
         meta["aliases"] = sorted(
             a for a, v in entry.get("aliases", {}).items() if v["version"] == version
         )
-        preprocessing = Preprocessing.from_dict(meta["preprocessing"])
         name = f"{component}/{version}"
+        if task_of(meta) != task:
+            raise _wrong_task(name, meta, task)
         if form == DEPLOY_FORM:
             form = _deploy_form(meta, files)
         from models.export import OnnxModel, load_torchscript
-        from models.regressor import Regressor
 
         module: torch.nn.Module | OnnxModel
         if form == "eager":
-            module = self._eager(files[WEIGHTS], name)
+            module = self._eager(files[WEIGHTS], name, task)
         else:
             stored = _FORM_FILES[form]
             if stored not in files:
@@ -469,18 +524,18 @@ class Registry:
                 )
             try:
                 if form == "onnx":
-                    module = OnnxModel(files[ONNX])
+                    module = OnnxModel(files[ONNX], input_name=_input_name(task))
                 else:
                     module = load_torchscript(files[TORCHSCRIPT])
             except ExportError as exc:
                 raise IntegrityError(f"{name}: {exc}") from None
-        return Regressor(module, preprocessing, meta, form=form)
+        return name, meta, module, form
 
     @staticmethod
-    def _eager(weights: bytes, ref: str) -> DeployModule:
+    def _eager(weights: bytes, ref: str, task: str = IN_PLANE) -> torch.nn.Module:
         import torch
 
-        from models.architectures import DeployModule, model_from_config
+        from models.architectures import DeployModule, PoseDeployModule, model_from_config
 
         try:
             payload = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
@@ -488,7 +543,7 @@ class Registry:
             net.load_state_dict(payload["state_dict"])
         except Exception as exc:
             raise IntegrityError(f"{ref}: {WEIGHTS} does not load: {exc}") from None
-        return DeployModule(net).eval()
+        return (PoseDeployModule(net) if task == POSE else DeployModule(net)).eval()
 
     def list_versions(self) -> list[VersionRow]:
         """One row per version: component, version, arch, val and test error, gate, aliases."""
@@ -517,6 +572,8 @@ class Registry:
                             sorted(a for a, rec in aliases.items() if rec["version"] == int(v))
                         ),
                         created=info.get("created"),
+                        task=str(info.get("task", IN_PLANE)),
+                        test_rotation_rmse_deg=_number(info.get("test_rotation_rmse_deg")),
                     )
                 )
         return rows
@@ -540,8 +597,14 @@ class Registry:
         return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]
 
     # --- publishing ----------------------------------------------------------------------
-    def publish(self, result: TrainResult, *, alias: str | None = "candidate") -> VersionRow:
+    def publish(
+        self, result: TrainResult | PoseTrainResult, *, alias: str | None = "candidate"
+    ) -> VersionRow:
         """Store ``result`` as the component's next version; point ``alias`` at it (None: none).
+
+        A pose model (:func:`models.pose.train_pose`) is stored as ``COMPONENT-pose`` with
+        the same files, model card, manifest and hashes; its deployed form maps the view
+        ``images uint8 [B, r, r, 3]`` to ``pose [B, 6]``.
 
         The ``deployed`` alias is never set here: that goes through the gate in
         :meth:`promote`.  The deployment form is ONNX, checked against the eager
@@ -552,6 +615,9 @@ class Registry:
             self.check_alias(alias)
             if alias == DEPLOYED:
                 raise GateError("publish cannot set 'deployed'; use promote (it applies the gate)")
+        if getattr(result, "task", IN_PLANE) == POSE:
+            return self._publish_pose(cast("PoseTrainResult", result), alias)
+        result = cast("TrainResult", result)
         component = result.component
         if not re.fullmatch(_COMPONENT, component):
             raise RegistryError(
@@ -607,6 +673,99 @@ class Registry:
             "deploy_form": "onnx",
             "torch_version": torch.__version__,
         }
+        row = {
+            "arch": meta_base["arch"],
+            "val_rmse_mm": metrics.get("val_rmse_mm"),
+            "test_rmse_mm": metrics.get("test_rmse_mm"),
+            "gate_threshold_mm": metrics.get("gate_threshold_mm"),
+            "passes_gate": metrics.get("passes_gate"),
+        }
+        return self._store(component, files, meta_base, row, alias)
+
+    def _publish_pose(self, result: PoseTrainResult, alias: str | None) -> VersionRow:
+        """:meth:`publish` of a pose model."""
+        component = result.registry_name
+        if not re.fullmatch(_COMPONENT, component):
+            raise RegistryError(
+                f"component name {component!r} cannot be stored (letters, digits, _.-)"
+            )
+        import torch
+
+        from models.export import OnnxModel, check_equal, onnx_bytes
+
+        deploy = result.deploy_module()
+        r = result.preprocessing.resolution
+        shape = (r, r, 3)
+        onnx = onnx_bytes(deploy, 1, r, sample_shape=shape, names=POSE_IO, example_batch=2)
+        check_equal(
+            deploy, OnnxModel(onnx, input_name=POSE_IO[0]), 1, r, "ONNX", sample_shape=shape
+        )
+        weights = io.BytesIO()
+        torch.save(
+            {"model_config": result.model_config, "state_dict": result.model.state_dict()}, weights
+        )
+        metrics = _jsonable(result.metrics)
+        training = _jsonable(
+            {
+                "config": result.training_record(),
+                "model_config": result.model_config,
+                "history": result.history,
+            }
+        )
+        dataset = _jsonable({**result.dataset, "info": result.info.to_dict()})
+        files = {
+            WEIGHTS: weights.getvalue(),
+            ONNX: onnx,
+            METRICS: _json_bytes(metrics),
+            TRAINING: _json_bytes(training),
+            DATASET: _json_bytes(dataset),
+        }
+        info = result.info
+        meta_base = {
+            "format": "pegvs-model",
+            "format_version": MODEL_FORMAT_VERSION,
+            "task": POSE,
+            "component": component,
+            "arch": result.config.arch,
+            "model_config": result.model_config,
+            "preprocessing": result.preprocessing.to_dict(),
+            "io": {"input": POSE_IO[0], "output": POSE_IO[1]},
+            "reference": {
+                "camera": info.camera.to_dict(),
+                "plane": {"n": info.n.tolist(), "d": info.d, "frame": "c0"},
+            },
+            "metrics": metrics,
+            "card": result.card,
+            "dataset": {
+                k: dataset[k]
+                for k in ("fingerprint", "source", "split_source", "train", "val", "test", "root")
+            },
+            "training": training["config"],
+            "forms": {"onnx": ONNX, "weights": WEIGHTS},
+            "deploy_form": "onnx",
+            "torch_version": torch.__version__,
+        }
+        row = {
+            "task": POSE,
+            "arch": meta_base["arch"],
+            "val_rmse_mm": metrics.get("val_lateral_rmse_mm"),
+            "test_rmse_mm": metrics.get("test_lateral_rmse_mm"),
+            "test_rotation_rmse_deg": metrics.get(_pose_rotation_key(metrics)),
+            "gate_threshold_mm": metrics.get("gate_translation_mm"),
+            "passes_gate": metrics.get("passes_gate"),
+        }
+        return self._store(component, files, meta_base, row, alias)
+
+    def _store(
+        self,
+        component: str,
+        files: dict[str, bytes],
+        meta_base: dict[str, Any],
+        row: dict[str, Any],
+        alias: str | None,
+    ) -> VersionRow:
+        """Stage ``files``, then under the lock number the version, write its metadata, model
+        card and manifest, move it into place and record ``row`` in the index."""
         staging_root = self.root / STAGING
         try:
             staging_root.mkdir(parents=True, exist_ok=True)
@@ -630,7 +789,11 @@ class Registry:
                 meta = {**meta_base, "version": version, "created": _now()}
                 extra = {
                     METADATA: _json_bytes(_jsonable(meta)),
-                    MODEL_CARD: render_model_card(meta).encode(),
+                    MODEL_CARD: (
+                        render_pose_model_card(meta)
+                        if meta.get("task") == POSE
+                        else render_model_card(meta)
+                    ).encode(),
                 }
                 for name, data in extra.items():
                     (staging / name).write_bytes(data)
@@ -660,11 +823,7 @@ class Registry:
             entry["versions"][str(version)] = {
                 "manifest_sha256": _sha256(manifest),
                 "created": meta["created"],
-                "arch": meta["arch"],
-                "val_rmse_mm": metrics.get("val_rmse_mm"),
-                "test_rmse_mm": metrics.get("test_rmse_mm"),
-                "gate_threshold_mm": metrics.get("gate_threshold_mm"),
-                "passes_gate": metrics.get("passes_gate"),
+                **row,
             }
             if alias is not None:
                 entry["aliases"][alias] = {
@@ -706,6 +865,8 @@ class Registry:
         an estimate of the error on new insertions.
         """
         meta = self.metadata(ref)
+        if task_of(meta) == POSE:
+            return self._pose_gate(meta)
         card = meta["card"]
         threshold_m, source = float(card["gate_threshold_m"]), "recorded at training"
         for where in (card.get("path"), meta["component"]):
@@ -730,6 +891,48 @@ class Registry:
             note=None if test is not None else _gate.NO_TEST_FIGURE,
         )
 
+    @staticmethod
+    def _pose_gate(meta: dict[str, Any]) -> GateDecision:
+        """:meth:`gate` of a pose model: the card's ``[eye_in_hand]`` thresholds re-read now
+        (else those recorded at training) against the fine draw's test figures."""
+        card, metrics = meta["card"], meta["metrics"]
+        translation = float(card["gate_translation_mm"])
+        rotation, source = float(card["gate_rotation_deg"]), "recorded at training"
+        for where in (card.get("path"), card.get("name")):
+            if not where or (where == card.get("path") and not Path(where).is_file()):
+                continue
+            try:
+                loaded = load_card(where)
+                if loaded.name == card.get("name"):
+                    translation, rotation = _gate.card_gate(loaded)
+                    source = f"card {loaded.path}"
+                    break
+            except (VsdataError, TrainingError):
+                continue
+        dof = int(metrics.get("gate_dof", 6))
+        figures = {
+            "lateral_rmse_mm": _number(metrics.get("test_lateral_rmse_mm")),
+            "rotation_rmse_deg": _number(metrics.get("test_rotation_rmse_deg")),
+            "rz_rmse_deg": _number(metrics.get("test_rz_rmse_deg")),
+        }
+        decision = _gate.pose_gate(
+            {k: v for k, v in figures.items() if v is not None}, translation, rotation, dof
+        )
+        missing = decision.lateral_mm is None or decision.rotation_deg is None
+        return GateDecision(
+            ref=f"{meta['component']}/{meta['version']}",
+            val_rmse_mm=_number(metrics.get("val_lateral_rmse_mm")),
+            test_rmse_mm=decision.lateral_mm,
+            threshold_mm=translation,
+            threshold_source=source,
+            passed=decision.passed,
+            note=metrics.get("gate_note") or ("no test figures" if missing else None),
+            task=POSE,
+            rotation_deg=decision.rotation_deg,
+            rotation_threshold_deg=rotation,
+            dof=dof,
+        )
+
     def promote(
         self, ref: str | ModelRef, alias: str, *, force: bool = False, reason: str | None = None
     ) -> Promotion:
@@ -741,6 +944,11 @@ class Registry:
         component, version = self.resolve(ref)
         decision = self.gate(f"{component}/{version}") if alias == DEPLOYED else None
         if decision is not None and not decision.passed and not force:
+            if decision.task == POSE:
+                raise GateError(
+                    f"{component}/{version} fails the pose gate: {decision.describe()};"
+                    " build a larger dataset or train longer, or use --force"
+                )
             if decision.test_rmse_mm is None:
                 raise GateError(
                     f"{component}/{version} cannot pass the deploy gate: {decision.note};"
@@ -859,21 +1067,69 @@ class Registry:
             data = files[stored]
         else:
             meta = json.loads(files[METADATA])
-            pre = Preprocessing.from_dict(meta["preprocessing"])
-            module = self._eager(files[WEIGHTS], f"{component}/{version}")
+            task = task_of(meta)
+            if task == POSE:  # the view [r, r, 3] -> (c0tc, thetau)
+                r = int(meta["preprocessing"]["resolution"])
+                cams, shape, names = 1, (r, r, 3), POSE_IO
+            else:
+                pre = Preprocessing.from_dict(meta["preprocessing"])
+                r, cams, shape, names = pre.resolution, pre.n_cameras, None, ("crops", "y")
+            module = self._eager(files[WEIGHTS], f"{component}/{version}", task)
             if fmt == "onnx":
-                data = onnx_bytes(module, pre.n_cameras, pre.resolution)
-                check_equal(module, OnnxModel(data), pre.n_cameras, pre.resolution, "ONNX")
+                data = onnx_bytes(
+                    module,
+                    cams,
+                    r,
+                    sample_shape=shape,
+                    names=names,
+                    example_batch=2 if shape else 1,
+                )
+                check_equal(
+                    module,
+                    OnnxModel(data, input_name=names[0]),
+                    cams,
+                    r,
+                    "ONNX",
+                    sample_shape=shape,
+                )
             else:
                 data = torchscript_bytes(module)
                 check_equal(
-                    module, load_torchscript(data), pre.n_cameras, pre.resolution, "TorchScript"
+                    module, load_torchscript(data), cams, r, "TorchScript", sample_shape=shape
                 )
         return write_export(data, out)
 
 
 def _mm(value: float | None) -> str:
     return f"{value:.4f} mm" if value is not None else "n/a"
+
+
+def _pose_rotation_key(metrics: dict[str, Any]) -> str:
+    """The gate's rotation figure of a pose model's metrics (6-DOF rotation, or rz)."""
+    return "test_rz_rmse_deg" if metrics.get("gate_dof") == 4 else "test_rotation_rmse_deg"
+
+
+def _input_name(task: str) -> str:
+    return POSE_IO[0] if task == POSE else "crops"
+
+
+def task_of(meta: dict[str, Any]) -> str:
+    """The task of a version's metadata (versions before the pose task: in-plane)."""
+    return str(meta.get("task", IN_PLANE))
+
+
+def _wrong_task(ref: str, meta: dict[str, Any], wanted: str) -> TaskError:
+    """The one-line refusal of a model of the other task."""
+    if wanted == IN_PLANE:
+        return TaskError(
+            f"{ref} is a pose model (the eye-in-hand view -> (c0tc, thetau)), not an in-plane"
+            " regressor; load it with Registry.load_pose (models.load_pose)"
+        )
+    cams = meta.get("preprocessing", {}).get("n_cameras", "?")
+    return TaskError(
+        f"{ref} is an in-plane regressor (crops of {cams} cameras -> y), not a pose model;"
+        " load it with Registry.load"
+    )
 
 
 def _deploy_form(meta: dict[str, Any], files: dict[str, bytes]) -> str:

@@ -49,7 +49,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -235,36 +235,141 @@ def _resolve_card(card: Card | str | os.PathLike[str] | None, info: DatasetInfo)
     return resolved
 
 
+@dataclass(frozen=True)
+class Validation:
+    """A task's validation of one epoch: the loss that early stopping minimises, the
+    figures of the epoch's record, the progress bar's and whether the gate's figure met it."""
+
+    selection: float
+    record: dict[str, float]
+    bar: dict[str, float]
+    meets_gate: bool
+
+
+class RunTask(Protocol):
+    """What a run's task decides (:class:`InPlaneTask`; :class:`models.pose.PoseTask`):
+    its examples, its loss and its validation; the run does the rest (optimiser, schedule,
+    weight average, early stopping, perturbations, devices and processes)."""
+
+    outputs: int  # the head's outputs
+    train_key: str  # the record's name of the mean training loss
+    crop_side: float  # metres the images span, for translation augmentation
+
+    def tensors(self, samples: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """uint8 images ``[N, 3, r, r]`` and their float32 labels ``[N]`` or ``[N, k]``."""
+        ...
+
+    def label_scale(self, samples: Any) -> float | tuple[float, ...]:
+        """The head's label scale (one per output) from the training samples."""
+        ...
+
+    def loss(self, pred: torch.Tensor, target: torch.Tensor, net: RegressorNet) -> torch.Tensor:
+        """The training loss of a batch."""
+        ...
+
+    def train_value(self, loss: float, net: RegressorNet) -> float:
+        """A batch's loss in the unit the record reports."""
+        ...
+
+    def validate(self, net: nn.Module, samples: Any) -> Validation:
+        """The epoch's validation on ``samples``."""
+        ...
+
+    def groups(self, samples: Any) -> int:
+        """The groups (insertions, views) the training samples hold."""
+        ...
+
+
+class InPlaneTask:
+    """The in-plane task: one example per crop, MSE on ``y``, the val figure in mm of the
+    in-plane error reconstructed over the cameras."""
+
+    outputs = 1
+    train_key = "train_mse_y"
+
+    def __init__(self, info: DatasetInfo, gate_mm: float | None) -> None:
+        self.info, self.gate_mm, self.crop_side = info, gate_mm, info.crop_side
+        self._scale: float | None = None  # the net's y_scale, read once (no device sync a step)
+
+    def _y_scale(self, net: RegressorNet) -> float:
+        if self._scale is None:
+            self._scale = float(net.y_scale)
+        return self._scale
+
+    def tensors(self, samples: SampleSet) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-crop uint8 images ``[S*cams, 3, r, r]`` and labels ``[S*cams]``."""
+        crops = torch.from_numpy(np.ascontiguousarray(samples.crops))
+        s, c, r = crops.shape[0], crops.shape[1], crops.shape[2]
+        images = crops.reshape(s * c, r, r, 3).permute(0, 3, 1, 2).contiguous()
+        return images, torch.from_numpy(samples.labels.reshape(-1).copy())
+
+    def label_scale(self, samples: SampleSet) -> float:
+        """The RMS of the training labels (1 where they are all zero)."""
+        labels = samples.labels.astype(np.float64)
+        y_scale = float(np.sqrt(np.mean(labels**2))) if labels.size else 1.0
+        return y_scale if y_scale > 0 else 1.0
+
+    def loss(self, pred: torch.Tensor, target: torch.Tensor, net: RegressorNet) -> torch.Tensor:
+        """MSE of ``y / y_scale``."""
+        scale = self._y_scale(net)
+        return nn.functional.mse_loss(pred / scale, target / scale)
+
+    def train_value(self, loss: float, net: RegressorNet) -> float:
+        """The loss as an MSE of ``y``."""
+        scale = self._y_scale(net)
+        return loss * scale * scale
+
+    def validate(self, net: nn.Module, samples: SampleSet) -> Validation:
+        """MSE of ``y`` (early stopping) and the in-plane RMSE (mm)."""
+        val = evaluate(predict_images(net, samples.crops), samples, self.info)
+        record = {"val_mse_y": val["mse_y"], "val_rmse_mm": val["rmse_mm"]}
+        if "true_rmse_mm" in val:
+            record["val_true_rmse_mm"] = val["true_rmse_mm"]
+        meets = bool(self.gate_mm and val["rmse_mm"] < self.gate_mm)
+        return Validation(
+            val["mse_y"], record, {"val": val["mse_y"], "val_mm": val["rmse_mm"]}, meets
+        )
+
+    def groups(self, samples: SampleSet) -> int:
+        """Insertions."""
+        return len(samples.insertion_ids)
+
+
 class _Run:
-    """One optimisation run with early stopping (the main run, or the leaky contrast)."""
+    """One optimisation run with early stopping (the main run, the leaky contrast, or a
+    pose regressor's run: ``task``)."""
 
     def __init__(
         self,
         cfg: TrainConfig,
-        info: DatasetInfo,
-        train: SampleSet,
-        val: SampleSet,
+        info: DatasetInfo | None,
+        train: Any,
+        val: Any,
         label: str,
         progress: bool,
         gate_mm: float | None = None,
+        task: RunTask | None = None,
     ) -> None:
-        self.cfg, self.info, self.label, self.progress = cfg, info, label, progress
-        self.gate_mm = gate_mm
+        self.cfg, self.label, self.progress = cfg, label, progress
+        if task is None:
+            if info is None:
+                raise TrainingError("an in-plane run needs the dataset's info")
+            task = InPlaneTask(info, gate_mm)
+        self.task: RunTask = task
         self.train_set, self.val_set = train, val
-        labels = train.labels.astype(np.float64)
-        y_scale = float(np.sqrt(np.mean(labels**2))) if labels.size else 1.0
         self.net, self.model_config = build_model(
             cfg.arch,
             cfg.arch_options,
-            y_scale=y_scale if y_scale > 0 else 1.0,
+            y_scale=task.label_scale(train),
             pretrained=cfg.pretrained,
+            outputs=task.outputs,
         )
         self.gen = torch.Generator().manual_seed(cfg.seed)
         # several processes of one model (torchrun): the order stays shared, the draws own
         self.replicas = _distributed.replicas()
         self.device = _distributed.resolve_device(cfg.device)
         self.augmenter = (
-            Augmenter(cfg.augment, info.crop_side, self.replicas.generator(self.gen, cfg.seed))
+            Augmenter(cfg.augment, task.crop_side, self.replicas.generator(self.gen, cfg.seed))
             if cfg.augment.enabled
             else None
         )
@@ -273,17 +378,10 @@ class _Run:
         self.perturber = Perturber(cfg.perturb) if cfg.perturb is not None else None
         self.perturb_rng = np.random.default_rng([cfg.seed, 0x9E7, *self.replicas.rank_key])
 
-    def _images(self, samples: SampleSet) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-crop uint8 images ``[S*cams, 3, r, r]`` and labels ``[S*cams]``."""
-        crops = torch.from_numpy(np.ascontiguousarray(samples.crops))
-        s, c, r = crops.shape[0], crops.shape[1], crops.shape[2]
-        images = crops.reshape(s * c, r, r, 3).permute(0, 3, 1, 2).contiguous()
-        return images, torch.from_numpy(samples.labels.reshape(-1).copy())
-
     def add_training(self, extra: SampleSet) -> None:
         """Grow the training set (insertions appended while training)."""
         self.train_set = self.train_set.concat(extra)
-        self.images, self.labels = self._images(self.train_set)
+        self.images, self.labels = self.task.tensors(self.train_set)
 
     def run(
         self, refresh: Any = None, on_epoch: Callable[[dict[str, float]], bool | None] | None = None
@@ -295,10 +393,10 @@ class _Run:
         net.to(self.device)
         forward = self.replicas.wrap(net)  # DistributedDataParallel with several processes
         torch.manual_seed(cfg.seed)
-        self.images, self.labels = self._images(self.train_set)
+        self.images, self.labels = self.task.tensors(self.train_set)
+        task = self.task
         opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
         optimizer = opt_cls(net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
-        scale = float(net.y_scale)
         history: list[dict[str, float]] = []
         best_loss, best_epoch, stale = math.inf, -1, 0
         # An exponential moving average of the weights (and BatchNorm statistics)
@@ -348,45 +446,35 @@ class _Run:
                                 cfg.learning_rate * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
                             )
                     x = x.contiguous(memory_format=torch.channels_last).to(self.device)
-                    loss = nn.functional.mse_loss(forward(x) / scale, y.to(self.device) / scale)
+                    loss = task.loss(forward(x), y.to(self.device), net)
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     optimizer.step()
                     if ema is not None:
                         ema.update_parameters(net)
                     step += 1
-                    running += loss.item() * len(idx) * scale * scale
+                    running += task.train_value(loss.item(), net) * len(idx)
                     count += len(idx)
                 train_seconds += time.monotonic() - t0
                 images_seen += count
-                y_val = predict_images(evaluated, self.val_set.crops)
-                val = evaluate(y_val, self.val_set, self.info)
+                val = task.validate(evaluated, self.val_set)
                 record = {
                     "epoch": epoch + 1,
-                    "train_mse_y": running / max(count, 1),
-                    "val_mse_y": val["mse_y"],
-                    "val_rmse_mm": val["rmse_mm"],
+                    task.train_key: running / max(count, 1),
+                    **val.record,
                     "seconds": time.monotonic() - start,
-                    "train_insertions": len(self.train_set.insertion_ids),
+                    "train_insertions": task.groups(self.train_set),
                 }
-                if "true_rmse_mm" in val:
-                    record["val_true_rmse_mm"] = val["true_rmse_mm"]
                 history.append(record)
-                if val["mse_y"] < best_loss:
-                    best_loss, best_epoch, stale = val["mse_y"], epoch + 1, 0
+                if val.selection < best_loss:
+                    best_loss, best_epoch, stale = val.selection, epoch + 1, 0
                     best_state = copy.deepcopy(evaluated.state_dict())
                 else:
                     stale += 1
-                bar.update(
-                    1,
-                    epoch=epoch + 1,
-                    train=record["train_mse_y"],
-                    val=val["mse_y"],
-                    val_mm=val["rmse_mm"],
-                )
+                bar.update(1, epoch=epoch + 1, train=record[task.train_key], **val.bar)
                 # a report of the val curve (when the gate could first have been met); the
                 # gate itself is decided on the test insertions after training
-                if gate_seconds is None and self.gate_mm and val["rmse_mm"] < self.gate_mm:
+                if gate_seconds is None and val.meets_gate:
                     gate_seconds = record["seconds"]
                 reason: str | None = None
                 if stale >= cfg.patience:

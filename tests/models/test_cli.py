@@ -104,7 +104,10 @@ def test_list_show_promote_verify(zoo: Path) -> None:
         "passes_gate",
         "aliases",
         "created",
+        "task",
+        "test_rotation_rmse_deg",
     }
+    assert rows[0]["task"] == "in-plane" and rows[0]["test_rotation_rmse_deg"] is None
     text = vszoo("list", *reg).stdout.splitlines()
     assert text[0].split()[:8] == ["REF", "ARCH", "VAL", "mm", "TEST", "mm", "GATE", "mm"]
     line = text[1].split()

@@ -157,7 +157,8 @@ def test_in_plane_commands_refuse_a_pose_dataset(
     capsys.readouterr()
     assert main(["split", str(out), "--val", "0.2"]) == 2
     assert "views, not insertions" in capsys.readouterr().err
-    code = vszoo(["train", "--data", str(out), "--registry", str(tmp_path / "zoo")])
+    # vszoo train trains a pose model on it (tests/models/test_pose_model.py); sweep is in-plane
+    code = vszoo(["sweep", "--data", str(out), "--registry", str(tmp_path / "zoo")])
     assert code == 2
     assert "not an in-plane one" in capsys.readouterr().err
     assert not (tmp_path / "zoo").exists() or not any((tmp_path / "zoo").rglob("*.onnx"))
