@@ -1,14 +1,22 @@
-"""Benchmark: building the one-image pose dataset (issue 12 §7: 11,000 views in <= 2 min).
+"""Benchmark: building the one-image pose dataset (issue 12 §7: 11,000 views in <= 2 min)
+and training the pose regressor to its gate (<= 10 min).
 
 Runs ``vsdata build --source single-image --card LED --views 11000`` in-process (the
 command's own code path), once plain and once with perturbations
 (``glow,patch:0.1,noise:5``, share 0.5), and times the parts: rendering ``I0`` (the
 eye-in-hand model compiled, its texture made, one frame), the pose draws, the
 homography warps alone (the same poses, no writing), and the whole build (warps,
-perturbations, sha256 and atomic writes of the shards, splits).  Prints the figures and
-writes ``bench/pose.json`` with the machine's load average.
+perturbations, sha256 and atomic writes of the shards, splits).  Then trains the card's
+pose regressor (:func:`models.pose.train_pose`, the card's architecture and settings) on
+the plain dataset for at most ``--train-seconds`` (the cosine schedule spans them) and
+records when the fine draw's val views first met the card's pose gate
+(``seconds_to_gate``; None: not within the budget) and the gate's figures on the fine
+draw's test views.  Prints the figures and writes ``bench/pose.json`` with the machine's
+load average.  ``--train-only DIR`` trains on an existing pose dataset and replaces only
+the ``training`` entry of the JSON.
 
-    python bench/pose.py [--views 11000] [--keep DIR]
+    nice -n 19 python bench/pose.py [--views 11000] [--keep DIR] [--train-seconds 600]
+    nice -n 19 python bench/pose.py --train-only data/LED-pose
 """
 
 from __future__ import annotations
@@ -26,6 +34,52 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 TARGET_S = 120.0
+TRAIN_TARGET_S = 600.0
+
+
+def _train(data: Path, seconds: float) -> dict[str, object]:
+    """Train the pose regressor on ``data`` for at most ``seconds``; its figures."""
+    from models.pose import train_pose
+
+    load_before = list(os.getloadavg())
+    start = time.perf_counter()
+    result = train_pose(data, max_seconds=seconds, max_epochs=1000, progress=False)
+    wall = time.perf_counter() - start
+    m = result.metrics
+    to_gate = m.get("seconds_to_gate")
+    keys = ("lateral_rmse_mm", "depth_rmse_mm", "rz_rmse_deg", "tilt_rmse_deg",
+            "rotation_rmse_deg", "lateral_zero_rmse_mm", "rotation_zero_rmse_deg")  # fmt: skip
+    return {
+        "data": str(data),
+        "arch": result.config.arch,
+        "budget_s": seconds,
+        "wall_s": round(wall, 1),
+        "train_s": round(float(m["train_seconds"]), 1),
+        "epochs": m["epochs"],
+        "best_epoch": m["best_epoch"],
+        "stop_reason": m["stop_reason"],
+        "train_images_per_s": round(float(m["train_images_per_second"]), 1),
+        "threads": m.get("threads"),
+        "beta_mm_per_deg": result.beta,
+        "gate_translation_mm": m["gate_translation_mm"],
+        "gate_rotation_deg": m["gate_rotation_deg"],
+        "gate_dof": m["gate_dof"],
+        "seconds_to_gate": None if to_gate is None else round(float(to_gate), 1),
+        "test_fine": {k: round(float(m[f"test_{k}"]), 4) for k in keys},
+        "val_fine": {k: round(float(m[f"val_{k}"]), 4) for k in keys},
+        "test_views": m["gate_views"],
+        "passes_gate": m["passes_gate"],
+        "passes_gate_4dof": m["passes_gate_4dof"],
+        "passes_gate_6dof": m["passes_gate_6dof"],
+        "history": [
+            {k: round(float(v), 4) for k, v in h.items() if k != "train_insertions"}
+            for h in result.history
+        ],
+        "target_s": TRAIN_TARGET_S,
+        "met": bool(m["passes_gate"] and to_gate is not None and to_gate <= TRAIN_TARGET_S),
+        "load_average_before": [round(x, 2) for x in load_before],
+        "load_average_after": [round(x, 2) for x in os.getloadavg()],
+    }
 
 
 def _build(out: Path, views: int, extra: list[str]) -> float:
@@ -45,8 +99,19 @@ def main() -> int:
     parser.add_argument("--views", type=int, default=11000)
     parser.add_argument("--keep", type=Path, help="leave the datasets here")
     parser.add_argument("--out", type=Path, default=HERE / "pose.json")
+    parser.add_argument("--train-seconds", type=float, default=TRAIN_TARGET_S, help="0: skip")
+    parser.add_argument("--train-only", type=Path, metavar="DIR", help="an existing dataset")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if args.train_only is not None:
+        previous = json.loads(args.out.read_text()) if args.out.is_file() else {}
+        previous["training"] = _train(args.train_only, args.train_seconds)
+        for key, value in previous["training"].items():
+            if key != "history":
+                print(f"{key:>22}: {value}")
+        args.out.write_text(json.dumps(previous, indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.out}", file=sys.stderr)
+        return 0
     from plant.sim.eye_in_hand import render_reference
     from vsdata.cards import load_card
     from vsdata.single_image import ViewSynth, draw_poses, paper_draws
@@ -73,6 +138,7 @@ def main() -> int:
             root / "perturbed", args.views, ["--perturb", "glow,patch:0.1,noise:5"]
         )
         size = sum(p.stat().st_size for p in (root / "plain").rglob("*") if p.is_file())
+        training = _train(root / "plain", args.train_seconds) if args.train_seconds > 0 else None
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
@@ -94,9 +160,14 @@ def main() -> int:
         "cpus": os.cpu_count(),
         "load_average_before": [round(x, 2) for x in load_before],
         "load_average_after": [round(x, 2) for x in os.getloadavg()],
+        "training": training,
     }
     for key, value in result.items():
-        print(f"{key:>22}: {value}")
+        if key != "training":
+            print(f"{key:>22}: {value}")
+    for key, value in (training or {}).items():
+        if key != "history":
+            print(f"{'training.' + key:>22}: {value}")
     args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
