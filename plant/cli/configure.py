@@ -37,7 +37,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     p.add_argument("--registry", required=True, type=Path, help="model registry directory")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (created or grown)")
-    p.add_argument("--max-insertions", type=int, default=40)
+    p.add_argument(
+        "--max-insertions",
+        type=int,
+        default=None,
+        help="insertions of the run at most (default: the card's collection plus"
+        " --servo-insertions, at least 40)",
+    )
     p.add_argument("--min-insertions", type=int, default=10, help="insertions before training")
     p.add_argument("--retrain-every", type=int, default=4, help="new insertions per retraining")
     p.add_argument(
@@ -140,7 +146,7 @@ def _settings(args: argparse.Namespace) -> ConfigureSettings:
     """The loop's settings from the command line (bad values: ExperimentError, exit 2)."""
     world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
     for name in ("max_insertions", "min_insertions", "retrain_every"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ExperimentError(f"--{name.replace('_', '-')} must be >= 1")
     for name in ("drift_allowance", "drift_level"):
         if not getattr(args, name) > 0:

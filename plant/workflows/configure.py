@@ -57,11 +57,22 @@ CONFIGURE_SEED_BASE = 2_000_000
 """Plant variations of the loop are drawn from seeds at and above this."""
 
 
+MIN_MAX_INSERTIONS = 40
+"""The loop's default cap on a run's insertions is at least this."""
+
+
+def default_max_insertions(card: Card, settings: ConfigureSettings) -> int:
+    """The run's insertions when ``max_insertions`` is not set: enough for the card's own
+    collection plus the servoed insertions to stop after, and at least
+    :data:`MIN_MAX_INSERTIONS` (DSUB collects 50: a cap of 40 never reached it)."""
+    return max(MIN_MAX_INSERTIONS, card.collection.insertions + settings.servo_insertions)
+
+
 @dataclass(frozen=True)
 class ConfigureSettings:
     """How the loop collects, when it trains, and what counts as drift."""
 
-    max_insertions: int = 40
+    max_insertions: int | None = None  # None: default_max_insertions(card, settings)
     min_insertions: int = 10  # the paper's ten insertions before the first training
     retrain_every: int = 4  # new insertions needed before another training
     servo_insertions: int = 10  # stop after this many servoed insertions (0: run to max)
@@ -470,7 +481,11 @@ def configure(
         # the data there is is the deployed model's: a retraining waits for new insertions
         trainer.trained_on = collected
         event(0, "servo-on", f"{servo.ref} is already deployed: servoing from the start")
-    end = first + settings.max_insertions
+    end = first + (
+        settings.max_insertions
+        if settings.max_insertions is not None
+        else default_max_insertions(card, settings)
+    )
     # --drift-at counts the run's insertions: the change is on from insertion first + N
     drift_from = end if settings.drift_at is None else first + settings.drift_at
     try:

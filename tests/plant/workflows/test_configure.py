@@ -25,6 +25,7 @@ from plant.workflows.configure import (
     DriftMonitor,
     TrainingOutcome,
     configure,
+    default_max_insertions,
 )
 from vsdata.cards import load_card, resolve_card_path
 
@@ -335,3 +336,12 @@ def test_a_malformed_trainer_output_is_one_line_and_exit_2(deployed: Path, tmp_p
     assert "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("vsplant configure: error: vszoo train (exit 0) printed no JSON"), last
+
+
+def test_the_default_cap_leaves_room_for_the_cards_own_collection() -> None:
+    # DSUB collects 50 insertions: the old fixed cap of 40 never let the loop reach them
+    dsub, led = load_card("DSUB"), load_card("LED")
+    assert dsub.collection.insertions == 50 and led.collection.insertions == 20
+    assert default_max_insertions(dsub, ConfigureSettings()) == 60  # + 10 servoed
+    assert default_max_insertions(dsub, ConfigureSettings(servo_insertions=1)) == 51
+    assert default_max_insertions(led, ConfigureSettings()) == 40  # never below 40
