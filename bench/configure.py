@@ -8,8 +8,9 @@ first model that passes the card's deploy gate on its test insertions), read
 off the loop's own ``--json`` report.  It runs in the card's default world of
 conditions (``--conditions default``); ``--worlds default,none`` adds the clean
 world as the baseline of the same run (the ratio is the cost of the conditions).
-Each configure collects at most the card's own collection size (``--max-collected``,
-as the README's main job does) and stops after one servoed insertion
+Each configure collects until a model passes the gate, as the loop of Fig. 2 does
+(``--cap`` stops collecting at the card's own collection size and waits for the
+training, as the README's main job does), and stops after one servoed insertion
 (``--servo-insertions 1``).
 
 Figure to reach (issue 11): <= 300 s per card in the default world, on this
@@ -19,7 +20,7 @@ every run is recorded: a figure measured beside other jobs says so.
 Prints the figures and writes ``bench/configure.json``.
 
     python bench/configure.py [--cards PH,LED,C1,DSUB,C2] [--worlds default[,none]]
-                              [--seed 0] [--out bench/configure.json]
+                              [--seed 0] [--cap] [--out bench/configure.json]
 """
 
 from __future__ import annotations
@@ -44,10 +45,12 @@ TARGET_SECONDS = 300.0
 CARDS = ("PH", "LED", "C1", "DSUB", "C2")
 
 
-def configure_once(card: str, world: str, seed: int, tmp: Path) -> dict[str, Any]:
-    """Configure ``card`` from nothing in ``world``, collecting at most the card's own
-    collection size (as the README's main job does); the loop's figures and the wall time."""
-    max_collected = load_card(card).collection.insertions
+def configure_once(
+    card: str, world: str, seed: int, tmp: Path, cap: bool = False
+) -> dict[str, Any]:
+    """Configure ``card`` from nothing in ``world`` (``cap``: collecting at most the card's
+    own collection size, as the README's main job does); the loop's figures and wall time."""
+    max_collected = load_card(card).collection.insertions if cap else None
     cmd = [
         sys.executable,
         "-c",
@@ -55,7 +58,8 @@ def configure_once(card: str, world: str, seed: int, tmp: Path) -> dict[str, Any
         "configure",
         *("--card", card, "--conditions", world, "--seed", str(seed)),
         *("--registry", str(tmp / "registry"), "--data", str(tmp / card)),
-        *("--servo-insertions", "1", "--max-collected", str(max_collected), "--json"),
+        *("--servo-insertions", "1", "--json"),
+        *(() if max_collected is None else ("--max-collected", str(max_collected))),
     ]
     load_before = list(os.getloadavg())
     t0 = time.perf_counter()
@@ -93,6 +97,9 @@ def main() -> int:
     parser.add_argument("--cards", default=",".join(CARDS))
     parser.add_argument("--worlds", default="default", help="e.g. default,none (baseline)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--cap", action="store_true", help="collect at most the card's collection size"
+    )
     parser.add_argument("--out", type=Path, default=HERE / "configure.json")
     args = parser.parse_args()
     cards = [c.strip() for c in args.cards.split(",") if c.strip()]
@@ -103,7 +110,7 @@ def main() -> int:
             for world in worlds:
                 where = Path(tmp) / f"{card}-{world}"
                 where.mkdir()
-                row = configure_once(card, world, args.seed, where)
+                row = configure_once(card, world, args.seed, where, cap=args.cap)
                 runs.append(row)
                 took = row["seconds_to_gate"]
                 verdict = (
@@ -131,6 +138,7 @@ def main() -> int:
         "target_seconds": TARGET_SECONDS,
         "cards": cards,
         "worlds": worlds,
+        "cap_collection": args.cap,
         "runs": runs,
         "ratios_to_clean_world": ratios,
         "all_met": all(
