@@ -93,17 +93,11 @@ class Summary:
         return out
 
 
-def summarise(trials: list[Trial], component: str, arm: str, world: str | None = None) -> Summary:
-    """Summary of the trials of ``component`` with ``arm`` (in ``world``; None: every world);
-    a ValueError if there are none."""
-    chosen = [
-        t
-        for t in trials
-        if t.component == component and t.arm == arm and (world is None or t.world == world)
-    ]
+def summarise(trials: list[Trial], component: str, arm: str) -> Summary:
+    """Summary of the trials of ``component`` with ``arm`` (a ValueError if there are none)."""
+    chosen = [t for t in trials if t.component == component and t.arm == arm]
     if not chosen:
-        where = "" if world is None else f" in world {world!r}"
-        raise ValueError(f"no trials for {component} / {arm}{where}")
+        raise ValueError(f"no trials for {component} / {arm}")
     n = len(chosen)
     successes = sum(t.success for t in chosen)
     centre = sum(t.at_centre for t in chosen)
