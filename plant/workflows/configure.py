@@ -571,13 +571,23 @@ def configure(
                     log("no model serves, none is training and no more data is collected: stopping")
                     break
         else:
-            if trainer.process is not None and servo is None:
+            # the run's insertions are done: wait for the running training, then, as within
+            # the run, train once more if enough was collected after it
+            while servo is None:
+                if trainer.process is None:
+                    first_training = trainer.trained_on == 0
+                    needed = settings.min_insertions if first_training else settings.retrain_every
+                    if collected - trainer.trained_on < needed:
+                        break
+                    trainer.start(collected)
+                    event(end, "train", f"training started on {collected} insertions (the last)")
                 log("waiting for the running training to finish")
                 finished = trainer.reap(wait=True)
-                if finished is not None:
-                    servo = _after_training(finished, card, registry, report, event, end, servo)
-                    if servo is not None:
-                        report.servo_switched_on_at = end
+                if finished is None:
+                    break
+                servo = _after_training(finished, card, registry, report, event, end, servo)
+                if servo is not None:
+                    report.servo_switched_on_at = end
     finally:
         trainer.stop()
     if servo is not None:

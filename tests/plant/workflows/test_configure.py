@@ -94,6 +94,22 @@ def test_servo_stays_off_when_the_model_fails_the_gate(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_the_run_ends_with_a_training_on_all_it_collected(tmp_path: Path) -> None:
+    # The first training starts at 3 insertions; whether it ends within the run or after,
+    # the 2 collected later are trained on before the loop gives up (before, a run that
+    # outran its first training ended with the data after it never trained on).
+    card = _card(tmp_path, "strict", 0.8, 1e-6)
+    code, report, stderr = _configure(
+        tmp_path, card, "--max-insertions", "5", "--retrain-every", "2"
+    )
+    assert code == 1, stderr
+    trainings = [e["message"] for e in report["events"] if e["kind"] == "train"]
+    assert len(trainings) == 2, trainings
+    assert "on 3 insertions" in trainings[0] and "on 5 insertions" in trainings[1], trainings
+    assert [e["kind"] for e in report["events"]].count("gate-failed") == 2
+
+
+@pytest.mark.slow
 def test_servo_switches_on_after_the_gate(tmp_path: Path) -> None:
     # A wide hole and the loosest gate: a briefly trained model passes, so the
     # loop must deploy it and servo every insertion after the switch.
