@@ -37,7 +37,6 @@ or ``inference``.
 from __future__ import annotations
 
 import math
-import time
 from bisect import bisect_left
 from typing import Any
 
@@ -45,11 +44,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from plant.cell.controllers._base import Command, Observation
-from plant.cell.controllers.servo import SERVO_HEIGHT, Regressor, ServoGeometry
+from plant.cell.controllers.servo import SERVO_HEIGHT, Regressor, RegressorServo
 from plant.cell.motion import MotionLimits, Tracker
 from plant.errors import ControllerError
-from vsdata.cards import Card
-from vsdata.labels import error_from_labels, unit
 from vsdata.types import FloatArray
 
 END_HEIGHT = SERVO_HEIGHT
@@ -72,7 +69,7 @@ TIME_BUDGET = 0.4
 """Default seconds after the start after which no new capture is taken."""
 
 
-class ContinuousServo:
+class ContinuousServo(RegressorServo):
     """Continuous in-plane servoing with any number (>= 2) of cameras.
 
     ``U [cams, 3]``, ``f [cams]``, ``z [cams]``, ``r``: the nominal calibration the
@@ -102,16 +99,7 @@ class ContinuousServo:
         min_agree: int = MIN_AGREE,
         inference_time: float | None = None,
     ) -> None:
-        self.U = np.asarray(U, dtype=np.float64)
-        self.f = np.asarray(f, dtype=np.float64)
-        self.z = np.asarray(z, dtype=np.float64)
-        cams = self.U.shape[0] if self.U.ndim == 2 else 0
-        if self.U.ndim != 2 or self.U.shape[1] != 3 or cams < 2:
-            raise ControllerError(f"U must be [cams >= 2, 3], got shape {self.U.shape}")
-        if self.f.shape != (cams,) or self.z.shape != (cams,):
-            raise ControllerError(f"f and z must have one entry per camera ({cams})")
-        if np.linalg.matrix_rank(self.U, tol=1e-6) < 2:
-            raise ControllerError("the cameras' error directions are parallel: e is not observable")
+        super().__init__(regressor, U, f, z, r, l, contact_plane, motion, inference_time)
         for name, value in (
             ("end_height", end_height),
             ("capture_band", capture_band),
@@ -132,15 +120,6 @@ class ContinuousServo:
             raise ControllerError(
                 f"end_height {end_height!r} m lies above the capture band ({capture_band!r} m)"
             )
-        if inference_time is not None and not (
-            math.isfinite(inference_time) and inference_time >= 0
-        ):
-            raise ControllerError(f"inference_time must be >= 0, got {inference_time!r}")
-        self.regressor = regressor
-        self.r = int(r)
-        self.l = unit(l)
-        self.contact_plane = np.asarray(contact_plane, dtype=np.float64)
-        self.motion = motion
         self.end_height = float(end_height)
         self.capture_band = float(capture_band)
         self.stop_threshold = float(stop_threshold)
@@ -149,34 +128,7 @@ class ContinuousServo:
         self.agree_radius = float(agree_radius)
         self.close_radius = float(close_radius)
         self.min_agree = int(min_agree)
-        self.inference_time = inference_time
         self._phase: str | None = None
-
-    @classmethod
-    def from_regressor(
-        cls,
-        regressor: Regressor,
-        geometry: ServoGeometry,
-        motion: MotionLimits | Card,
-        *,
-        l: ArrayLike,  # noqa: E741 - the paper's name
-        contact_plane: ArrayLike,
-        **options: Any,
-    ) -> ContinuousServo:
-        """The continuous servo of ``regressor`` solving with its ``geometry`` (as
-        :meth:`VisualServo.from_regressor`; ``options``: the constructor's keywords)."""
-        limits = MotionLimits.from_card(motion) if isinstance(motion, Card) else motion
-        return cls(
-            regressor,
-            geometry.U,
-            geometry.f,
-            geometry.z,
-            geometry.r,
-            l,
-            contact_plane,
-            limits,
-            **options,
-        )
 
     # --- the state machine ---------------------------------------------------
 
@@ -266,19 +218,8 @@ class ContinuousServo:
     def _estimate(self, obs: Observation) -> None:
         crops = obs.crops
         assert crops is not None
-        if crops.shape[0] != self.U.shape[0]:
-            raise ControllerError(
-                f"got crops of {crops.shape[0]} cameras, the calibration has {self.U.shape[0]}"
-            )
         self._exposing = False
-        began = time.perf_counter()
-        y = np.asarray(self.regressor(crops), dtype=np.float64).reshape(-1)
-        elapsed = time.perf_counter() - began
-        if y.shape != (self.U.shape[0],) or not np.all(np.isfinite(y)):
-            raise ControllerError(f"the regressor returned {y!r}, expected one finite y per camera")
-        e = error_from_labels(y, self.U, self.f, self.z, self.r)
-        e = e - float(e @ self.l) * self.l
-        cost = elapsed if self.inference_time is None else self.inference_time
+        y, e, cost = self._measure(crops)
         t_c = obs.t if obs.capture_time is None else float(obs.capture_time)
         self._captures += 1
         self._predictions.append(y)

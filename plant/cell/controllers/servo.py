@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -86,7 +86,93 @@ class ServoResult:
         }
 
 
-class VisualServo:
+class RegressorServo:
+    """What every servo of a regressor shares: the cameras' calibration (``U``, ``f``,
+    ``z``, crop size ``r``), the cell's beliefs (insertion direction ``l``, contact
+    plane), the robot's limits, and one measurement: crops to the in-plane error."""
+
+    def __init__(
+        self,
+        regressor: Regressor,
+        U: ArrayLike,
+        f: ArrayLike,
+        z: ArrayLike,
+        r: int,
+        l: ArrayLike,  # noqa: E741 - the paper's name
+        contact_plane: ArrayLike,
+        motion: MotionLimits,
+        inference_time: float | None,
+    ) -> None:
+        self.U = np.asarray(U, dtype=np.float64)
+        self.f = np.asarray(f, dtype=np.float64)
+        self.z = np.asarray(z, dtype=np.float64)
+        cams = self.U.shape[0] if self.U.ndim == 2 else 0
+        if self.U.ndim != 2 or self.U.shape[1] != 3 or cams < 2:
+            raise ControllerError(f"U must be [cams >= 2, 3], got shape {self.U.shape}")
+        if self.f.shape != (cams,) or self.z.shape != (cams,):
+            raise ControllerError(f"f and z must have one entry per camera ({cams})")
+        if np.linalg.matrix_rank(self.U, tol=1e-6) < 2:
+            raise ControllerError("the cameras' error directions are parallel: e is not observable")
+        if inference_time is not None and not (
+            math.isfinite(inference_time) and inference_time >= 0
+        ):
+            raise ControllerError(f"inference_time must be >= 0, got {inference_time!r}")
+        self.regressor = regressor
+        self.r = int(r)
+        self.l = unit(l)
+        self.contact_plane = np.asarray(contact_plane, dtype=np.float64)
+        self.motion = motion
+        self.inference_time = inference_time
+
+    @classmethod
+    def from_regressor(
+        cls,
+        regressor: Regressor,
+        geometry: ServoGeometry,
+        motion: MotionLimits | Card,
+        *,
+        l: ArrayLike,  # noqa: E741 - the paper's name
+        contact_plane: ArrayLike,
+        **options: Any,
+    ) -> Self:
+        """The servo of ``regressor`` solving with its ``geometry``.
+
+        ``motion`` is the robot's limits or a card (its robot's limits); ``l`` and
+        ``contact_plane`` are the cell's beliefs (the nominal insertion direction
+        and hole); ``options`` are the keyword arguments of the constructor
+        (``n_iters``, ``inference_time``, ``servo_height``, ...).
+        """
+        limits = MotionLimits.from_card(motion) if isinstance(motion, Card) else motion
+        return cls(
+            regressor,
+            geometry.U,
+            geometry.f,
+            geometry.z,
+            geometry.r,
+            l,
+            contact_plane,
+            limits,
+            **options,
+        )
+
+    def _measure(self, crops: NDArray[np.uint8]) -> tuple[FloatArray, FloatArray, float]:
+        """The regressor's labels of ``crops``, the in-plane error they solve to, and the
+        inference time to charge (the measured one, or ``inference_time``)."""
+        if crops.shape[0] != self.U.shape[0]:
+            raise ControllerError(
+                f"got crops of {crops.shape[0]} cameras, the calibration has {self.U.shape[0]}"
+            )
+        began = time.perf_counter()
+        y = np.asarray(self.regressor(crops), dtype=np.float64).reshape(-1)
+        elapsed = time.perf_counter() - began
+        if y.shape != (self.U.shape[0],) or not np.all(np.isfinite(y)):
+            raise ControllerError(f"the regressor returned {y!r}, expected one finite y per camera")
+        e = error_from_labels(y, self.U, self.f, self.z, self.r)
+        e = e - float(e @ self.l) * self.l  # in the plane, whatever the rounding
+        return y, e, elapsed if self.inference_time is None else self.inference_time
+
+
+class VisualServo(RegressorServo):
     """Algorithm 1 with any number (>= 2) of cameras.
 
     ``U [cams, 3]``, ``f [cams]``, ``z [cams]`` and ``r`` are the nominal
@@ -114,67 +200,17 @@ class VisualServo:
         settle_time: float = 0.0,
         inference_time: float | None = None,
     ) -> None:
-        self.U = np.asarray(U, dtype=np.float64)
-        self.f = np.asarray(f, dtype=np.float64)
-        self.z = np.asarray(z, dtype=np.float64)
-        cams = self.U.shape[0] if self.U.ndim == 2 else 0
-        if self.U.ndim != 2 or self.U.shape[1] != 3 or cams < 2:
-            raise ControllerError(f"U must be [cams >= 2, 3], got shape {self.U.shape}")
-        if self.f.shape != (cams,) or self.z.shape != (cams,):
-            raise ControllerError(f"f and z must have one entry per camera ({cams})")
-        if np.linalg.matrix_rank(self.U, tol=1e-6) < 2:
-            raise ControllerError("the cameras' error directions are parallel: e is not observable")
+        super().__init__(regressor, U, f, z, r, l, contact_plane, motion, inference_time)
         if n_iters < 1:
             raise ControllerError(f"n_iters must be >= 1, got {n_iters}")
         for name, value in (("stop_threshold", stop_threshold), ("settle_time", settle_time)):
             if not (math.isfinite(value) and value >= 0):
                 raise ControllerError(f"{name} must be >= 0, got {value!r}")
-        if inference_time is not None and not (
-            math.isfinite(inference_time) and inference_time >= 0
-        ):
-            raise ControllerError(f"inference_time must be >= 0, got {inference_time!r}")
-        self.regressor = regressor
-        self.r = int(r)
-        self.l = unit(l)
-        self.contact_plane = np.asarray(contact_plane, dtype=np.float64)
-        self.motion = motion
         self.n_iters = int(n_iters)
         self.stop_threshold = float(stop_threshold)
         self.servo_height = float(servo_height)
         self.settle_time = float(settle_time)
-        self.inference_time = inference_time
         self._phase: str | None = None
-
-    @classmethod
-    def from_regressor(
-        cls,
-        regressor: Regressor,
-        geometry: ServoGeometry,
-        motion: MotionLimits | Card,
-        *,
-        l: ArrayLike,  # noqa: E741 - the paper's name
-        contact_plane: ArrayLike,
-        **options: Any,
-    ) -> VisualServo:
-        """The servo of ``regressor`` solving with its ``geometry``.
-
-        ``motion`` is the robot's limits or a card (its robot's limits); ``l`` and
-        ``contact_plane`` are the cell's beliefs (the nominal insertion direction
-        and hole); ``options`` are the keyword arguments of the constructor
-        (``n_iters``, ``inference_time``, ``servo_height``, ...).
-        """
-        limits = MotionLimits.from_card(motion) if isinstance(motion, Card) else motion
-        return cls(
-            regressor,
-            geometry.U,
-            geometry.f,
-            geometry.z,
-            geometry.r,
-            l,
-            contact_plane,
-            limits,
-            **options,
-        )
 
     @property
     def result(self) -> ServoResult | None:
@@ -234,18 +270,7 @@ class VisualServo:
     def _infer(self, obs: Observation) -> Command:
         if obs.crops is None:
             raise ControllerError("the servo asked for a capture but the observation has no crops")
-        if obs.crops.shape[0] != self.U.shape[0]:
-            raise ControllerError(
-                f"got crops of {obs.crops.shape[0]} cameras, the calibration has {self.U.shape[0]}"
-            )
-        began = time.perf_counter()
-        y = np.asarray(self.regressor(obs.crops), dtype=np.float64).reshape(-1)
-        elapsed = time.perf_counter() - began
-        if y.shape != (self.U.shape[0],) or not np.all(np.isfinite(y)):
-            raise ControllerError(f"the regressor returned {y!r}, expected one finite y per camera")
-        e = error_from_labels(y, self.U, self.f, self.z, self.r)
-        e = e - float(e @ self.l) * self.l  # in the plane, whatever the rounding
-        cost = elapsed if self.inference_time is None else self.inference_time
+        y, e, cost = self._measure(obs.crops)
         self._predictions.append(y)
         self._corrections.append(e)
         self._inference.append(cost)
