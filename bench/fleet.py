@@ -20,8 +20,10 @@
    (sample standard deviation over the seeds).  Figure to reach: the two-process mean
    within the one-process seed-to-seed spread.
 4. Configure: ``vsplant configure --cards PH,LED,C1,DSUB,C2`` one after another against
-   ``--ray local --workers 2``, with reduced settings (``--quick`` figures; a full
-   five-card configure takes far longer than this shared machine allows).
+   ``--ray local --workers 2``, with reduced settings (12 insertions, one training of 10
+   epochs, the clean world), or with ``--full`` at the cards' own settings (their
+   collections, epochs and gates, the default world: a card runs until its model passes
+   the gate or its insertion cap).
 
 The machine is shared (other engineers, a background dataset and training job): the load
 average before and after each part is recorded with the figures.
@@ -259,12 +261,14 @@ def bench_ddp(tmp: Path, data: Path, epochs: int, seeds: int) -> dict[str, Any]:
     return out
 
 
-def bench_configure(tmp: Path, quick: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {"settings": quick, "runs": {}}
+def bench_configure(tmp: Path, settings: list[str]) -> dict[str, Any]:
+    """Five cards configured one after another and on Ray; ``settings`` the extra options
+    (none: the cards' own, in the default world)."""
+    out: dict[str, Any] = {"settings": settings or "the cards' own, default world", "runs": {}}
     for name, extra in (("one after another", []), ("ray, 2 workers", ["--ray", "local"])):
         folder = tmp / name.replace(" ", "_").replace(",", "")
         cmd = [sys.executable, "-m", "plant.cli", "configure", "--cards", ",".join(CARDS)]
-        cmd += ["--registry", str(folder / "zoo"), "--data", str(folder / "data"), *quick]
+        cmd += ["--registry", str(folder / "zoo"), "--data", str(folder / "data"), *settings]
         cmd += ["--json", *extra, *(["--workers", "2"] if extra else [])]
         before = load()
         wall, stdout, _ = run(cmd, dict(BASE_ENV))
@@ -273,6 +277,10 @@ def bench_configure(tmp: Path, quick: list[str]) -> dict[str, Any]:
             "wall_seconds": wall,
             "deployed": [r["card"] for r in summary["cards"] if r["status"] == "deployed"],
             "per_card_seconds": {r["card"]: r["wall_seconds"] for r in summary["cards"]},
+            "per_card": {
+                r["card"]: {k: r.get(k) for k in ("status", "insertions", "trainings", "error")}
+                for r in summary["cards"]
+            },
             "load_before": before,
             "load_after": load(),
         }
@@ -293,6 +301,9 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=3, help="seeds of the DDP comparison")
     parts = ("collect", "threads", "ddp", "configure")
     p.add_argument("--skip", action="append", default=[], choices=parts)
+    p.add_argument(
+        "--full", action="store_true", help="configure at the cards' own settings (long)"
+    )
     p.add_argument("--only", action="append", default=[], choices=parts)
     args = p.parse_args()
     if args.only:
@@ -327,7 +338,8 @@ def main() -> None:
         if "ddp" not in args.skip:
             result["ddp"] = bench_ddp(tmp / "ddp", data, args.ddp_epochs, args.seeds)
         if "configure" not in args.skip:
-            result["configure"] = bench_configure(tmp / "configure", quick)
+            key = "configure_full" if args.full else "configure"
+            result[key] = bench_configure(tmp / "configure", [] if args.full else quick)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     result["load_end"] = load()
