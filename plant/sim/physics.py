@@ -558,14 +558,18 @@ class Plant:
         self._subframes += 1
 
     def end_exposure(self) -> NDArray[np.uint8]:
-        """The crops of the exposure: per camera the mean of its sub-frames, rounded half up
-        (``(sum + n // 2) // n``), then the capture's sensor noise, then the crop."""
+        """The crops of the exposure (of :meth:`end_exposure_images`)."""
+        return self._crops.extract(self.end_exposure_images())
+
+    def end_exposure_images(self) -> list[NDArray[np.uint8]]:
+        """Every camera's full image of the exposure: the mean of its sub-frames, rounded
+        half up (``(sum + n // 2) // n``), then the capture's sensor noise."""
         if not hasattr(self, "_subframes") or not self._subframes or self._exposure is None:
             raise SimulationError("end_exposure() of an exposure without a sub-frame")
         n = self._subframes
         images = [((acc + n // 2) // n).astype(np.uint8) for acc in self._exposure]
         del self._exposure, self._subframes
-        return self._crops.extract(self._noisy(images))
+        return self._noisy(images)
 
     def crops_from(self, images: list[NDArray[np.uint8]]) -> NDArray[np.uint8]:
         """The crops of full images from :meth:`render` (render once, keep both)."""
