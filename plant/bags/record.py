@@ -85,6 +85,8 @@ class InsertionLog:
         self._next_state = -math.inf
         self._next_target = -math.inf
         self.last_capture: tuple[int, FloatArray] | None = None
+        self.pending_images: dict[str, NDArray[np.uint8]] | None = None
+        self._track: list[tuple[float, FloatArray]] = []  # every logged TCP pose
         self.end = base
 
     def stamp(self, t: float) -> int:
@@ -109,6 +111,7 @@ class InsertionLog:
         if rate_limited:
             self._next_state = t + self.period - 1e-12
         s, p, f = self.stamp(t), tcp.copy(), float(force)
+        self._track.append((t, p))
         self._add(s, lambda: self.bag.write_pose(s, p))
         self._add(s, lambda: self.bag.write_wrench(s, f, self.l))
 
@@ -125,6 +128,20 @@ class InsertionLog:
         s = self.stamp(t)
         self._add(s, lambda: self.bag.write_images(s, images))
         self.last_capture = (s, tcp.copy())
+
+    def exposure(self, t_mid: float) -> None:
+        """The pending images of an exposure while moving, stamped ``t_mid`` (the middle
+        of the exposure: how the cell's cameras stamp), with the TCP there interpolated
+        between the poses logged around it (those of its sub-frames)."""
+        if self.pending_images is None:
+            raise BagError(f"no exposure ended before its mid-exposure time {t_mid} s")
+        images, self.pending_images = self.pending_images, None
+        ts = np.array([t for t, _ in self._track])
+        ps = np.array([p for _, p in self._track])
+        tcp = np.array([np.interp(t_mid, ts, ps[:, k]) for k in range(3)])
+        s = self.stamp(t_mid)
+        self._add(s, lambda: self.bag.write_images(s, images))
+        self.last_capture = (s, tcp)
 
     def hole(self, t: float, h: FloatArray) -> None:
         """The nominal hole the cell believes."""
@@ -187,6 +204,30 @@ class RecordingPlant:
         self.captures += 1
         return self._cropper.extract(images)
 
+    def begin_exposure(self) -> None:
+        """Forwarded: an exposure while the robot moves begins; the TCP is logged."""
+        self._plant.begin_exposure()
+        self._log_now()
+
+    def add_subframe(self) -> None:
+        """Forwarded; the TCP pose and wrench of every sub-frame are logged (the motion the
+        exposure integrates, for the pose at its middle)."""
+        self._plant.add_subframe()
+        self._log_now()
+
+    def end_exposure(self) -> NDArray[np.uint8]:
+        """The exposure's crops, cut from its full (blurred) images, which wait for their
+        mid-exposure stamp (:meth:`InsertionLog.exposure`) to be logged."""
+        images = self._plant.end_exposure_images()
+        self._log_now()
+        self._log.pending_images = dict(zip(self._names, images, strict=True))
+        self.captures += 1
+        return self._cropper.extract(images)
+
+    def _log_now(self) -> None:
+        p = self._plant
+        self._log.state(p.time, p.tcp_position, p.force_along_l, rate_limited=False)
+
 
 class RecordingController:
     """A pure controller whose commands are also logged as insertion events."""
@@ -202,7 +243,12 @@ class RecordingController:
         self.controller.reset(start)
 
     def step(self, obs: Observation) -> Command:
-        """Forwarded; attempts and servo iterations become events."""
+        """Forwarded; attempts and servo iterations become events (a capture while moving
+        is logged at its mid-exposure time once its crops come)."""
+        if obs.crops is not None and self._log.pending_images is not None:
+            if obs.capture_time is None:
+                raise BagError("crops of an exposure while moving came without their time")
+            self._log.exposure(obs.capture_time)
         command = self.controller.step(obs)
         info = command.info
         attempt = info.get("attempt")
@@ -211,8 +257,10 @@ class RecordingController:
                 self._log.event(obs.t, ATTEMPT_FAILURE, attempt=self._attempt)
             self._attempt = attempt
             self._log.event(obs.t, ATTEMPT_START, attempt=attempt, target=command.target.tolist())
-        if info.get("phase") == "infer" and "iteration" in info:
+        if "iteration" in info and "e" in info:  # an estimate (stop-and-go or continuous)
             fields: dict[str, Any] = {"iteration": int(info["iteration"]), "correction": info["e"]}
+            if "capture_time" in info:
+                fields["moving"] = True
             if self._log.last_capture is not None:
                 stamp, tcp = self._log.last_capture
                 fields["capture_stamp"] = stamp
@@ -221,21 +269,35 @@ class RecordingController:
         return command
 
 
-def _controller(card: Card, plant: Plant, servo: ServoModel | None, n_iters: int) -> Controller:
-    """The collection's spiral search, or the servo (``n_iters`` iterations) followed by it."""
+CONTROLLERS = ("spiral", "servo", "continuous")
+"""What a recording runs: the collection's spiral search, or the stop-and-go or the
+continuous servo followed by it."""
+
+
+def _controller(
+    card: Card, plant: Plant, controller: str, servo: ServoModel | None, n_iters: int
+) -> Controller:
+    """The collection's spiral search, or the servo (stop-and-go: ``n_iters`` iterations;
+    or continuous) followed by it."""
     if servo is None:
         return collection_search(card, search_estimate(card, plant), plant.l)
+    from plant.cell.controllers import SpiralSearch
+    from plant.cell.controllers.chain import Chain
+    from plant.cell.controllers.continuous import ContinuousServo
     from plant.cell.controllers.servo import ServoThenSpiral, VisualServo
 
+    beliefs: dict[str, Any] = {"l": plant.l, "contact_plane": plant.nominal_hole}
+
+    def search(centre: FloatArray) -> SpiralSearch:
+        return collection_search(card, centre, plant.l)
+
+    if controller == "continuous":
+        stage = ContinuousServo.from_regressor(servo.regressor, servo.geometry, card, **beliefs)
+        return Chain([("continuous", stage)], search, plant.l, plant.nominal_hole)
     vs = VisualServo.from_regressor(
-        servo.regressor,
-        servo.geometry,
-        card,
-        l=plant.l,
-        contact_plane=plant.nominal_hole,
-        n_iters=n_iters,
+        servo.regressor, servo.geometry, card, n_iters=n_iters, **beliefs
     )
-    return ServoThenSpiral(vs, lambda c: collection_search(card, c, plant.l))
+    return ServoThenSpiral(vs, search)
 
 
 class _BagHooks(CollectionHooks):
@@ -250,9 +312,11 @@ class _BagHooks(CollectionHooks):
         rate: float,
         servo: ServoModel | None,
         servo_iters: int = 3,
+        controller: str = "servo",
     ) -> None:
         self.bag, self.iid, self.base, self.rate, self.servo = bag, iid, base, rate, servo
         self.servo_iters = servo_iters
+        self.kind = "spiral" if servo is None else controller
         self.log: InsertionLog | None = None
 
     def _log(self) -> InsertionLog:
@@ -269,7 +333,7 @@ class _BagHooks(CollectionHooks):
         """``insertion_start`` (with the controller), the nominal hole, the TCP at t = 0."""
         log = self._log()
         source["controller"] = (
-            "spiral" if self.servo is None else f"servo+spiral ({self.servo.ref})"
+            "spiral" if self.servo is None else f"{self.kind}+spiral ({self.servo.ref})"
         )
         log.event(0.0, INSERTION_START, source=source)
         log.hole(0.0, plant.nominal_hole)
@@ -278,7 +342,7 @@ class _BagHooks(CollectionHooks):
     def controller(self, card: Card, plant: Plant) -> Controller:
         """The collection's search, or the servo followed by it, its commands logged."""
         return RecordingController(
-            _controller(card, plant, self.servo, self.servo_iters), self._log()
+            _controller(card, plant, self.kind, self.servo, self.servo_iters), self._log()
         )
 
     def succeeded(
@@ -317,12 +381,14 @@ def record_insertion(
     *,
     servo: ServoModel | None = None,
     servo_iters: int = 3,
+    controller: str = "servo",
     rate: float = DEFAULT_RATE,
     world: World | str = DEFAULT_WORLD,
 ) -> tuple[bool, int, int]:
     """Record insertion ``index``: :func:`plant.workflows.collect.collect_insertion` with hooks that
     log it (in ``world``).  Returns ``(succeeded, attempts, last stamp)``."""
-    hooks = _BagHooks(bag, insertion_id(card, seed, index), base, rate, servo, servo_iters)
+    iid = insertion_id(card, seed, index)
+    hooks = _BagHooks(bag, iid, base, rate, servo, servo_iters, controller)
     result = collect_insertion(card, seed, index, samples, hooks=hooks, world=world)
     if isinstance(result, InsertionRecord):
         ok, attempts = True, result.attempts
@@ -383,6 +449,7 @@ def record(
     seed: int = 0,
     servo: ServoModel | None = None,
     servo_iters: int = 3,
+    controller: str | None = None,
     compressed_images: bool = False,
     rate: float = DEFAULT_RATE,
     progress: bool = True,
@@ -391,14 +458,21 @@ def record(
     """Record ``insertions`` successful insertions (as the sim source collects them, in
     ``world``, default ``default``) into a bag.
 
-    Failed searches are logged (``failure`` events) and another insertion is
-    drawn, at most :data:`plant.workflows.collect.MAX_TRIES_FACTOR` times the asked
-    number, as the collection does.  Returns a JSON-ready summary.
+    ``controller`` (one of :data:`CONTROLLERS`) defaults to the spiral without ``servo``
+    and to the stop-and-go servo with it.  Failed searches are logged (``failure``
+    events) and another insertion is drawn, at most
+    :data:`plant.workflows.collect.MAX_TRIES_FACTOR` times the asked number, as the
+    collection does.  Returns a JSON-ready summary.
     """
     if insertions < 1 or samples < 1:
         raise BagError(f"need at least 1 insertion and 1 sample, got {insertions}, {samples}")
     if not (math.isfinite(rate) and rate > 0):
         raise BagError(f"--rate must be positive, got {rate}")
+    kind = controller or ("spiral" if servo is None else "servo")
+    if kind not in CONTROLLERS:
+        raise BagError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
+    if (kind == "spiral") != (servo is None):
+        raise BagError(f"the {kind} controller {'takes no' if servo is None else 'needs a'} model")
     w = parse_world(world)
     began = time.perf_counter()
     info_plant = Plant(card, seed=0)
@@ -418,7 +492,7 @@ def record(
             crop_side=card.cameras.crop_side,
             resolution=card.cameras.resolution,
             card_fingerprint=card.fingerprint(),
-            controller="spiral" if servo is None else "servo",
+            controller=kind,
             model=None if servo is None else servo.ref,
             seed=int(seed),
             samples=int(samples),
@@ -445,6 +519,7 @@ def record(
                     base,
                     servo=servo,
                     servo_iters=servo_iters,
+                    controller=kind,
                     rate=rate,
                     world=w,
                 )
@@ -464,7 +539,7 @@ def record(
         "bag": str(out),
         "format": fmt,
         "card": card.name,
-        "controller": "spiral" if servo is None else "servo",
+        "controller": kind,
         "model": None if servo is None else servo.ref,
         "seed": int(seed),
         "insertions": written,

@@ -9,7 +9,9 @@ logged, and the offset known afterwards from where the spiral search
 succeeded (``p* - tcp`` in the plane, tcp the logged pose at the capture).
 Between captures the replayed servo sees an ideal robot (its own setpoint):
 its correction depends only on the crops, so this does not change what it
-commands.
+commands.  The continuous servo (``controller="continuous"``, for a bag recorded with
+it: captures while moving, stamped at mid-exposure) instead runs along the logged
+robot, since its latency compensation reads where the TCP was at each capture.
 
 A bag without servo iterations (a spiral-only recording) can be replayed on
 its samples instead (``on_samples=True``): each sampled pose is one servo
@@ -34,7 +36,9 @@ from numpy.typing import ArrayLike, NDArray
 from plant.bags import _events as ev
 from plant.bags.reader import BagLog, LoggedInsertion, image_near, iter_images, read_bag, seconds
 from plant.cell.controllers import Observation
+from plant.cell.controllers.continuous import ContinuousServo
 from plant.cell.controllers.servo import ServoGeometry, VisualServo
+from plant.cell.loop import DEFAULT_CONTROL_PERIOD
 from plant.errors import BagError
 from vsdata import crop_geometry, extract_crop
 from vsdata.cards import Card
@@ -43,7 +47,9 @@ from vsdata.types import FloatArray
 Regressor = Callable[[NDArray[np.uint8]], ArrayLike]
 
 TICK = 1e-3
-"""Seconds between the replayed servo's observations (its own clock)."""
+"""Seconds between the replayed stop-and-go servo's observations (its own clock)."""
+CONTROLLERS = ("servo", "continuous")
+"""What a replay runs: the stop-and-go servo, or the continuous servo on the logged robot."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +139,69 @@ def _drive(
     raise BagError("the replayed servo did not finish")  # pragma: no cover - bounded moves
 
 
+def _drive_continuous(
+    servo: ContinuousServo,
+    log: BagLog,
+    ins: LoggedInsertion,
+    caps: list[Capture],
+    crops: list[NDArray[np.uint8]],
+    exposure: float,
+) -> list[FloatArray | None]:
+    """Run ``servo`` along the logged robot of ``ins``; its estimate ``e`` per logged capture.
+
+    The servo ticks every :data:`~plant.cell.loop.DEFAULT_CONTROL_PERIOD` from the
+    insertion's start and sees the TCP of the bag's pose stream there (linearly
+    interpolated), so its latency compensation reads the robot as it moved.  A capture it
+    asks for is answered by the next logged capture whose exposure (``exposure`` seconds
+    around its mid-exposure stamp) began no earlier than one tick before the request; its
+    crops come at the first tick after that exposure ended, with the logged mid-exposure
+    time.  It ends when the servo is done, when it asks for a capture the bag does not
+    hold, or at the insertion's end.  A logged capture it did not use gives None.
+    """
+    lo, hi = np.searchsorted(log.pose_stamps, [ins.start, ins.end], side="left")
+    stamps = (log.pose_stamps[lo : hi + 1] - ins.start) / 1e9
+    poses = log.poses[lo : hi + 1]
+    if len(stamps) == 0:
+        raise BagError(f"bag {log.path}: no TCP pose logged during {ins.insertion_id!r}")
+
+    def tcp_at(t: float) -> FloatArray:
+        return np.array([np.interp(t, stamps, poses[:, k]) for k in range(3)])
+
+    def mid(k: int) -> float:
+        return (caps[k].stamp - ins.start) / 1e9
+
+    out: list[FloatArray | None] = [None] * len(caps)
+    servo.reset(tcp_at(0.0))
+    period, end = DEFAULT_CONTROL_PERIOD, (ins.end - ins.start) / 1e9
+    waiting: int | None = None  # the logged capture answering the open request
+    used = 0  # logged captures answered or passed over
+    for i in range(round(end / period) + 1):
+        t = i * period
+        given = waiting is not None and t >= mid(waiting) + 0.5 * exposure - 1e-9
+        obs = Observation(
+            t=t,
+            tcp=tcp_at(t),
+            force=0.0,
+            inserted=False,
+            crops=crops[waiting] if given and waiting is not None else None,
+            capture_time=mid(waiting) if given and waiting is not None else None,
+        )
+        command = servo.step(obs)
+        if given and waiting is not None:
+            if "e" in command.info:
+                out[waiting] = np.asarray(command.info["e"], dtype=np.float64)
+            waiting = None
+        if command.done:
+            break
+        if command.capture:
+            while used < len(caps) and mid(used) - 0.5 * exposure < t - period - 1e-9:
+                used += 1
+            if used == len(caps):
+                break
+            waiting, used = used, used + 1
+    return out
+
+
 def _mm(v: FloatArray | None) -> list[float] | None:
     return None if v is None else [float(x) * 1e3 for x in v]
 
@@ -153,13 +222,20 @@ def replay(
     model: str = "",
     topic_map: Any = None,
     on_samples: bool = False,
+    controller: str = "servo",
 ) -> dict[str, Any]:
     """Replay the servo on the logged captures of ``bag``; returns the JSON report.
 
     ``U, f, z, r`` are the geometry the regressor was trained with (what the
     servo solves with); the crops are cut with the bag's nominal calibration,
     the card's crop side and oversampling, at the regressor's resolution ``r``.
+    ``controller`` ``continuous`` replays the continuous servo on the logged robot
+    (:func:`_drive_continuous`; a bag recorded with it has the captures while moving).
     """
+    if controller not in CONTROLLERS:
+        raise BagError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLERS)})")
+    if controller == "continuous" and on_samples:
+        raise BagError("the continuous servo replays servo iterations, not samples")
     log = read_bag(bag, topic_map)
     hole = log.hole
     if hole is None:
@@ -198,15 +274,31 @@ def replay(
             regressor, servo_geometry, card, l=l_vec, contact_plane=hole, n_iters=n_iters
         )
 
+    by_id = {ins.insertion_id: ins for ins in log.insertions}
     rows: list[dict[str, Any]] = []
     for g, caps in enumerate(groups):
+        corrections: list[FloatArray | None]
         if on_samples:  # every sample is a one-iteration servo run from its own pose
             corrections = [
                 _drive(make_servo(1), cap.tcp, [crops[(g, k)]])[0] for k, cap in enumerate(caps)
             ]
+        elif controller == "continuous":
+            continuous = ContinuousServo.from_regressor(
+                regressor, servo_geometry, card, l=l_vec, contact_plane=hole
+            )
+            corrections = _drive_continuous(
+                continuous,
+                log,
+                by_id[caps[0].insertion_id],
+                caps,
+                [crops[(g, k)] for k in range(len(caps))],
+                card.robot.exposure_time,
+            )
         else:
-            corrections = _drive(
-                make_servo(len(caps)), caps[0].tcp, [crops[(g, k)] for k in range(len(caps))]
+            corrections = list(
+                _drive(
+                    make_servo(len(caps)), caps[0].tcp, [crops[(g, k)] for k in range(len(caps))]
+                )
             )
         for cap, commanded in zip(caps, corrections, strict=False):
             known = None
@@ -223,9 +315,11 @@ def replay(
                     "logged_mm": _mm(cap.logged),
                     "known_mm": _mm(known),
                     "commanded_vs_logged_mm": _norm_mm(
-                        None if cap.logged is None else commanded - cap.logged
+                        None if cap.logged is None or commanded is None else commanded - cap.logged
                     ),
-                    "commanded_vs_known_mm": _norm_mm(None if known is None else commanded - known),
+                    "commanded_vs_known_mm": _norm_mm(
+                        None if known is None or commanded is None else commanded - known
+                    ),
                     "logged_vs_known_mm": _norm_mm(
                         None if known is None or cap.logged is None else cap.logged - known
                     ),
@@ -240,6 +334,7 @@ def replay(
         "bag": str(log.path),
         "storage": log.storage,
         "model": model,
+        "controller": controller,
         "mode": "samples" if on_samples else "servo iterations",
         "insertions": len(groups),
         "iterations": len(rows),

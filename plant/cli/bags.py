@@ -4,7 +4,7 @@
 then the spiral search, then the sampling after each success) and logs it as
 a ROS 2 (mcap or sqlite3) or ROS 1 bag with the layout of
 ``plant/bags/TOPICS.md``.  ``replay`` feeds a bag's logged captures to the
-servo controller and reports, per servo iteration, its correction against the
+servo controller (stop-and-go, or continuous along the logged robot) and reports, per servo iteration, its correction against the
 logged one and against the offset known from the later success (JSON + PNG).
 """
 
@@ -30,7 +30,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     rec.add_argument("--card", required=True, help="component card name or .toml")
-    rec.add_argument("--controller", choices=("spiral", "servo"), default="spiral")
+    rec.add_argument(
+        "--controller",
+        choices=("spiral", "servo", "continuous"),
+        default="spiral",
+        help="the spiral search, or the stop-and-go or the continuous servo before it",
+    )
     rec.add_argument("--insertions", type=int, default=None, help="default: the card's")
     rec.add_argument("--samples", type=int, default=None, help="per insertion; default: the card's")
     rec.add_argument(
@@ -46,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     rec.add_argument("--rate", type=float, default=100.0, help="pose/wrench log rate, Hz")
     rec.add_argument(
-        "--model", default=None, help="servo model, e.g. LED@deployed (--controller servo)"
+        "--model", default=None, help="servo model, e.g. LED@deployed (servo or continuous)"
     )
     rec.add_argument("--registry", default=None, help="model registry (default: $PEGVS_REGISTRY)")
     rec.add_argument("--iters", type=int, default=3, help="servo iterations (default 3)")
@@ -62,7 +67,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     rep.add_argument("--bag", required=True, type=Path, help="a ROS 2 bag directory or .bag")
-    rep.add_argument("--controller", choices=("servo",), default="servo")
+    rep.add_argument(
+        "--controller",
+        choices=("servo", "continuous"),
+        default="servo",
+        help="the stop-and-go servo, or the continuous one along the logged robot",
+    )
     rep.add_argument("--model", required=True, help="e.g. LED@deployed, LED/3")
     rep.add_argument("--registry", default=None, help="model registry (default: $PEGVS_REGISTRY)")
     rep.add_argument("--card", default=None, help="card (default: the model's component)")
@@ -92,13 +102,13 @@ def run_record(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise BagError(f"--seed must be >= 0, got {args.seed}")
     servo = None
-    if args.controller == "servo":
+    if args.controller != "spiral":
         if not args.model:
-            raise BagError("--controller servo needs --model (e.g. LED@deployed)")
+            raise BagError(f"--controller {args.controller} needs --model (e.g. LED@deployed)")
         servo = load_servo(args.model, args.registry)  # ServoModelError: exit 2
         servo.require_card(card)
     elif args.model:
-        raise BagError("--model is for --controller servo")
+        raise BagError("--model is for --controller servo or continuous")
     summary = record(
         card,
         args.out,
@@ -108,6 +118,7 @@ def run_record(args: argparse.Namespace) -> int:
         seed=args.seed,
         servo=servo,
         servo_iters=args.iters,
+        controller=args.controller,
         compressed_images=args.images == "png",
         rate=args.rate,
         progress=not args.quiet,
@@ -147,6 +158,7 @@ def run_replay(args: argparse.Namespace) -> int:
         model=model.ref,
         topic_map=topic_map,
         on_samples=args.on_samples,
+        controller=args.controller,
     )
     if args.out is not None:
         json_path, png_path = write_report(report, args.out)

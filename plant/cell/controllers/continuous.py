@@ -31,7 +31,10 @@ plant, estimates from closer to the board were biased, e.g. DSUB's mean true res
   guarded descent).
 
 Time goes to ``motion``: nothing holds the robot, so nothing is charged to ``capture``
-or ``inference``.
+or ``inference``.  The command of the tick that brings a capture's crops carries its
+estimate in ``info`` (``iteration``, ``e``, ``capture_time``; with ``phase`` ``estimate``
+unless the same tick asks for the next capture): what a recording logs as a servo
+iteration.
 """
 
 from __future__ import annotations
@@ -177,8 +180,7 @@ class ContinuousServo(RegressorServo):
         self._last_t = t
         self._log_t.append(t)
         self._log_p.append(obs.tcp.copy())
-        if obs.crops is not None:
-            self._estimate(obs)
+        estimate = self._estimate(obs) if obs.crops is not None else {}
         self._apply_due(t)
         budget_over = t - self._t0 >= self.time_budget
         stopping = self._converged or budget_over or self._captures >= self.max_captures
@@ -193,10 +195,9 @@ class ContinuousServo(RegressorServo):
         height = float((self.contact_plane - obs.tcp) @ self.l)
         if not stopping and not self._exposing and height <= self.capture_band and self._looks():
             self._exposing = True
-            return Command(
-                setpoint, capture=True, moving=True, activity="motion", info={"phase": "capture"}
-            )
-        return Command(setpoint, activity="motion", info={"phase": "servo"})
+            info = {**estimate, "phase": "capture"}
+            return Command(setpoint, capture=True, moving=True, activity="motion", info=info)
+        return Command(setpoint, activity="motion", info={"phase": "servo", **estimate})
 
     # --- internals -------------------------------------------------------------
 
@@ -215,7 +216,9 @@ class ContinuousServo(RegressorServo):
         out: FloatArray = p + (height - self.end_height) * self.l
         return out
 
-    def _estimate(self, obs: Observation) -> None:
+    def _estimate(self, obs: Observation) -> dict[str, Any]:
+        """Measure the crops of ``obs``; the estimate as the tick's ``info`` reports it
+        (``iteration``, the in-plane error ``e`` at the TCP of ``capture_time``)."""
         crops = obs.crops
         assert crops is not None
         self._exposing = False
@@ -226,6 +229,12 @@ class ContinuousServo(RegressorServo):
         self._inference.append(cost)
         self._capture_times.append(t_c)
         self._pending.append((obs.t + cost, t_c, e))
+        return {
+            "phase": "estimate",
+            "iteration": self._captures,
+            "e": [float(v) for v in e],
+            "capture_time": t_c,
+        }
 
     def _apply_due(self, t: float) -> None:
         while self._pending and self._pending[0][0] <= t + 1e-12:

@@ -185,6 +185,12 @@ def test_cli_errors_are_one_line_and_leave_nothing(tmp_path: Path) -> None:
         str(tmp_path / "x"),
     )
     assert res.returncode == 2 and "needs --model" in res.stderr and "Traceback" not in res.stderr
+    res = run_cli("plant.cli", "record", "--card", "LED", "--controller", "continuous")
+    assert res.returncode == 2 and "--out" in res.stderr  # argparse: required
+    res = run_cli(
+        "plant.cli", "record", "--card", "LED", "--controller", "continuous", "--out", str(bag)
+    )
+    assert res.returncode == 2 and "continuous needs --model" in res.stderr
     res = run_cli(
         "plant.cli", "replay", "--bag", str(tmp_path / "absent"), "--model", "LED@deployed"
     )
@@ -244,6 +250,78 @@ def test_servo_recording_replays_to_the_logged_corrections(tmp_path: Path) -> No
     assert all(
         r["logged_mm"] is None and r["commanded_vs_known_mm"] > 0 for r in on_samples["rows"]
     )
+
+
+def test_a_continuous_servo_recording_logs_moving_captures_and_replays(tmp_path: Path) -> None:
+    from plant.errors import BagError
+
+    card = load_card("LED")
+    plant = Plant(card)
+    info = plant.dataset_info()
+    plant.close()
+    geometry = ServoGeometry(info.U, info.f, info.z, info.resolution)
+    setup = ServoModel(_regressor, geometry, ref="stand-in", component="LED")
+    bag = tmp_path / "continuous"
+    summary = record(
+        card,
+        bag,
+        "ros2-mcap",
+        insertions=2,
+        samples=2,
+        seed=1,
+        servo=setup,
+        controller="continuous",
+        progress=False,
+    )
+    assert summary["controller"] == "continuous"
+    log = read_bag(bag)
+    iterations = [
+        (ins, e) for ins in log.insertions for e in ins.events if e.kind == "servo_iteration"
+    ]
+    assert len(iterations) >= 2 * 2  # the continuous servo looks at least twice per insertion
+    half = 0.5 * card.robot.exposure_time * 1e9
+    for ins, e in iterations:
+        stamp = e.fields["capture_stamp"]
+        assert e.fields["moving"] is True
+        # every camera's image is stamped at the middle of the exposure, before the estimate
+        for stream in log.streams:
+            assert stamp in stream.stamps
+        assert ins.start < stamp - half and stamp + half <= e.stamp
+        # the TCP there lies between the poses logged around it (those of the sub-frames)
+        k = int(np.searchsorted(log.pose_stamps, stamp))
+        before, after = log.poses[k - 1], log.poses[k]
+        tcp = np.asarray(e.fields["tcp"])
+        lo, hi = np.minimum(before, after) - 1e-12, np.maximum(before, after) + 1e-12
+        assert np.all(lo <= tcp) and np.all(tcp <= hi)
+    report = replay(
+        bag,
+        card,
+        _regressor,
+        info.U,
+        info.f,
+        info.z,
+        info.resolution,
+        controller="continuous",
+    )
+    assert report["controller"] == "continuous" and report["iterations"] == len(iterations)
+    used = [r for r in report["rows"] if r["commanded_mm"] is not None]
+    # the replay along the logged robot takes each insertion's first capture at least
+    assert {r["insertion"] for r in used if r["iteration"] == 1} == set(summary["insertions"])
+    for row in used:
+        # the crops cut from the logged (blurred) images are those the live servo had
+        assert row["commanded_vs_logged_mm"] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(BagError, match="replays servo iterations, not samples"):
+        replay(
+            bag,
+            card,
+            _regressor,
+            info.U,
+            info.f,
+            info.z,
+            64,
+            controller="continuous",
+            on_samples=True,
+        )
 
 
 def test_a_spiral_only_bag_has_nothing_to_replay_but_its_samples(tmp_path: Path) -> None:
