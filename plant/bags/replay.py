@@ -338,6 +338,7 @@ def replay(
         "mode": "samples" if on_samples else "servo iterations",
         "insertions": len(groups),
         "iterations": len(rows),
+        "replayed": sum(1 for row in rows if row["commanded_mm"] is not None),
         "rms_mm": {
             "commanded_vs_logged": rms("commanded_vs_logged_mm"),
             "commanded_vs_known": rms("commanded_vs_known_mm"),

@@ -4,8 +4,9 @@
 then the spiral search, then the sampling after each success) and logs it as
 a ROS 2 (mcap or sqlite3) or ROS 1 bag with the layout of
 ``plant/bags/TOPICS.md``.  ``replay`` feeds a bag's logged captures to the
-servo controller (stop-and-go, or continuous along the logged robot) and reports, per servo iteration, its correction against the
-logged one and against the offset known from the later success (JSON + PNG).
+servo controller (stop-and-go, or continuous along the logged robot) and reports,
+per servo iteration, its correction against the logged one and against the offset
+known from the later success (JSON + PNG).
 """
 
 from __future__ import annotations
@@ -173,8 +174,8 @@ def run_replay(args: argparse.Namespace) -> int:
             return "—" if v is None else f"{v:.4f} mm"
 
         print(
-            f"replayed {report['iterations']} {report['mode']} of {report['insertions']} "
-            f"insertions with {report['model']}: "
+            f"replayed {report['replayed']} of {report['iterations']} {report['mode']} of"
+            f" {report['insertions']} insertions with {report['model']}: "
             f"RMS commanded−logged {fmt(rms['commanded_vs_logged'])}, "
             f"commanded−known {fmt(rms['commanded_vs_known'])}, "
             f"logged−known {fmt(rms['logged_vs_known'])}"

@@ -95,10 +95,13 @@ def card_seed(card: Card) -> int:
     return zlib.crc32(card.name.encode())
 
 
-def eye_spec(card: Card, seed: int | None = None) -> mujoco.MjSpec:
-    """The plant's MJCF with the eye-in-hand camera and the textured board (not compiled)."""
+def eye_spec(
+    card: Card, seed: int | None = None, features: frozenset[str] = frozenset()
+) -> mujoco.MjSpec:
+    """The plant's MJCF (with the conditions' ``features``, :func:`build_mjcf`) with the
+    eye-in-hand camera and the textured board (not compiled)."""
     eye = _eye(card)
-    spec = mujoco.MjSpec.from_string(build_mjcf(card))
+    spec = mujoco.MjSpec.from_string(build_mjcf(card, features))
     centre, side = plate_square(card)
     texels = math.ceil(side / TEXEL)
     image = pcb_texture(card_seed(card) if seed is None else seed, centre, side, texels, KEEPOUT)

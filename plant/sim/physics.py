@@ -135,7 +135,7 @@ class Plant:
         self.seed = seed
         self.world = variation.world
         self.features = self.world.features(card)
-        self._key, self.mjcf, pristine, self._nominal_cameras = _pristine(card, self.features)
+        self._key, self.mjcf, pristine, self._nominal_cameras = self._pristine_model()
         self.model = copy.copy(pristine)
         self._names = tuple(f"cam{j}" for j in range(card.cameras.count))
         apply_variation(self.model, card, self.variation)
@@ -176,6 +176,11 @@ class Plant:
         self._capture_ids = self._find_capture_ids()
         self._poses, self._occluder_quats = self._true_poses(pristine)
         self.reset()
+
+    def _pristine_model(self) -> tuple[str, str, mujoco.MjModel, tuple[Camera, ...]]:
+        """The cache key, MJCF, compiled model without variation and cameras this plant
+        copies: the card's MJCF (a variant plant overrides this to grow its model)."""
+        return _pristine(self.card, self.features)
 
     # --- control and stepping -------------------------------------------------
 
