@@ -28,7 +28,8 @@ Safety (issue 12 §5) — each step is
   standard deviations of the training draw).
 
 An aborted start is a failure; the cell falls back to the spiral.  The controller works
-on poses, so hooking it into the plant needs the TCP's rotational DOFs (issue 12 §2).
+on poses: :func:`plant.cell.pbvs_loop.run_pbvs` runs it on the Python plant's turning TCP
+(:class:`plant.sim.eye_plant.EyePlant`).
 """
 
 from __future__ import annotations

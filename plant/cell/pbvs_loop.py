@@ -1,0 +1,220 @@
+"""PBVS in the loop on the Python plant: the pose net's estimates drive the turning TCP.
+
+:func:`run_pbvs` is the glue between :class:`plant.sim.eye_plant.EyePlant`, a pose
+estimator (the pose net, :class:`NetEstimator`, or the simulator's truth,
+:class:`SimulatorTruthEstimator`, for checking the loop and the law) and the pure
+controller :class:`plant.cell.controllers.pbvs.PoseServo`.  Stop and go, one servo tick
+per iteration, on the simulated clock of :class:`plant.cell.clock.SimClock`:
+
+1. *capture*: the TCP held at its setpoint for the card's exposure time, then the
+   eye-in-hand camera rendered (as :func:`plant.cell.loop.run_controller` holds a capture);
+2. *inference*: the estimator maps the view to ``c0Tc``; the robot holds for the
+   estimator's time (measured, or ``inference_time``);
+3. the servo's tick from the estimate and the robot's kinematic pose of the camera
+   (``c0Tc`` of the measured TCP pose and the hand-eye transform);
+4. *motion*: the screw ``(v, ω)`` (current camera frame) applied for the servo's period
+   from the commanded pose, ``wTc ← wTc exp((v, ω) T)``, is the TCP's pose target; a
+   :class:`plant.cell.rotation.PoseTracker` turns it into setpoints within the card's
+   linear and angular limits every control period until the TCP rests on it.
+
+The servo's period ``T`` is thus the step it commands per iteration (``λ T`` the share
+of the error it removes), not a wall-clock rate.  The run ends when the servo converges
+or aborts (or after ``max_time`` simulated seconds); the truth — the camera's pose from
+the simulator, against the reference ``r0`` — is reported beside the estimates.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from plant.cell.clock import SimClock, TimeBreakdown
+from plant.cell.controllers.pbvs import ABORTED, CONVERGED, PbvsStep, PoseServo
+from plant.cell.loop import DEFAULT_CONTROL_PERIOD
+from plant.cell.rotation import PoseTracker
+from plant.errors import ControllerError
+from plant.sim.eye_plant import EyePlant
+from vsdata.pose import check_pose, exp_twist, homogeneous, inverse, thetau_from_rotation
+from vsdata.types import FloatArray
+
+TIMED_OUT = "timed out"
+
+
+class PoseEstimator(Protocol):
+    """Maps the eye-in-hand view (``uint8 [r, r, 3]``) to ``c0Tc`` (4x4)."""
+
+    def __call__(self, view: NDArray[np.uint8]) -> FloatArray: ...
+
+
+class NetEstimator:
+    """The pose net: :meth:`models.pose.PoseRegressor.pose` of the view."""
+
+    def __init__(self, regressor: Any) -> None:
+        self.regressor = regressor
+
+    def __call__(self, view: NDArray[np.uint8]) -> FloatArray:
+        out: FloatArray = np.asarray(self.regressor.pose(view), dtype=np.float64)
+        return out
+
+
+class SimulatorTruthEstimator:
+    """A ground-truth "regressor" for checking the loop and the law, never a method: it
+    ignores the view and returns the camera's true ``c0Tc`` from the simulator (the pose
+    of :meth:`EyePlant.eye_camera` in the reference camera ``wTc0``)."""
+
+    def __init__(self, plant: EyePlant, reference: ArrayLike) -> None:
+        self.plant = plant
+        self.c0Tw = inverse(check_pose(reference, "reference wTc0"))
+
+    def __call__(self, view: NDArray[np.uint8]) -> FloatArray:
+        out: FloatArray = self.c0Tw @ camera_truth(self.plant)
+        return out
+
+
+def camera_truth(plant: EyePlant) -> FloatArray:
+    """``wTc`` of the eye-in-hand camera as the simulator renders it (OpenCV axes)."""
+    cam = plant.eye_camera()
+    return homogeneous(cam.rotation, cam.position)
+
+
+@dataclass(frozen=True)
+class PbvsTick:
+    """One iteration: the simulated time at the capture, the servo's answer and the
+    true ``c0Tc`` at the capture."""
+
+    t: float
+    step: PbvsStep
+    true_c0Tc: FloatArray
+
+
+@dataclass(frozen=True)
+class PbvsOutcome:
+    """The result of one PBVS run."""
+
+    status: str  # converged, aborted or timed out
+    reason: str | None
+    iterations: int  # servo ticks (captures)
+    time: TimeBreakdown
+    true_c0Tc: FloatArray  # the camera's final pose in the reference camera (truth)
+    ticks: tuple[PbvsTick, ...] = field(default=(), repr=False)
+
+    @property
+    def converged(self) -> bool:
+        """Whether the servo stopped on its own rule."""
+        return self.status == CONVERGED
+
+    @property
+    def translation_error(self) -> float:
+        """Final true distance of the camera from ``r0`` (m)."""
+        return float(np.linalg.norm(self.true_c0Tc[:3, 3]))
+
+    @property
+    def rotation_error(self) -> float:
+        """Final true angle of the camera from ``r0`` (rad)."""
+        return float(np.linalg.norm(thetau_from_rotation(self.true_c0Tc[:3, :3])))
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (mm, degrees, seconds)."""
+        t = self.true_c0Tc[:3, 3]
+        rot = thetau_from_rotation(self.true_c0Tc[:3, :3])
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "iterations": self.iterations,
+            "time": self.time.as_dict(),
+            "final_translation_mm": self.translation_error * 1e3,
+            "final_lateral_mm": float(np.hypot(t[0], t[1])) * 1e3,
+            "final_depth_mm": float(abs(t[2])) * 1e3,
+            "final_rotation_deg": math.degrees(self.rotation_error),
+            "final_rz_deg": math.degrees(abs(float(rot[2]))),
+        }
+
+
+def _steps(seconds: float, dt: float) -> int:
+    return max(0, math.ceil(seconds / dt - 1e-9))
+
+
+def run_pbvs(
+    plant: EyePlant,
+    servo: PoseServo,
+    estimate: PoseEstimator | Callable[[NDArray[np.uint8]], FloatArray],
+    reference: ArrayLike,
+    *,
+    control_period: float = DEFAULT_CONTROL_PERIOD,
+    exposure_time: float | None = None,
+    inference_time: float | None = None,
+    max_time: float = 120.0,
+) -> PbvsOutcome:
+    """Run ``servo`` on ``plant`` from where the TCP rests now until it stops.
+
+    ``reference`` is ``wTc0``, the camera at ``r0`` (the frame of the estimates);
+    ``exposure_time`` defaults to the card's; ``inference_time`` (s) charges a fixed time
+    per estimate instead of the measured one (reproducible runs).
+    """
+    wTc0 = check_pose(reference, "reference wTc0")
+    c0Tw = inverse(wTc0)
+    dt = plant.timestep
+    n_control = max(1, round(control_period / dt))
+    exposure = plant.card.robot.exposure_time if exposure_time is None else exposure_time
+    if not (math.isfinite(exposure) and exposure >= 0):
+        raise ControllerError(f"exposure time must be >= 0 s, got {exposure!r}")
+    n_exposure = _steps(exposure, dt)
+    period = servo.settings.period
+    start = plant.tcp_pose
+    tracker = PoseTracker.from_card(plant.card, start[:3, 3], start[:3, :3])
+    clock = SimClock()
+    ticks: list[PbvsTick] = []
+    t_begin = plant.time
+    servo.reset()
+    status, reason = TIMED_OUT, None
+    while plant.time - t_begin < max_time:
+        plant.set_pose_target(tracker.position, tracker.rotation)
+        plant.step(n_exposure)
+        clock.charge("capture", n_exposure * dt)
+        t_capture = plant.time
+        view = plant.eye_view()
+        truth = c0Tw @ camera_truth(plant)
+        began = time.perf_counter()
+        est = estimate(view)
+        spent = time.perf_counter() - began if inference_time is None else inference_time
+        n_infer = _steps(spent, dt)
+        plant.step(n_infer)
+        clock.charge("inference", n_infer * dt)
+        measured = c0Tw @ plant.camera_pose()
+        step = servo.step(est, measured)
+        ticks.append(PbvsTick(t_capture, step, truth))
+        if step.done:
+            status, reason = step.status, step.reason
+            break
+        setpoint = homogeneous(tracker.rotation, tracker.position)
+        goal = plant.tcp_pose_of_camera(
+            plant.camera_pose(setpoint) @ exp_twist(step.v, step.w, period)
+        )
+        tracker.aim(goal[:3, 3], goal[:3, :3])
+        while not tracker.arrived and plant.time - t_begin < max_time:
+            p, R = tracker.advance(n_control * dt)
+            plant.set_pose_target(p, R)
+            plant.step(n_control)
+            clock.charge("motion", n_control * dt)
+    final = c0Tw @ camera_truth(plant)
+    return PbvsOutcome(status, reason, len(ticks), clock.breakdown(), final, tuple(ticks))
+
+
+__all__ = [
+    "ABORTED",
+    "CONVERGED",
+    "TIMED_OUT",
+    "NetEstimator",
+    "PbvsOutcome",
+    "PbvsTick",
+    "PoseEstimator",
+    "SimulatorTruthEstimator",
+    "camera_truth",
+    "run_pbvs",
+]
