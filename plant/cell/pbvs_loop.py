@@ -85,12 +85,13 @@ def camera_truth(plant: EyePlant) -> FloatArray:
 
 @dataclass(frozen=True)
 class PbvsTick:
-    """One iteration: the simulated time at the capture, the servo's answer and the
-    true ``c0Tc`` at the capture."""
+    """One iteration: the simulated time at the capture, the servo's answer, the
+    estimate ``c0Tc`` it was given and the true ``c0Tc`` at the capture."""
 
     t: float
     step: PbvsStep
     true_c0Tc: FloatArray
+    estimate: FloatArray
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ def run_pbvs(
         clock.charge("inference", n_infer * dt)
         measured = c0Tw @ plant.camera_pose()
         step = servo.step(est, measured)
-        ticks.append(PbvsTick(t_capture, step, truth))
+        ticks.append(PbvsTick(t_capture, step, truth, np.asarray(est, dtype=np.float64)))
         if step.done:
             status, reason = step.status, step.reason
             break

@@ -51,7 +51,7 @@ from plant.errors import ExperimentError, PlantError
 from plant.sim.eye_plant import EyePlant
 from plant.workflows.experiment.stats import wilson
 from vsdata.cards import Card, load_card
-from vsdata.pose import inverse, pose_from_vector
+from vsdata.pose import inverse, pose_from_vector, thetau_from_rotation
 from vsdata.single_image import FINE_SHARE, PAPER_DEPTH, PAPER_SIGMA
 
 FOUR_DOF_SEED = 0x4D0F
@@ -174,6 +174,30 @@ def _quantiles(values: list[float]) -> dict[str, float]:
     }
 
 
+def estimate_errors(outcomes: Sequence[PbvsOutcome], tick: int) -> dict[str, float]:
+    """RMSE of the estimates against the truth at the ``tick``-th capture of each run
+    (0: the start, -1: the last): lateral and depth (mm), rz (deg); the estimator's own
+    accuracy on the plant's images, before the desired pose ``net(I*)`` cancels its bias."""
+    rows = []
+    for o in outcomes:
+        if not o.ticks:
+            continue
+        t = o.ticks[tick]
+        if not np.isfinite(t.estimate).all():
+            continue
+        gap = t.estimate[:3, 3] - t.true_c0Tc[:3, 3]
+        rz = (
+            thetau_from_rotation(t.estimate[:3, :3])[2]
+            - thetau_from_rotation(t.true_c0Tc[:3, :3])[2]
+        )
+        rows.append((float(np.hypot(gap[0], gap[1])), float(gap[2]), math.degrees(float(rz))))
+    if not rows:
+        return {}
+    arr = np.asarray(rows)
+    rms = np.sqrt(np.mean(arr**2, axis=0))
+    return {"lateral_rmse_mm": rms[0] * 1e3, "depth_rmse_mm": rms[1] * 1e3, "rz_rmse_deg": rms[2]}
+
+
 def summarise(outcomes: Sequence[PbvsOutcome]) -> dict[str, Any]:
     """Convergence shares with Wilson intervals, final true errors, iterations and time."""
     if not outcomes:
@@ -214,6 +238,8 @@ def summarise(outcomes: Sequence[PbvsOutcome]) -> dict[str, Any]:
                 "final_rotation_deg",
             )
         },
+        "estimate_vs_truth_at_start": estimate_errors(outcomes, 0),
+        "estimate_vs_truth_at_end": estimate_errors(outcomes, -1),
         "iterations": _quantiles([float(r["iterations"]) for r in rows]),
         "sim_time_s": _quantiles([r["time"]["total"] for r in rows]),
     }

@@ -59,6 +59,7 @@ def test_truth_in_the_loop_converges_from_the_training_draw() -> None:
     low, high = summary["converged"]["wilson95"]
     assert 0.4 < low < 1.0 and high == 1.0  # Wilson at 3/3: [0.438, 1]
     assert summary["final"]["final_lateral_mm"]["max"] < FIGURES_4DOF["lateral_mm"]
+    assert summary["estimate_vs_truth_at_start"]["lateral_rmse_mm"] < 1e-9  # the truth itself
 
 
 def test_command_line_writes_a_report_and_refuses_bad_input(
