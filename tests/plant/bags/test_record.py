@@ -18,7 +18,8 @@ from plant.cell.controllers.servo import ServoGeometry
 from plant.cell.servo_model import ServoModel
 from plant.sim.physics import Plant
 from plant.workflows.collect import collect
-from vsdata import Dataset, load_card
+from vsdata import Dataset, DatasetInfo, load_card
+from vsdata.cards import Card
 
 pytestmark = pytest.mark.slow  # real MuJoCo physics and rendering
 
@@ -204,13 +205,21 @@ def _regressor(crops: np.ndarray) -> np.ndarray:
     return 0.05 * (c.mean(axis=(1, 2, 3)) / 255.0 - 0.3)
 
 
-def test_servo_recording_replays_to_the_logged_corrections(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def stand_in() -> tuple[Card, DatasetInfo, ServoModel]:
+    """LED, its plant's dataset geometry, and the stand-in regressor as a servo model."""
     card = load_card("LED")
     plant = Plant(card)
     info = plant.dataset_info()
     plant.close()
     geometry = ServoGeometry(info.U, info.f, info.z, info.resolution)
-    setup = ServoModel(_regressor, geometry, ref="stand-in", component="LED")
+    return card, info, ServoModel(_regressor, geometry, ref="stand-in", component="LED")
+
+
+def test_servo_recording_replays_to_the_logged_corrections(
+    tmp_path: Path, stand_in: tuple[Card, DatasetInfo, ServoModel]
+) -> None:
+    card, info, setup = stand_in
     bag = tmp_path / "servo.bag"
     summary = record(
         card,
@@ -252,15 +261,12 @@ def test_servo_recording_replays_to_the_logged_corrections(tmp_path: Path) -> No
     )
 
 
-def test_a_continuous_servo_recording_logs_moving_captures_and_replays(tmp_path: Path) -> None:
+def test_a_continuous_servo_recording_logs_moving_captures_and_replays(
+    tmp_path: Path, stand_in: tuple[Card, DatasetInfo, ServoModel]
+) -> None:
     from plant.errors import BagError
 
-    card = load_card("LED")
-    plant = Plant(card)
-    info = plant.dataset_info()
-    plant.close()
-    geometry = ServoGeometry(info.U, info.f, info.z, info.resolution)
-    setup = ServoModel(_regressor, geometry, ref="stand-in", component="LED")
+    card, info, setup = stand_in
     bag = tmp_path / "continuous"
     summary = record(
         card,
