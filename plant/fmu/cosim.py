@@ -344,6 +344,8 @@ class FmuPlant:
         except Exception as exc:
             raise FmuError(f"restoring the FMU state failed: {exc}") from None
         self._steps = steps
+        if "camera.expose" in self.vr:  # the trigger counter is the state's: count on from it
+            (self._exposures,) = self._fmu.getInt32([VR_EXPOSE])
 
     def close(self) -> None:
         """Terminate and free the instance, remove the unpacked FMU."""

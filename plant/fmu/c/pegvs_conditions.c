@@ -225,10 +225,9 @@ static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int 
   }
 }
 
-void pv_capture(pv_instance* inst) {
-  if (inst->capture_gen == inst->generation) return;
-  inst->capture_index = inst->captures++;
-  inst->capture_gen = inst->generation;
+/* The lights and occluders of capture inst->capture_index written into inst->m: a pure
+ * function of that index and the applied variation. */
+static void pv_capture_writes(pv_instance* inst) {
   const pv_config* cfg = &inst->cfg;
   if (!cfg->conditions || (cfg->nlocal == 0 && cfg->nocc == 0)) return;
   const double* c = pv_cond(inst, inst->applied_var);
@@ -264,6 +263,18 @@ void pv_capture(pv_instance* inst) {
   }
   mj_kinematics(m, inst->d);
   mj_camlight(m, inst->d);
+}
+
+void pv_capture(pv_instance* inst) {
+  if (inst->capture_gen == inst->generation) return;
+  inst->capture_index = inst->captures++;
+  inst->capture_gen = inst->generation;
+  pv_capture_writes(inst);
+}
+
+void pv_capture_show(pv_instance* inst, int64_t index) {
+  inst->capture_index = index;
+  pv_capture_writes(inst);
 }
 
 /* ------------------------------------------------------ image noise (conditions.apply_noise) */

@@ -275,10 +275,9 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate* FMUstate) {
   CHECK(c);
-  if (!FMUstate || size != pv_state_size(CORE(c))) {
-    pv_log(CORE(c), fmi2Error, "logError", "serialized FMU state of %zu bytes does not fit", size);
-    return fmi2Error;
-  }
+  if (!FMUstate || !serializedState) return fmi2Error;
+  /* the size follows from the header (an open exposure makes it larger): checked there */
+  if (pv_state_check(CORE(c), (const uint8_t*)serializedState, size) != PV_OK) return fmi2Error;
   fmi2_state* s = malloc(sizeof(fmi2_state) + size);
   if (!s) return fmi2Error;
   s->size = size;

@@ -163,7 +163,7 @@ fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference valueRef
   CHECK(instance);
   if (nValues < nValueReferences) return fmi3Error;
   for (size_t i = 0; i < nValueReferences; i++) {
-    if (valueReferences[i] != PV_VR_SEED) {
+    if (valueReferences[i] != PV_VR_SEED && valueReferences[i] != PV_VR_EXPOSE) {
       pv_log(CORE(instance), fmi3Error, "logError", "no Int32 variable with value reference %u",
              valueReferences[i]);
       return fmi3Error;
@@ -400,9 +400,9 @@ fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[],
                                    size_t size, fmi3FMUState* FMUState) {
   CHECK(instance);
-  if (!FMUState || size != pv_state_size(CORE(instance))) {
-    pv_log(CORE(instance), fmi3Error, "logError",
-           "serialized FMU state of %zu bytes does not fit", size);
+  if (!FMUState || !serializedState) return fmi3Error;
+  /* the size follows from the header (an open exposure makes it larger): checked there */
+  if (pv_state_check(CORE(instance), (const uint8_t*)serializedState, size) != PV_OK) {
     return fmi3Error;
   }
   fmi3_state* s = malloc(sizeof(fmi3_state) + size);

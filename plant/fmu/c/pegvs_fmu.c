@@ -392,7 +392,9 @@ int pv_do_step(pv_instance* inst, double t, double h) {
            "step %.9g is not a multiple of the timestep %.9g: the remainder is carried", h, dt);
   }
   pv_step_args a = {t, h};
-  return pv_guarded(inst, pv_do_step_impl, &a);
+  int status = pv_guarded(inst, pv_do_step_impl, &a);
+  pv_render_after_guard(inst); /* an exposure may have made the renderer */
+  return status;
 }
 
 double pv_master_time(const pv_instance* inst) { return inst->t_master; }
@@ -801,21 +803,47 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
 
 /* ---------------------------------------------------------------- FMU state
  * Layout (native byte order, this machine only):
- *   magic "PVST" | u32 version | u32 nparam | u32 nstate | u64 state signature
+ *   magic "PVST" | u32 version | u32 nparam | u32 nstate | u32 nsensordata | u32 flags
+ *   | u64 state signature
  *   f64 t_start | f64 t_master | i64 steps_done | i64 seed | u64 warned_bits
- *   i64 target_set | f64 target[3] | f64 start[3] | i64 captures (version 2)
+ *   i64 target_set | f64 target[3] | f64 start[3] | i64 captures
+ *   i64 capture_index | i64 expose | i64 expose_seen | i64 exp_elapsed | i64 exp_next
+ *   | i64 exp_capture | f64 exp_t0 | f64 capture_time (version 3)
  *   | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
+ *   | u32 sums of the open exposure, every camera's image in turn (flags & PV_ST_EXPOSING)
+ *   | u8 crops of the last finished exposure, every camera's in turn (flags & PV_ST_EXPOSED)
  * The capture count travels with the state: after a restore the next new state rendered
- * is capture number `captures`, as it would have been.
+ * is capture number `captures`, as it would have been; a state whose capture was made
+ * (PV_ST_CAPTURED) is that capture again, its lights, occluders and noise.
  * The sensor values are kept so that the outputs after a restore are exactly those seen
- * when the state was taken (MuJoCo computes them before the last integration). */
+ * when the state was taken (MuJoCo computes them before the last integration).
+ *
+ * An exposure open when the state is taken travels with it (its trigger counter, sub-frame
+ * counter, start, capture and the sums of the sub-frames so far), and so do the crops of
+ * the last finished exposure (the crop outputs of a triggered camera): restoring gives the
+ * same sub-frames, crops and mid-exposure time as going on from the save, and a state
+ * saved with no exposure open closes the one open in the instance.  The size therefore
+ * depends on the flags in the header, not on the FMU alone: the sums are 4 bytes per
+ * image value (the LED card: 2 cameras of 160 x 160 px, 614,400 bytes) against a state of
+ * under a kilobyte without them, and a master that saves the state at every communication
+ * point (rollback) saves it mostly outside exposures; reserving the sums in every state
+ * would make each one hundreds of times larger.  The size is still exact: the FMU's
+ * dimensions and the header's flags fix it, and pv_state_check (also used by the
+ * wrappers' deserialization) accepts a buffer only of that size. */
 
 #define PV_STATE_SIG mjSTATE_INTEGRATION
-#define PV_STATE_VERSION 2u
+#define PV_STATE_VERSION 3u
+
+enum {
+  PV_ST_EXPOSING = 1u, /* an exposure is open: its sums follow */
+  PV_ST_EXPOSED = 2u,  /* an exposure was triggered since the reset: its crops follow */
+  PV_ST_CAPTURED = 4u, /* the state was captured: capture_index is its capture */
+  PV_ST_FLAGS = 7u
+};
 
 typedef struct {
   char magic[4];
-  uint32_t version, nparam, nstate, nsensordata, pad;
+  uint32_t version, nparam, nstate, nsensordata, flags;
   uint64_t sig;
   double t_start, t_master;
   int64_t steps_done, seed;
@@ -823,16 +851,32 @@ typedef struct {
   int64_t target_set;
   double target[3], start[3];
   int64_t captures;
+  int64_t capture_index, expose, expose_seen, exp_elapsed, exp_next, exp_capture;
+  double exp_t0, capture_time;
 } pv_state_header;
 
-size_t pv_state_size(const pv_instance* inst) {
+static size_t pv_state_size_for(const pv_instance* inst, uint32_t flags) {
   size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
-  return sizeof(pv_state_header) +
-         sizeof(double) * ((size_t)inst->cfg.nparam + nstate + (size_t)inst->m->nsensordata);
+  size_t n = sizeof(pv_state_header) +
+             sizeof(double) * ((size_t)inst->cfg.nparam + nstate + (size_t)inst->m->nsensordata);
+  if (flags & PV_ST_EXPOSING) n += pv_exposure_sums_size(inst);
+  if (flags & PV_ST_EXPOSED) n += pv_exposure_crops_size(inst);
+  return n;
 }
 
+static uint32_t pv_state_flags(const pv_instance* inst) {
+  uint32_t flags = 0;
+  if (inst->render && inst->exposing) flags |= PV_ST_EXPOSING;
+  if (inst->render && inst->exposed) flags |= PV_ST_EXPOSED;
+  if (inst->capture_gen != 0 && inst->capture_gen == inst->generation) flags |= PV_ST_CAPTURED;
+  return flags;
+}
+
+size_t pv_state_size(const pv_instance* inst) { return pv_state_size_for(inst, pv_state_flags(inst)); }
+
 int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
-  if (size < pv_state_size(inst)) {
+  const uint32_t flags = pv_state_flags(inst);
+  if (size < pv_state_size_for(inst, flags)) {
     pv_log(inst, PV_ERROR, "logError", "state buffer too small");
     return PV_ERROR;
   }
@@ -844,6 +888,7 @@ int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
   h.nstate = (uint32_t)mj_stateSize(inst->m, PV_STATE_SIG);
   h.sig = PV_STATE_SIG;
   h.nsensordata = (uint32_t)inst->m->nsensordata;
+  h.flags = flags;
   h.t_start = inst->t_start;
   h.t_master = inst->t_master;
   h.steps_done = inst->steps_done;
@@ -853,11 +898,91 @@ int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
   memcpy(h.target, inst->target, sizeof(h.target));
   memcpy(h.start, inst->start, sizeof(h.start));
   h.captures = inst->captures;
+  h.capture_index = inst->capture_index;
+  h.expose = inst->expose;
+  h.expose_seen = inst->expose_seen;
+  h.exp_elapsed = inst->exp_elapsed;
+  h.exp_next = inst->exp_next;
+  h.exp_capture = inst->exp_capture;
+  h.exp_t0 = inst->exp_t0;
+  h.capture_time = inst->capture_time;
   memcpy(buffer, &h, sizeof(h));
   double* p = (double*)(void*)(buffer + sizeof(h));
   memcpy(p, inst->applied_var, sizeof(double) * h.nparam);
   mj_getState(inst->m, inst->d, p + h.nparam, PV_STATE_SIG);
   memcpy(p + h.nparam + h.nstate, inst->d->sensordata, sizeof(double) * h.nsensordata);
+  uint8_t* sums = (uint8_t*)(p + h.nparam + h.nstate + h.nsensordata);
+  uint8_t* crops = sums + ((flags & PV_ST_EXPOSING) ? pv_exposure_sums_size(inst) : 0);
+  pv_exposure_save(inst, (flags & PV_ST_EXPOSING) ? sums : NULL,
+                   (flags & PV_ST_EXPOSED) ? crops : NULL);
+  return PV_OK;
+}
+
+int pv_state_check(const pv_instance* inst, const uint8_t* buffer, size_t size) {
+  pv_state_header h;
+  if (size < 8) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state truncated: %zu bytes, not even a header", size);
+    return PV_ERROR;
+  }
+  memcpy(&h, buffer, 8); /* magic and version: every version starts with them */
+  if (memcmp(h.magic, "PVST", 4) != 0) {
+    pv_log(inst, PV_ERROR, "logError", "not a pegvs FMU state (%zu bytes, no PVST magic)", size);
+    return PV_ERROR;
+  }
+  if (h.version != PV_STATE_VERSION) {
+    pv_log(inst, PV_ERROR, "logError",
+           "FMU state of version %u: this FMU reads version %u only (a state saved by another "
+           "build of the pegvs FMU)",
+           h.version, PV_STATE_VERSION);
+    return PV_ERROR;
+  }
+  if (size < sizeof(h)) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state truncated: %zu bytes, its header has %zu",
+           size, sizeof(h));
+    return PV_ERROR;
+  }
+  memcpy(&h, buffer, sizeof(h));
+  size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
+  if (h.nparam != (uint32_t)inst->cfg.nparam || h.nstate != nstate || h.sig != PV_STATE_SIG ||
+      h.nsensordata != (uint32_t)inst->m->nsensordata) {
+    pv_log(inst, PV_ERROR, "logError",
+           "FMU state does not belong to this FMU (%u parameters, %u state and %u sensor values; "
+           "this FMU has %d, %zu and %lld)",
+           h.nparam, h.nstate, h.nsensordata, inst->cfg.nparam, nstate,
+           (long long)inst->m->nsensordata);
+    return PV_ERROR;
+  }
+  if (h.flags & ~(uint32_t)PV_ST_FLAGS) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state has unknown flags 0x%x", h.flags);
+    return PV_ERROR;
+  }
+  size_t want = pv_state_size_for(inst, h.flags);
+  if (size != want) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state %s: %zu bytes, its header says %zu%s",
+           size < want ? "truncated" : "too long", size, want,
+           (h.flags & PV_ST_EXPOSING) ? " (with an open exposure's sums)" : "");
+    return PV_ERROR;
+  }
+  if ((h.flags & (PV_ST_EXPOSING | PV_ST_EXPOSED)) && !inst->want_render) {
+    pv_log(inst, PV_ERROR, "logError",
+           "FMU state holds a camera exposure, but this instance renders no cameras");
+    return PV_ERROR;
+  }
+  if ((h.flags & PV_ST_EXPOSING) &&
+      (!(h.flags & PV_ST_EXPOSED) || h.exp_next < 0 || h.exp_next > inst->cfg.subframes ||
+       h.exp_elapsed < 0 || h.exp_elapsed > inst->cfg.exposure_steps || h.exp_capture < 0 ||
+       h.exp_capture >= h.captures)) {
+    pv_log(inst, PV_ERROR, "logError",
+           "FMU state has an inconsistent open exposure (sub-frame %lld of %d after %lld of %d "
+           "steps, capture %lld of %lld)",
+           (long long)h.exp_next, inst->cfg.subframes, (long long)h.exp_elapsed,
+           inst->cfg.exposure_steps, (long long)h.exp_capture, (long long)h.captures);
+    return PV_ERROR;
+  }
+  if (h.expose < 0 || h.expose_seen < 0) {
+    pv_log(inst, PV_ERROR, "logError", "FMU state has a negative exposure counter");
+    return PV_ERROR;
+  }
   return PV_OK;
 }
 
@@ -866,10 +991,15 @@ typedef struct {
   const double* var;
   const double* mjstate;
   const double* sensordata;
+  const uint8_t* sums;   /* NULL: no open exposure */
+  const uint8_t* crops;  /* NULL: no exposure since the reset */
 } pv_set_state_args;
 
 static int pv_state_set_impl(pv_instance* inst, void* arg) {
   pv_set_state_args* a = (pv_set_state_args*)arg;
+  const pv_state_header* h = a->h;
+  /* first what may fail without MuJoCo's help (the renderer, on a fresh instance) */
+  if (pv_exposure_load(inst, a->sums, a->crops) != PV_OK) return PV_ERROR;
   size_t nvar = (size_t)inst->cfg.nparam;
   if (memcmp(a->var, inst->applied_var, sizeof(double) * nvar) != 0) {
     if (pv_apply_variation(inst, a->var) != PV_OK) return PV_ERROR;
@@ -879,41 +1009,53 @@ static int pv_state_set_impl(pv_instance* inst, void* arg) {
   mj_setState(inst->m, inst->d, a->mjstate, PV_STATE_SIG);
   mj_forward(inst->m, inst->d);
   memcpy(inst->d->sensordata, a->sensordata, sizeof(double) * (size_t)inst->m->nsensordata);
-  inst->t_start = a->h->t_start;
-  inst->t_master = a->h->t_master;
-  inst->steps_done = a->h->steps_done;
-  inst->seed = a->h->seed;
-  inst->warned_bits = a->h->warned_bits;
-  inst->target_set = (int)a->h->target_set;
-  memcpy(inst->target, a->h->target, sizeof(inst->target));
-  memcpy(inst->start, a->h->start, sizeof(inst->start));
-  inst->captures = a->h->captures;
+  inst->t_start = h->t_start;
+  inst->t_master = h->t_master;
+  inst->steps_done = h->steps_done;
+  inst->seed = h->seed;
+  inst->warned_bits = h->warned_bits;
+  inst->target_set = (int)h->target_set;
+  memcpy(inst->target, h->target, sizeof(inst->target));
+  memcpy(inst->start, h->start, sizeof(inst->start));
+  inst->captures = h->captures;
+  inst->expose = h->expose;
+  inst->expose_seen = h->expose_seen;
+  inst->exposing = (h->flags & PV_ST_EXPOSING) != 0;
+  inst->exposed = (h->flags & PV_ST_EXPOSED) != 0;
+  inst->exp_elapsed = h->exp_elapsed;
+  inst->exp_next = (int)h->exp_next;
+  inst->exp_capture = h->exp_capture;
+  inst->exp_t0 = h->exp_t0;
+  inst->capture_time = h->capture_time;
   inst->generation++;
+  /* the model shows the capture the state was in: the open exposure's (its sub-frames to
+     come) or the state's own, as when the state was taken */
+  if (inst->exposing) pv_capture_show(inst, h->exp_capture);
+  else if (h->flags & PV_ST_CAPTURED) pv_capture_show(inst, h->capture_index);
+  inst->capture_index = h->capture_index;
+  inst->capture_gen = (h->flags & PV_ST_CAPTURED) ? inst->generation : 0;
   return PV_OK;
 }
 
 int pv_state_set(pv_instance* inst, const uint8_t* buffer, size_t size) {
+  if (pv_state_check(inst, buffer, size) != PV_OK) return PV_ERROR;
   pv_state_header h;
-  if (size < sizeof(h)) {
-    pv_log(inst, PV_ERROR, "logError", "FMU state too short (%zu bytes)", size);
-    return PV_ERROR;
-  }
   memcpy(&h, buffer, sizeof(h));
-  size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
-  if (memcmp(h.magic, "PVST", 4) != 0 || h.version != PV_STATE_VERSION ||
-      h.nparam != (uint32_t)inst->cfg.nparam || h.nstate != nstate || h.sig != PV_STATE_SIG ||
-      h.nsensordata != (uint32_t)inst->m->nsensordata ||
-      size != pv_state_size(inst)) {
-    pv_log(inst, PV_ERROR, "logError", "FMU state does not belong to this FMU (%zu bytes)", size);
-    return PV_ERROR;
-  }
   /* copy out of the (possibly unaligned) buffer */
-  size_t nd = (size_t)h.nparam + nstate + h.nsensordata;
+  size_t nd = (size_t)h.nparam + h.nstate + h.nsensordata;
   double* vals = malloc(sizeof(double) * (nd ? nd : 1));
   if (!vals) return PV_ERROR;
   memcpy(vals, buffer + sizeof(h), sizeof(double) * nd);
-  pv_set_state_args a = {&h, vals, vals + h.nparam, vals + h.nparam + nstate};
+  const uint8_t* sums = buffer + sizeof(h) + sizeof(double) * nd;
+  const uint8_t* crops = sums + ((h.flags & PV_ST_EXPOSING) ? pv_exposure_sums_size(inst) : 0);
+  pv_set_state_args a = {&h,
+                         vals,
+                         vals + h.nparam,
+                         vals + h.nparam + h.nstate,
+                         (h.flags & PV_ST_EXPOSING) ? sums : NULL,
+                         (h.flags & PV_ST_EXPOSED) ? crops : NULL};
   int status = pv_guarded(inst, pv_state_set_impl, &a);
+  pv_render_after_guard(inst);
   free(vals);
   if (status == PV_OK) inst->mode = PV_MODE_STEP;
   return status;

@@ -173,6 +173,17 @@ int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n)
 int pv_exposure_begin(pv_instance* inst);
 int pv_exposure_subframe(pv_instance* inst);
 int pv_exposure_finish(pv_instance* inst);
+/* the FMU state's exposure sections (pegvs_fmu.c): the open exposure's sums (uint32, every
+ * camera's image in turn) and the last finished exposure's crops (every camera's in turn);
+ * save copies them out (either pointer may be NULL; the renderer exists when they are
+ * asked for), load copies them in, making the renderer and the sums on need (guarded) */
+size_t pv_exposure_sums_size(const pv_instance* inst);
+size_t pv_exposure_crops_size(const pv_instance* inst);
+void pv_exposure_save(const pv_instance* inst, uint8_t* sums, uint8_t* crops);
+int pv_exposure_load(pv_instance* inst, const uint8_t* sums, const uint8_t* crops);
+/* after a guarded call that may have made the renderer: the clean-up of a MuJoCo error
+ * inside it (the GL environment lock, a half-made renderer) */
+void pv_render_after_guard(pv_instance* inst);
 void pv_render_free(pv_instance* inst);
 
 /* pegvs_conditions.c: the per-insertion condition writes (after the variation's), the
@@ -182,6 +193,9 @@ void pv_render_free(pv_instance* inst);
 int pv_find_condition_ids(pv_instance* inst);
 void pv_apply_conditions(pv_instance* inst, const double* var);
 void pv_capture(pv_instance* inst);
+/* capture `index` made the current one again: its writes into inst->m, the capture count
+ * untouched (a restored FMU state) */
+void pv_capture_show(pv_instance* inst, int64_t index);
 void pv_noise(const pv_instance* inst, int cam, uint8_t* rgb, int w, int h, uint8_t* scratch);
 
 /* pegvs_fmu.c: run fn(inst, arg) with MuJoCo errors turned into PV_ERROR. */

@@ -600,14 +600,31 @@ static int pv_render_impl(pv_instance* inst, void* arg) {
   return PV_OK;
 }
 
-int pv_exposure_begin(pv_instance* inst) {
+/* Values of camera j's sums: its image, not the offscreen buffer (the FMU state holds them). */
+static size_t pv_acc_count(const pv_instance* inst, int j) {
+  return (size_t)inst->cfg.cam[j].width * (size_t)inst->cfg.cam[j].height * 3;
+}
+
+/* The renderer and every camera's sums, made on first need. */
+static int pv_exposure_ready(pv_instance* inst) {
   if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
   pv_render* r = inst->render;
   for (int j = 0; j < inst->cfg.ncam; j++) {
-    if (!r->acc[j]) r->acc[j] = malloc((size_t)r->max_w * (size_t)r->max_h * 3 * sizeof(uint32_t));
-    if (!r->acc[j]) return PV_ERROR;
-    const pv_camera_cfg* c = &inst->cfg.cam[j];
-    memset(r->acc[j], 0, (size_t)c->width * (size_t)c->height * 3 * sizeof(uint32_t));
+    if (!r->acc[j]) r->acc[j] = malloc(pv_acc_count(inst, j) * sizeof(uint32_t));
+    if (!r->acc[j]) {
+      pv_log(inst, PV_ERROR, "logError", "out of memory for the exposure sums of camera %s",
+             inst->cfg.cam[j].name);
+      return PV_ERROR;
+    }
+  }
+  return PV_OK;
+}
+
+int pv_exposure_begin(pv_instance* inst) {
+  if (pv_exposure_ready(inst) != PV_OK) return PV_ERROR;
+  pv_render* r = inst->render;
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    memset(r->acc[j], 0, pv_acc_count(inst, j) * sizeof(uint32_t));
   }
   pv_capture(inst); /* the exposure is one capture: its lights, occluders and noise */
   inst->exp_capture = inst->capture_index;
@@ -618,8 +635,7 @@ int pv_exposure_subframe(pv_instance* inst) {
   pv_render* r = inst->render;
   for (int j = 0; j < inst->cfg.ncam; j++) {
     if (pv_render_raw(inst, j) != PV_OK) return PV_ERROR;
-    const pv_camera_cfg* c = &inst->cfg.cam[j];
-    size_t n = (size_t)c->width * (size_t)c->height * 3;
+    size_t n = pv_acc_count(inst, j);
     uint32_t* acc = r->acc[j];
     for (size_t i = 0; i < n; i++) acc[i] += r->rgb[i];
   }
@@ -642,6 +658,60 @@ int pv_exposure_finish(pv_instance* inst) {
   return PV_OK;
 }
 
+/* ------------------------------------------------------ exposures in the FMU state */
+
+size_t pv_exposure_sums_size(const pv_instance* inst) {
+  size_t n = 0;
+  for (int j = 0; j < inst->cfg.ncam; j++) n += pv_acc_count(inst, j);
+  return n * sizeof(uint32_t);
+}
+
+size_t pv_exposure_crops_size(const pv_instance* inst) {
+  return (size_t)inst->cfg.ncam * (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+}
+
+void pv_exposure_save(const pv_instance* inst, uint8_t* sums, uint8_t* crops) {
+  const pv_render* r = inst->render;
+  const size_t ncrop = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    if (sums) {
+      size_t n = pv_acc_count(inst, j) * sizeof(uint32_t);
+      memcpy(sums, r->acc[j], n);
+      sums += n;
+    }
+    if (crops) {
+      memcpy(crops, r->crop[j], ncrop);
+      crops += ncrop;
+    }
+  }
+}
+
+int pv_exposure_load(pv_instance* inst, const uint8_t* sums, const uint8_t* crops) {
+  if (!sums && !crops) return PV_OK;
+  if ((sums ? pv_exposure_ready(inst) : pv_render_ready(inst)) != PV_OK) return PV_ERROR;
+  pv_render* r = inst->render;
+  const size_t ncrop = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    if (sums) {
+      size_t n = pv_acc_count(inst, j) * sizeof(uint32_t);
+      memcpy(r->acc[j], sums, n);
+      sums += n;
+    }
+    if (crops) {
+      memcpy(r->crop[j], crops, ncrop);
+      crops += ncrop;
+    }
+  }
+  return PV_OK;
+}
+
+void pv_render_after_guard(pv_instance* inst) {
+  pv_gl_env_end(); /* still held only if a MuJoCo error left mjr_makeContext */
+  /* a MuJoCo error inside pv_render_create jumps past its clean-up: free the half-made
+     renderer here, so that it neither leaks nor is used by the next call */
+  if (inst->render && !inst->render->ready) pv_render_free(inst);
+}
+
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n) {
   pv_render* r = inst->render;
   if (inst->exposed && r) { /* a triggered camera: its last finished exposure */
@@ -652,10 +722,7 @@ int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n)
   if (!r || r->crop_gen[cam] != inst->generation) {
     pv_render_args a = {cam};
     int status = pv_guarded(inst, pv_render_impl, &a);
-    pv_gl_env_end(); /* still held only if a MuJoCo error left mjr_makeContext */
-    /* a MuJoCo error inside pv_render_create jumps past its clean-up: free the half-made
-       renderer here, so that it neither leaks nor is used by the next call */
-    if (inst->render && !inst->render->ready) pv_render_free(inst);
+    pv_render_after_guard(inst);
     if (status != PV_OK) return status;
     r = inst->render;
   }
