@@ -16,6 +16,13 @@ the outputs read every tick, one MuJoCo step per tick), 1-3 in alternating round
    the same process in alternating rounds, so that a change of the machine's
    load hits both; the re-read of an already rendered crop is reported too
    (a copy: it says nothing about rendering).
+5. the covered fractions (FMI 3.0, ``camera.camJ.covered``) in the world ``all``, an
+   occluder in every view at every capture: per capture of every camera, the crops
+   alone, and the extra time of reading the covered fractions after them (a
+   segmentation render, mask and crop per camera inside the FMU) through fmpy,
+   against the Python plant's ``occlusion`` after ``crops()``, in alternating rounds.
+   The worst case: in a world within the card's ranges only the cameras with an
+   occluder in view pay it, and without occluders it is a read of zeros.
 
 Figures to reach: C host >= 1x the Python plant's step rate; a camera crop
 after a step, rendered and read through fmpy (what ``vsplant cosim``'s servo
@@ -27,6 +34,7 @@ calling thread's time per crop), hence the allowance.  Prints the figures and
 writes ``bench/fmu.json``.
 
     python bench/fmu.py [--card LED] [--steps 20000] [--images 40] [--rounds 3]
+                        [--captures 40]
 """
 
 from __future__ import annotations
@@ -166,12 +174,54 @@ def bench_images(card: Any, fmu: Path, images: int, rounds: int = 4) -> dict[str
     }
 
 
+def bench_covered(card: Any, fmu: Path, captures: int, rounds: int = 4) -> dict[str, float]:
+    """Per capture (every camera): the crops, then the covered fractions read after them,
+    through fmpy on the FMU of the world ``all`` and on the Python plant of that world."""
+    plant = Plant(card, sample_variation(card, SEED, "all"), seed=SEED)
+    f_crops: list[float] = []
+    f_cov: list[float] = []
+    p_crops: list[float] = []
+    p_cov: list[float] = []
+    try:
+        with FmuPlant(fmu, seed=SEED) as p:
+            p.crops(), p.occlusion  # the first reads create the GL contexts: not timed
+            plant.crops(), plant.occlusion
+            per_round = max(1, captures // rounds)
+            for _ in range(rounds):
+                for who, crops_t, cov_t in ((p, f_crops, f_cov), (plant, p_crops, p_cov)):
+                    for _ in range(per_round):
+                        who.step(1)
+                        t0 = time.perf_counter()
+                        who.crops()
+                        t1 = time.perf_counter()
+                        covered = who.occlusion
+                        t2 = time.perf_counter()
+                        assert (covered > 0).all()  # 'all': an occluder in every view
+                        crops_t.append(t1 - t0)
+                        cov_t.append(t2 - t1)
+    finally:
+        plant.close()
+    ms = 1e3
+    return {
+        "captures": float(len(f_cov)),
+        "fmpy_crops_ms": ms * float(np.mean(f_crops)),
+        "fmpy_covered_ms": ms * float(np.mean(f_cov)),
+        "fmpy_covered_median_ms": ms * float(np.median(f_cov)),
+        "python_crops_ms": ms * float(np.mean(p_crops)),
+        "python_covered_ms": ms * float(np.mean(p_cov)),
+        "python_covered_median_ms": ms * float(np.median(p_cov)),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--card", default="LED")
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--images", type=int, default=40)
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of the steps")
+    parser.add_argument(
+        "--captures", type=int, default=40, help="captures of the covered-fraction figure"
+    )
     args = parser.parse_args()
     card = load_card(args.card)
     load_before = os.getloadavg()
@@ -179,6 +229,7 @@ def main() -> None:
     try:
         fmu2 = export_fmu(card, 2, work / f"{card.name}2.fmu")
         fmu3 = export_fmu(card, 3, work / f"{card.name}3.fmu")
+        fmu3_all = export_fmu(card, 3, work / f"{card.name}3-all.fmu", n_seeds=8, world="all")
         host = build_host(work)
         d2 = unpack(fmu2, work / "u2")
         d3 = unpack(fmu3, work / "u3")
@@ -192,6 +243,7 @@ def main() -> None:
             )
         ch3 = run_host(host, d3, "--steps", "10", "--crops", str(args.images))
         img = bench_images(card, fmu3, args.images)
+        cov = bench_covered(card, fmu3_all, args.captures)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     same = all(
@@ -225,6 +277,19 @@ def main() -> None:
         "crop_reread_ms_fmpy": img["fmpy_reread_ms"],
         "crop_fmpy_vs_python": img["fmpy_render_and_read_ms"] / img["python_render_and_crop_ms"],
         "crop_c_host_vs_python": ch3["crop_ms"] / img["python_render_and_crop_ms"],
+        "covered": {
+            "world": "all",
+            "cameras": card.cameras.count,
+            "captures": int(cov["captures"]),
+            "fmpy_crops_ms_per_capture": cov["fmpy_crops_ms"],
+            "fmpy_covered_extra_ms_per_capture": cov["fmpy_covered_ms"],
+            "fmpy_covered_extra_median_ms_per_capture": cov["fmpy_covered_median_ms"],
+            "fmpy_covered_vs_crops": cov["fmpy_covered_ms"] / cov["fmpy_crops_ms"],
+            "python_crops_ms_per_capture": cov["python_crops_ms"],
+            "python_covered_extra_ms_per_capture": cov["python_covered_ms"],
+            "python_covered_extra_median_ms_per_capture": cov["python_covered_median_ms"],
+            "fmpy_covered_vs_python": cov["fmpy_covered_ms"] / cov["python_covered_ms"],
+        },
         "targets": {
             "c_host_vs_python": ">= 1",
             "crop_fmpy_vs_python": f"<= {CROP_TARGET}",
@@ -261,6 +326,23 @@ def main() -> None:
         f"({result['crop_c_host_vs_python']:.2f}x, own process)"
     )
     print(f"  FMU / fmpy, re-read of a rendered crop: {img['fmpy_reread_ms']:.4f}  (a copy)")
+    c = result["covered"]
+    print(
+        f"covered fractions, world 'all' (an occluder in every view), ms per capture of"
+        f" {c['cameras']} cameras (mean; median), {c['captures']} captures:"
+    )
+    print(
+        f"  FMU (FMI 3.0) / fmpy: crops {c['fmpy_crops_ms_per_capture']:.3f}, covered after"
+        f" them +{c['fmpy_covered_extra_ms_per_capture']:.3f};"
+        f" {c['fmpy_covered_extra_median_ms_per_capture']:.3f}"
+        f"  (x{c['fmpy_covered_vs_crops']:.2f} of the crops)"
+    )
+    print(
+        f"  Python plant:         crops {c['python_crops_ms_per_capture']:.3f}, occlusion after"
+        f" them +{c['python_covered_extra_ms_per_capture']:.3f};"
+        f" {c['python_covered_extra_median_ms_per_capture']:.3f}"
+        f"  (FMU x{c['fmpy_covered_vs_python']:.2f} of it)"
+    )
     out = Path(__file__).with_suffix(".json")
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")

@@ -38,6 +38,7 @@ VR_SEED = 100
 VR_VARIATION0 = 101
 VR_CROP0 = 1000
 VR_CROP_BINARY0 = 2000
+VR_COVERED0 = 3000
 
 WORKSPACE_MIN = (-0.05, -0.05, -0.02)
 WORKSPACE_MAX = (0.05, 0.05, 0.10)
@@ -396,6 +397,23 @@ def fmu_variables(
                     "output",
                     "discrete",
                     f"The same crop of cam{j} as {r * r * 3} raw bytes (one Binary value)",
+                    fmi3_only=True,
+                )
+            )
+        for j in range(card.cameras.count):
+            out.append(
+                Var(
+                    f"camera.cam{j}.covered",
+                    VR_COVERED0 + j,
+                    "Real",
+                    "output",
+                    "discrete",
+                    f"EVALUATION ONLY (simulator truth): the share of cam{j}'s crop an occluder"
+                    " covers at the capture its crop shows (an exposure's: where it began),"
+                    " measured by a segmentation render; 0 without an occluder in view",
+                    min=0.0,
+                    max=1.0,
+                    evaluation_only=True,
                     fmi3_only=True,
                 )
             )

@@ -3,7 +3,8 @@
 :class:`FmuPlant` puts the FMU behind the part of the :class:`plant.Plant`
 interface that :func:`plant.cell.loop.run_controller` uses (``time``,
 ``tcp_position``, ``force_along_l``, ``inserted``, ``set_target``, ``step``,
-``crops``), so the very same master loop and the very same controllers run
+``crops``; and ``occlusion`` for the evaluation), so the very same master loop and the
+very same controllers run
 against the Python plant and against the FMU: ``step(n)`` is one FMI
 communication step of ``n`` MuJoCo timesteps.  :func:`run_cosim` runs the
 spiral search or the visual servo followed by the spiral (FMI 3.0, cameras
@@ -29,6 +30,7 @@ from plant.errors import FmuError
 from plant.fmu._variables import (
     CONDITION_PARAMETERS,
     VR_CAPTURE_TIME,
+    VR_COVERED0,
     VR_CROP0,
     VR_CROP_BINARY0,
     VR_DEPTH,
@@ -103,6 +105,8 @@ class FmuPlant:
             )
             # FMI 3.0 FMUs exported with cameras=False (--no-cameras) have no crop outputs
             self.has_cameras = any(name.endswith(".crop_bytes") for name in self.vr)
+            # FMUs exported since the covered fractions have camera.camJ.covered outputs
+            self.has_covered = "camera.cam0.covered" in self.vr
             self.timestep = float(self.md.defaultExperiment.stepSize)
             self.model = SimpleNamespace(opt=SimpleNamespace(timestep=self.timestep))
             self._instantiate(instance_name, logging)
@@ -303,6 +307,25 @@ class FmuPlant:
             except Exception as exc:
                 raise FmuError(f"reading the crop of cam{j} failed: {exc}") from None
         return out
+
+    @property
+    def occlusion(self) -> NDArray[np.float32]:
+        """Per camera, the fraction of its crop an occluder covers at the capture the crops
+        show (the ``camera.camJ.covered`` outputs, measured inside the FMU by a segmentation
+        render; zeros without occluders in view), as float32 like
+        :attr:`plant.sim.physics.Plant.occlusion`.  Read on a new state it makes that state
+        a capture, as a crop read does; after an exposure, the exposure's (where it began)."""
+        if not self.has_covered:
+            raise FmuError(
+                f"{self.path.name} has no covered-fraction outputs (camera.camJ.covered):"
+                " export it again with --fmi 3 and cameras"
+            )
+        n = self.card.cameras.count
+        try:
+            values = self._fmu.getFloat64([VR_COVERED0 + j for j in range(n)])
+        except Exception as exc:
+            raise FmuError(f"reading the covered fractions failed: {exc}") from None
+        return np.asarray(values, dtype=np.float64).astype(np.float32)
 
     def get_state(self) -> bytes:
         """The FMU state, serialized (self-contained: variation, time, physics, targets)."""

@@ -218,6 +218,7 @@ static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int 
     m->geom_size[3 * g + 2] = 0.5 * cfg->occ_thickness;
     present[rc->slot] = 1;
   }
+  inst->occ_in_view[j] = nrect > 0; /* conditions.py CaptureDraw.occluded */
   for (int s = 0; s < PV_OCC_SLOTS; s++) {
     if (present[s]) continue;
     int b = inst->occ_body[j][s];

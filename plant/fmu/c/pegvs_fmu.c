@@ -498,6 +498,9 @@ static void pv_set_defaults(pv_instance* inst) {
   inst->expose = inst->expose_seen = 0;
   inst->exposing = inst->exposed = 0;
   inst->capture_time = -1.0;
+  memset(inst->covered, 0, sizeof(inst->covered));
+  memset(inst->covered_gen, 0, sizeof(inst->covered_gen));
+  memset(inst->exp_covered, 0, sizeof(inst->exp_covered));
 }
 
 pv_instance* pv_new(const char* instance_name, const char* resource_dir, int want_render,
@@ -672,6 +675,9 @@ int pv_get_real(pv_instance* inst, uint32_t vr, double* value) {
     *value = inst->var[vr - PV_VR_VARIATION0];
     return PV_OK;
   }
+  if (vr >= PV_VR_COVERED0 && vr < (uint32_t)(PV_VR_COVERED0 + inst->cfg.ncam)) {
+    return pv_get_covered(inst, vr, value);
+  }
   pv_log(inst, PV_ERROR, "logError", "no Real variable with value reference %u", vr);
   return PV_ERROR;
 }
@@ -801,6 +807,20 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
   return pv_render_crop(inst, j, bytes, nbytes);
 }
 
+int pv_get_covered(pv_instance* inst, uint32_t vr, double* value) {
+  if (vr < PV_VR_COVERED0 || vr >= (uint32_t)(PV_VR_COVERED0 + inst->cfg.ncam)) {
+    pv_log(inst, PV_ERROR, "logError", "no covered fraction with value reference %u", vr);
+    return PV_ERROR;
+  }
+  if (!inst->want_render) {
+    pv_log(inst, PV_ERROR, "logError", "%s",
+           inst->cfg.render ? "this instance was created without cameras"
+                            : "this FMU was exported without camera outputs");
+    return PV_ERROR;
+  }
+  return pv_render_covered(inst, (int)(vr - PV_VR_COVERED0), value);
+}
+
 /* ---------------------------------------------------------------- FMU state
  * Layout (native byte order, this machine only):
  *   magic "PVST" | u32 version | u32 nparam | u32 nstate | u32 nsensordata | u32 flags
@@ -810,8 +830,10 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
  *   i64 capture_index | i64 expose | i64 expose_seen | i64 exp_elapsed | i64 exp_next
  *   | i64 exp_capture | f64 exp_t0 | f64 capture_time (version 3)
  *   | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
- *   | u32 sums of the open exposure, every camera's image in turn (flags & PV_ST_EXPOSING)
- *   | u8 crops of the last finished exposure, every camera's in turn (flags & PV_ST_EXPOSED)
+ *   | u32 sums of the open exposure, every camera's image in turn, then f64 covered[ncam],
+ *     the open exposure's covered fractions (flags & PV_ST_EXPOSING; version 4)
+ *   | u8 crops of the last finished exposure, every camera's in turn, then f64 covered[ncam],
+ *     its covered fractions (flags & PV_ST_EXPOSED; version 4)
  * The capture count travels with the state: after a restore the next new state rendered
  * is capture number `captures`, as it would have been; a state whose capture was made
  * (PV_ST_CAPTURED) is that capture again, its lights, occluders and noise.
@@ -821,8 +843,11 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
  * An exposure open when the state is taken travels with it (its trigger counter, sub-frame
  * counter, start, capture and the sums of the sub-frames so far), and so do the crops of
  * the last finished exposure (the crop outputs of a triggered camera): restoring gives the
- * same sub-frames, crops and mid-exposure time as going on from the save, and a state
- * saved with no exposure open closes the one open in the instance.  The size therefore
+ * same sub-frames, crops, covered fractions and mid-exposure time as going on from the save
+ * (an exposure's covered fractions are measured when it begins, so they travel with it;
+ * those of a state's own capture are measured again on need, from the same capture of the
+ * same state), and a state saved with no exposure open closes the one open in the
+ * instance.  The size therefore
  * depends on the flags in the header, not on the FMU alone: the sums are 4 bytes per
  * image value (the LED card: 2 cameras of 160 x 160 px, 614,400 bytes) against a state of
  * under a kilobyte without them, and a master that saves the state at every communication
@@ -832,7 +857,7 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
  * wrappers' deserialization) accepts a buffer only of that size. */
 
 #define PV_STATE_SIG mjSTATE_INTEGRATION
-#define PV_STATE_VERSION 3u
+#define PV_STATE_VERSION 4u
 
 enum {
   PV_ST_EXPOSING = 1u, /* an exposure is open: its sums follow */

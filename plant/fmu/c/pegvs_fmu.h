@@ -40,7 +40,9 @@ enum {
   PV_VR_SEED = 100,
   PV_VR_VARIATION0 = 101,      /* 101 .. 101 + nvariation - 1 */
   PV_VR_CROP0 = 1000,          /* UInt8 array [r, r, 3] of camera j at 1000 + j (FMI 3.0) */
-  PV_VR_CROP_BINARY0 = 2000    /* same bytes as one Binary value at 2000 + j (FMI 3.0) */
+  PV_VR_CROP_BINARY0 = 2000,   /* same bytes as one Binary value at 2000 + j (FMI 3.0) */
+  PV_VR_COVERED0 = 3000        /* Float64: the share of camera j's crop an occluder covers at
+                                  the capture its crop shows, at 3000 + j (FMI 3.0) */
 };
 
 #define PV_MAX_VARIATION 256
@@ -79,6 +81,9 @@ int pv_set_int(pv_instance* inst, uint32_t vr, int64_t value);
 int pv_get_bool(pv_instance* inst, uint32_t vr, int* value);
 /* The crop of camera j ([r, r, 3] bytes, row-major, rows top-down), rendered when stale. */
 int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* nbytes);
+/* The share of camera j's crop an occluder covers (vr PV_VR_COVERED0 + j), measured by a
+ * segmentation render when stale and the capture has an occluder in that camera's view. */
+int pv_get_covered(pv_instance* inst, uint32_t vr, double* value);
 int pv_num_cameras(const pv_instance* inst);
 int pv_num_variation(const pv_instance* inst);
 

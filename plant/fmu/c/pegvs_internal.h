@@ -149,6 +149,15 @@ struct pv_instance {
   double exp_t0;             /* time the exposure began */
   double capture_time;       /* mid-exposure time of the last finished exposure, -1: none */
 
+  /* the covered fractions (plant/sim/physics.py Plant.occlusion): per camera, the share of
+   * its crop an occluder covers at the capture its crop output shows */
+  int occ_in_view[PV_MAX_CAMERAS];       /* the capture the model shows has an occluder in
+                                            camera j's view (pegvs_conditions.c) */
+  double covered[PV_MAX_CAMERAS];        /* the outputs: of the state's capture, or once an
+                                            exposure was triggered, of the last finished one */
+  uint64_t covered_gen[PV_MAX_CAMERAS];  /* generation covered[j] was measured at, 0 = never */
+  double exp_covered[PV_MAX_CAMERAS];    /* the open exposure's, measured when it began */
+
   pv_mode mode;
   uint64_t warned_bits;     /* MuJoCo warnings already logged once */
 
@@ -167,6 +176,8 @@ void pv_config_free(pv_config* cfg);
 
 /* pegvs_render.c */
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n);
+/* camera cam's covered fraction (inst->covered), measured when stale (guarded) */
+int pv_render_covered(pv_instance* inst, int cam, double* value);
 /* an exposure: its capture and the renderer (begin), one sub-frame of every camera added
  * to the sums (subframe), the rounded means through noise and crop into the outputs
  * (finish); called inside a guarded step */
@@ -174,7 +185,8 @@ int pv_exposure_begin(pv_instance* inst);
 int pv_exposure_subframe(pv_instance* inst);
 int pv_exposure_finish(pv_instance* inst);
 /* the FMU state's exposure sections (pegvs_fmu.c): the open exposure's sums (uint32, every
- * camera's image in turn) and the last finished exposure's crops (every camera's in turn);
+ * camera's image in turn, then its f64 covered fractions) and the last finished exposure's
+ * crops (every camera's in turn, then its f64 covered fractions);
  * save copies them out (either pointer may be NULL; the renderer exists when they are
  * asked for), load copies them in, making the renderer and the sums on need (guarded) */
 size_t pv_exposure_sums_size(const pv_instance* inst);

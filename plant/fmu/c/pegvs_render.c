@@ -307,6 +307,8 @@ typedef struct pv_render {
   uint8_t* scratch; /* the read-back before the sensor noise (pegvs_conditions.c) */
   uint8_t* big;   /* oversampled crop */
   uint32_t* acc[PV_MAX_CAMERAS]; /* an exposure's sums of its sub-frames (made on need) */
+  uint8_t* seg_occ; /* segmentation: per scene geom index + 1, whether it is an occluder's */
+  uint8_t* seg_crop; /* the crop of the occluders' mask */
   int max_w, max_h;
   int ready;      /* pv_render_create finished */
 } pv_render;
@@ -425,7 +427,9 @@ static int pv_render_create(pv_instance* inst) {
     r->crop[j] = malloc((size_t)cfg->crop_r * (size_t)cfg->crop_r * 3);
     if (!r->crop[j]) return PV_ERROR;
   }
-  if (!r->rgb || !r->big || !r->scratch) return PV_ERROR;
+  r->seg_occ = malloc((size_t)r->scn.maxgeom + 1);
+  r->seg_crop = malloc((size_t)cfg->crop_r * (size_t)cfg->crop_r * 3);
+  if (!r->rgb || !r->big || !r->scratch || !r->seg_occ || !r->seg_crop) return PV_ERROR;
   r->ready = 1;
   pv_log(inst, PV_OK, "logInfo", "rendering with %s", r->backend == 1 ? "EGL" : "OSMesa");
   return PV_OK;
@@ -452,6 +456,8 @@ void pv_render_free(pv_instance* inst) {
   free(r->rgb);
   free(r->scratch);
   free(r->big);
+  free(r->seg_occ);
+  free(r->seg_crop);
   for (int j = 0; j < PV_MAX_CAMERAS; j++) {
     free(r->crop[j]);
     free(r->acc[j]);
@@ -575,19 +581,92 @@ static int pv_render_raw(pv_instance* inst, int j) {
   return PV_OK;
 }
 
-/* r->rgb of camera j through the current capture's sensor noise into its crop. */
-static void pv_finish_crop(pv_instance* inst, int j) {
+/* Camera j's crop of `raw` (its image, bottom-up rows) into `out` (vsdata/crop.py). */
+static void pv_crop_of(pv_instance* inst, int j, const uint8_t* raw, uint8_t* out) {
   pv_render* r = inst->render;
   const pv_config* cfg = &inst->cfg;
   const pv_camera_cfg* c = &cfg->cam[j];
-  pv_noise(inst, j, r->rgb, c->width, c->height, r->scratch); /* before the crop */
   int s = cfg->crop_oversample, big = cfg->crop_r * s;
   if (s == 1) {
-    pv_warp(r->rgb, c->width, c->height, c->homography, big, r->crop[j]);
+    pv_warp(raw, c->width, c->height, c->homography, big, out);
   } else {
-    pv_warp(r->rgb, c->width, c->height, c->homography, big, r->big);
-    pv_area_down(r->big, cfg->crop_r, s, r->crop[j]);
+    pv_warp(raw, c->width, c->height, c->homography, big, r->big);
+    pv_area_down(r->big, cfg->crop_r, s, out);
   }
+}
+
+/* r->rgb of camera j through the current capture's sensor noise into its crop. */
+static void pv_finish_crop(pv_instance* inst, int j) {
+  pv_render* r = inst->render;
+  const pv_camera_cfg* c = &inst->cfg.cam[j];
+  pv_noise(inst, j, r->rgb, c->width, c->height, r->scratch); /* before the crop */
+  pv_crop_of(inst, j, r->rgb, r->crop[j]);
+}
+
+/* Whether geom g is one of the occluders' boxes. */
+static int pv_is_occluder_geom(const pv_instance* inst, int g) {
+  for (int j = 0; j < inst->cfg.nocc; j++) {
+    for (int s = 0; s < PV_OCC_SLOTS; s++) {
+      if (inst->occ_geom[j][s] == g) return 1;
+    }
+  }
+  return 0;
+}
+
+/* The share of camera j's crop the occluders cover in the current state, as
+ * plant/sim/physics.py Plant._measure_occlusion measures it: a segmentation render
+ * (mjRND_SEGMENT + mjRND_IDCOLOR: every geom flat in the colour of its scene index + 1,
+ * decoded as mujoco.Renderer does), 255 where an occluder's geom is seen and 0 elsewhere
+ * on all three channels, that mask cropped like the image, the mean of its first channel
+ * over 255.  The sum of the crop's bytes is exact, so the mean divides like numpy's. */
+static int pv_segment_covered(pv_instance* inst, int j, double* value) {
+  pv_render* r = inst->render;
+  const pv_camera_cfg* c = &inst->cfg.cam[j];
+  if (!pv_make_current(r)) {
+    pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
+    return PV_ERROR;
+  }
+  r->cam.type = mjCAMERA_FIXED;
+  r->cam.fixedcamid = r->cam_id[j];
+  mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
+  r->scn.flags[mjRND_SEGMENT] = 1;
+  r->scn.flags[mjRND_IDCOLOR] = 1;
+  mjrRect rect = {0, 0, c->width, c->height};
+  mjr_render(rect, &r->scn, &r->con);
+  r->scn.flags[mjRND_SEGMENT] = 0;
+  r->scn.flags[mjRND_IDCOLOR] = 0;
+  mjr_readPixels(r->rgb, NULL, rect, &r->con);
+  pv_restore_current(r);
+  const int n = r->scn.ngeom;
+  memset(r->seg_occ, 0, (size_t)n + 1);
+  for (int i = 0; i < n; i++) { /* the lookup of render.py SceneRenderer.segment */
+    const mjvGeom* g = &r->scn.geoms[i];
+    if (g->segid >= 0 && g->segid < n && g->objtype == mjOBJ_GEOM) {
+      r->seg_occ[g->segid + 1] = (uint8_t)pv_is_occluder_geom(inst, g->objid);
+    }
+  }
+  const size_t npix = (size_t)c->width * (size_t)c->height;
+  uint8_t* p = r->rgb;
+  for (size_t i = 0; i < npix; i++, p += 3) { /* the mask in place, still bottom-up */
+    uint32_t seg = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16);
+    uint8_t v = seg <= (uint32_t)n && r->seg_occ[seg] ? 255 : 0;
+    p[0] = p[1] = p[2] = v;
+  }
+  pv_crop_of(inst, j, r->rgb, r->seg_crop);
+  const size_t ncrop = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r;
+  uint64_t sum = 0;
+  for (size_t i = 0; i < ncrop; i++) sum += r->seg_crop[3 * i];
+  *value = (double)sum / (double)ncrop / 255.0;
+  return PV_OK;
+}
+
+/* Camera j's covered fraction in the capture the model shows: 0 without an occluder in
+ * its view (no render), else a segmentation render (the renderer made on need). */
+static int pv_measure_covered(pv_instance* inst, int j, double* value) {
+  *value = 0.0;
+  if (j >= inst->cfg.nocc || !inst->occ_in_view[j]) return PV_OK;
+  if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
+  return pv_segment_covered(inst, j, value);
 }
 
 static int pv_render_impl(pv_instance* inst, void* arg) {
@@ -628,6 +707,11 @@ int pv_exposure_begin(pv_instance* inst) {
   }
   pv_capture(inst); /* the exposure is one capture: its lights, occluders and noise */
   inst->exp_capture = inst->capture_index;
+  /* its covered fractions: those of its capture, the state it began at (Plant.occlusion
+     read after Plant.begin_exposure), before the state moves on */
+  for (int j = 0; j < inst->cfg.ncam; j++) {
+    if (pv_measure_covered(inst, j, &inst->exp_covered[j]) != PV_OK) return PV_ERROR;
+  }
   return PV_OK;
 }
 
@@ -653,6 +737,7 @@ int pv_exposure_finish(pv_instance* inst) {
     const uint32_t* acc = r->acc[j];
     for (size_t i = 0; i < n; i++) r->rgb[i] = (uint8_t)((acc[i] + k / 2) / k); /* half up */
     pv_finish_crop(inst, j);
+    inst->covered[j] = inst->exp_covered[j];
   }
   inst->capture_index = index;
   return PV_OK;
@@ -663,11 +748,12 @@ int pv_exposure_finish(pv_instance* inst) {
 size_t pv_exposure_sums_size(const pv_instance* inst) {
   size_t n = 0;
   for (int j = 0; j < inst->cfg.ncam; j++) n += pv_acc_count(inst, j);
-  return n * sizeof(uint32_t);
+  return n * sizeof(uint32_t) + (size_t)inst->cfg.ncam * sizeof(double);
 }
 
 size_t pv_exposure_crops_size(const pv_instance* inst) {
-  return (size_t)inst->cfg.ncam * (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+  return (size_t)inst->cfg.ncam * ((size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3 +
+                                   sizeof(double));
 }
 
 void pv_exposure_save(const pv_instance* inst, uint8_t* sums, uint8_t* crops) {
@@ -684,6 +770,9 @@ void pv_exposure_save(const pv_instance* inst, uint8_t* sums, uint8_t* crops) {
       crops += ncrop;
     }
   }
+  const size_t ncov = (size_t)inst->cfg.ncam * sizeof(double); /* unaligned: memcpy */
+  if (sums) memcpy(sums, inst->exp_covered, ncov);
+  if (crops) memcpy(crops, inst->covered, ncov);
 }
 
 int pv_exposure_load(pv_instance* inst, const uint8_t* sums, const uint8_t* crops) {
@@ -702,6 +791,9 @@ int pv_exposure_load(pv_instance* inst, const uint8_t* sums, const uint8_t* crop
       crops += ncrop;
     }
   }
+  const size_t ncov = (size_t)inst->cfg.ncam * sizeof(double);
+  if (sums) memcpy(inst->exp_covered, sums, ncov);
+  if (crops) memcpy(inst->covered, crops, ncov);
   return PV_OK;
 }
 
@@ -710,6 +802,26 @@ void pv_render_after_guard(pv_instance* inst) {
   /* a MuJoCo error inside pv_render_create jumps past its clean-up: free the half-made
      renderer here, so that it neither leaks nor is used by the next call */
   if (inst->render && !inst->render->ready) pv_render_free(inst);
+}
+
+static int pv_covered_impl(pv_instance* inst, void* arg) {
+  int j = ((pv_render_args*)arg)->cam;
+  pv_capture(inst); /* a new state: its capture, as a crop read makes it (Plant.occlusion) */
+  if (pv_measure_covered(inst, j, &inst->covered[j]) != PV_OK) return PV_ERROR;
+  inst->covered_gen[j] = inst->generation;
+  return PV_OK;
+}
+
+int pv_render_covered(pv_instance* inst, int cam, double* value) {
+  /* a triggered camera: its last finished exposure's (measured when it began) */
+  if (!inst->exposed && inst->covered_gen[cam] != inst->generation) {
+    pv_render_args a = {cam};
+    int status = pv_guarded(inst, pv_covered_impl, &a);
+    pv_render_after_guard(inst);
+    if (status != PV_OK) return status;
+  }
+  *value = inst->covered[cam];
+  return PV_OK;
 }
 
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n) {

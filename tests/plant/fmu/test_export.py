@@ -74,6 +74,9 @@ def test_variables_and_evaluation_marking(fmu2: Path, fmu3: Path) -> None:
     crop = names3["camera.cam0.crop"]
     assert crop.type == "UInt8" and [int(d.start) for d in crop.dimensions] == [64, 64, 3]
     assert names3["camera.cam1.crop_bytes"].type == "Binary"
+    covered = names3["camera.cam1.covered"]  # the covered fractions of occluders
+    assert covered.type == "Float64" and covered.causality == "output"
+    assert covered.valueReference == 3001 and "EVALUATION ONLY" in covered.description
     assert not any(n.startswith("camera.") for n in names2)
     xml2 = zipfile.ZipFile(fmu2).read("modelDescription.xml").decode()
     assert "<EvaluationOnly" in xml2 and "InitialUnknowns" in xml2

@@ -263,3 +263,100 @@ def test_image_noise_is_the_c_cores_bit_for_bit(card: Card, noise_host: Path, wo
         got = np.frombuffer(res.stdout, np.uint8).reshape(img.shape)
         np.testing.assert_array_equal(got, ref)
         assert (ref != img).mean() > 0.5
+
+
+# --- the covered fractions of occluders --------------------------------------------------
+
+
+@pytest.mark.parametrize("world", ["all", "default"])
+def test_covered_fractions_match_under_occluders(
+    card: Card, fmu3_all: Path, fmu3_default: Path, world: str
+) -> None:
+    """Plant.occlusion and the FMU's camera.camJ.covered at each capture of a few poses:
+    equal bit for bit (both count the occluders' pixels of a segmentation render, whose
+    flat ID colours the two GL contexts draw alike, then crop that mask with the same
+    warp).  Read before the crops at some captures and after them at others: either read
+    makes the state a capture, the same one."""
+    fmu_path = fmu3_all if world == "all" else fmu3_default
+    covered, zeros = [], 0
+    for seed in (2, 5):
+        plant = Plant(card, sample_variation(card, seed, world), seed=seed)
+        assert "occluders" in plant.features
+        with FmuPlant(fmu_path, seed=seed) as fmu:
+            for k, (target, n) in enumerate(
+                [
+                    ((0.0, 0.0, 1.5e-3), 1),
+                    ((4e-4, -3e-4, 6e-4), 120),
+                    ((2e-4, 1e-4, 2e-4), 150),
+                    ((0.0, 0.0, 1.0e-3), 30),
+                    ((1e-4, 0.0, 1.0e-3), 30),
+                ]
+            ):
+                plant.set_target(np.array(target))
+                fmu.set_target(np.array(target))
+                plant.step(n)
+                fmu.step(n)
+                if k % 2:
+                    ref, got = plant.occlusion, fmu.occlusion
+                    plant.crops(), fmu.crops()
+                else:
+                    ref_crops, got_crops = plant.crops(), fmu.crops()
+                    ref, got = plant.occlusion, fmu.occlusion
+                    assert np.abs(got_crops.astype(int) - ref_crops.astype(int)).max() <= 2
+                assert plant.capture.index == k
+                assert got.dtype == ref.dtype == np.float32
+                np.testing.assert_array_equal(got, ref)
+                np.testing.assert_array_equal(fmu.occlusion, got)  # a re-read: no new capture
+                draw = plant.capture.draw
+                assert draw is not None
+                assert [bool(v > 0) for v in ref] == list(draw.occluded)
+                covered += [float(v) for v in ref]
+                zeros += int((ref == 0).sum())
+        plant.close()
+    assert max(covered) > 0.05
+    if world == "all":
+        assert zeros == 0  # an occluder in every view at every capture
+    else:
+        assert zeros > 0  # within the card's ranges some views are clear
+
+
+def test_covered_fractions_of_a_moving_exposure_match(card: Card, fmu3_all: Path) -> None:
+    """An exposure while moving is one capture: the FMU's covered fractions after it are
+    those of its capture where it began, Plant.occlusion read right after
+    Plant.begin_exposure (before the state moves on); while the next exposure is open they
+    stay the finished one's, and the captures after the exposures stay in step."""
+    from plant.cell.loop import _Exposure
+
+    seed = 3
+    ref = Plant(card, sample_variation(card, seed, "all"), seed=seed)
+    start = ref.start_position + np.array([0.0, 0.0, -1.0e-3])
+    ref.reset(start)
+    n = round(card.robot.exposure_time / ref.timestep)
+    with FmuPlant(fmu3_all, seed=seed, start=start) as fmu:
+        per_plant = []
+        for plant in (ref, fmu):
+            plant.step(20)
+            seen = []
+            for shift in (0.3e-3, -0.2e-3):
+                plant.set_target(start + np.array([shift, 0.0, 0.0]))
+                exposure = _Exposure(plant, n, card.cameras.subframes)
+                if plant is ref:
+                    seen.append(ref.occlusion)  # its capture, the state it began at
+                    exposure.run(n + 5)
+                else:
+                    before = fmu.occlusion if seen else None
+                    exposure.run(3)  # open
+                    if before is not None:
+                        np.testing.assert_array_equal(fmu.occlusion, before)
+                    exposure.run(n + 2)
+                    seen.append(fmu.occlusion)
+                assert exposure.done
+                exposure.finish()
+            per_plant.append(seen)
+        got_tail = fmu.capture_time
+    assert got_tail > 0
+    for a, b in zip(*per_plant, strict=True):
+        assert b.dtype == np.float32
+        np.testing.assert_array_equal(b, a)
+        assert (a > 0).all()
+    ref.close()

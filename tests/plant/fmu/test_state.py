@@ -81,8 +81,9 @@ _Outputs = tuple[np.ndarray, np.ndarray]
 
 
 def _outputs(p: FmuPlant) -> _Outputs:
-    """Every output the continuous servo reads: time, TCP, force, mid-exposure time, crops."""
-    scalars = np.array([p.time, *p.tcp_position, p.force_along_l, p.capture_time])
+    """Every output the continuous servo reads: time, TCP, force, mid-exposure time, crops;
+    and the covered fractions the evaluation reads (the mid-exposure time last)."""
+    scalars = np.array([p.time, *p.tcp_position, p.force_along_l, *p.occlusion, p.capture_time])
     return scalars, p.crops()
 
 
@@ -191,10 +192,10 @@ def test_old_version_or_truncated_state_is_an_error(
         state = a.get_state()
         raw, steps = state[:-8], state[-8:]
         capfd.readouterr()
-        old = raw[:4] + (2).to_bytes(4, "little") + raw[8:]
+        old = raw[:4] + (3).to_bytes(4, "little") + raw[8:]
         with pytest.raises(FmuError, match="restoring the FMU state failed"):
             a.set_state(old + steps)
-        assert "FMU state of version 2: this FMU reads version 3 only" in capfd.readouterr().out
+        assert "FMU state of version 3: this FMU reads version 4 only" in capfd.readouterr().out
         # cut in the exposure's sums (FMI 3.0), in the physics (FMI 2.0), in the header
         for cut in (len(raw) - (1000 if version == 3 else 8), 60):
             with pytest.raises(FmuError, match="restoring the FMU state failed"):
@@ -210,14 +211,41 @@ def test_a_restored_state_is_its_capture_again(fmu3_all: Path) -> None:
     new state is the capture that would have come next."""
     with FmuPlant(fmu3_all, seed=2) as a:
         a.step(10)
-        seen = a.crops()
+        seen, covered = a.crops(), a.occlusion
         state = a.get_state()
         a.step(1)
         following = a.crops()
         a.step(1)
         a.crops()
         a.set_state(state)
+        np.testing.assert_array_equal(a.occlusion, covered)  # measured again, the same
         np.testing.assert_array_equal(a.crops(), seen)
         a.step(1)
         np.testing.assert_array_equal(a.crops(), following)
     assert not np.array_equal(seen, following)
+    assert (covered > 0).all()  # 'all': an occluder in every view
+    with FmuPlant(fmu3_all, seed=5) as b:  # a fresh instance: the state's capture again
+        b.set_state(state)
+        np.testing.assert_array_equal(b.occlusion, covered)
+        np.testing.assert_array_equal(b.crops(), seen)
+
+
+def test_an_exposures_covered_fractions_travel_with_the_state(fmu3_all: Path) -> None:
+    """Saved mid-exposure, after a finished one: the outputs are the finished exposure's
+    covered fractions until the open one ends, then the open one's (measured where it
+    began, so they are in the state), the same after a restore into a fresh instance."""
+    with FmuPlant(fmu3_all, seed=3) as a:
+        start = a.start_position
+        _mid_exposure(a, start)
+        finished = a.occlusion
+        state = a.get_state()
+        a.step(1)
+        np.testing.assert_array_equal(a.occlusion, finished)  # still open
+        a.step(10)
+        ended = a.occlusion
+    with FmuPlant(fmu3_all, seed=7) as b:
+        b.set_state(state)
+        np.testing.assert_array_equal(b.occlusion, finished)
+        b.step(11)
+        np.testing.assert_array_equal(b.occlusion, ended)
+    assert (finished > 0).all() and not np.array_equal(finished, ended)
