@@ -169,6 +169,8 @@ class Plant:
         self._next_capture = 0
         self._capture = Capture(-1, None)
         self._occlusion: NDArray[np.float32] | None = None
+        # (generation at its end, covered fractions) of the last exposure while moving
+        self._exposure_covered: tuple[int, NDArray[np.float32]] | None = None
         self._per_capture = bool(self.features & {"lights", "occluders"}) or any(
             self.world.strength(c) > 0 for c in cond.PER_CAPTURE
         )
@@ -396,8 +398,14 @@ class Plant:
     @property
     def occlusion(self) -> NDArray[np.float32]:
         """Per camera, the fraction of its crop an occluder covers at the last capture
-        (measured by a segmentation render; zeros without occluders in view)."""
+        (measured by a segmentation render; zeros without occluders in view).  After an
+        exposure while moving, until the state moves on, its capture's: measured where
+        the exposure began (the FMU's ``camera.cam{j}.covered`` the same way)."""
         self._sync()
+        if self._exposure_covered is not None:
+            if self._exposure_covered[0] == self._generation:  # the state the exposure left
+                return self._exposure_covered[1].copy()
+            self._exposure_covered = None
         self._ensure_capture()
         if self._occlusion is None:
             self._occlusion = self._measure_occlusion()
@@ -451,6 +459,7 @@ class Plant:
         self._next_capture += 1
         self._capture_generation = self._generation
         self._occlusion = None
+        self._exposure_covered = None
         if not self._per_capture:
             self._capture = Capture(index, None)
             return
@@ -548,6 +557,8 @@ class Plant:
         self._ensure_capture()
         self._exposure: list[NDArray[np.uint32]] | None = None
         self._subframes = 0
+        self._exposure_covered = None
+        self._opening_covered = self.occlusion  # the exposure's capture, where it begins
 
     def add_subframe(self) -> None:
         """Render the current state into the open exposure (the sensor integrates it)."""
@@ -574,6 +585,8 @@ class Plant:
         n = self._subframes
         images = [((acc + n // 2) // n).astype(np.uint8) for acc in self._exposure]
         del self._exposure, self._subframes
+        self._sync()
+        self._exposure_covered = (self._generation, self._opening_covered)
         return self._noisy(images)
 
     def crops_from(self, images: list[NDArray[np.uint8]]) -> NDArray[np.uint8]:

@@ -114,6 +114,12 @@ class _CoverageProbe:
         self.covered.append([float(v) for v in self._plant.occlusion])
         return out
 
+    def end_exposure(self) -> NDArray[np.uint8]:
+        """An exposure while moving: its crops, and its capture's covered fractions."""
+        out = self._plant.end_exposure()
+        self.covered.append([float(v) for v in self._plant.occlusion])
+        return out
+
     def __getattr__(self, name: str) -> Any:
         return getattr(self._plant, name)
 

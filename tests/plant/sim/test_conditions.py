@@ -211,6 +211,32 @@ def test_occluders_cover_up_to_the_card_fraction_and_never_collide() -> None:
     plant.close()
 
 
+def test_an_exposure_while_moving_keeps_its_captures_covered_fraction() -> None:
+    """After an exposure while moving, ``occlusion`` is its capture's (measured where it
+    began), and reading it makes no capture: the next capture draws what it would have."""
+    card = load_card("LED")
+    plants = [Plant(card, sample_variation(card, 5, "all"), seed=5) for _ in range(2)]
+    for plant in plants:
+        plant.reset(plant.true_success_tcp + np.array([0, 0, 1e-3]))
+        plant.begin_exposure()
+    began = plants[0].occlusion
+    assert began.min() > 0  # 'all': an occluder in every camera's view
+    for plant in plants:
+        for _ in range(4):
+            plant.set_target(plant.tcp_position + np.array([2e-4, 0, 0]))
+            plant.step(4)
+            plant.add_subframe()
+        plant.end_exposure()
+    np.testing.assert_array_equal(plants[0].occlusion, began)  # no new capture made
+    for plant in plants:
+        plant.step(1)
+        plant.crops()
+    assert plants[0].capture.index == plants[1].capture.index  # the same next capture
+    np.testing.assert_array_equal(plants[0].occlusion, plants[1].occlusion)
+    for plant in plants:
+        plant.close()
+
+
 def test_occluders_in_the_default_world_come_and_go() -> None:
     card = load_card("LED")
     plant = Plant(card, sample_variation(card, 7, "occluders"), seed=7)

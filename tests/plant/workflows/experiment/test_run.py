@@ -317,6 +317,19 @@ def test_vsplant_experiment_on_two_cards_with_three_arms(registry: Path, tmp_pat
     assert (out / "fig7.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_continuous_trial_records_each_exposures_covered_fraction(registry: Path) -> None:
+    card = load_card("LED")
+    arms = (Arm.parse("c: continuous(CARD@deployed) > spiral"),)
+    settings = ExperimentSettings(
+        trials=1, initial_error_radius=0.3e-3, inference_time=1e-3, world="all"
+    )
+    (trial,) = run_component(card, arms, load_models(arms, card, registry), settings)
+    # the continuous servo only captures while moving: each exposure has its fractions
+    # (before, none was recorded), and under 'all' an occluder is in every view
+    assert trial.success and len(trial.covered) >= 2
+    assert all(len(c) == 2 and min(c) > 0 for c in trial.covered)
+
+
 def test_vsplant_experiment_over_worlds_and_model_variants_writes_table_ii(
     registry: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
