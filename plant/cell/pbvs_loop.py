@@ -40,7 +40,14 @@ from plant.cell.loop import DEFAULT_CONTROL_PERIOD
 from plant.cell.rotation import PoseTracker
 from plant.errors import ControllerError
 from plant.sim.eye_plant import EyePlant
-from vsdata.pose import check_pose, exp_twist, homogeneous, inverse, thetau_from_rotation
+from vsdata.pose import (
+    check_pose,
+    exp_twist,
+    homogeneous,
+    inverse,
+    pose_from_vector,
+    thetau_from_rotation,
+)
 from vsdata.types import FloatArray
 
 TIMED_OUT = "timed out"
@@ -53,14 +60,23 @@ class PoseEstimator(Protocol):
 
 
 class NetEstimator:
-    """The pose net: :meth:`models.pose.PoseRegressor.pose` of the view."""
+    """The pose net: :meth:`models.pose.PoseRegressor.predict` of the view as ``c0Tc``.
 
-    def __init__(self, regressor: Any) -> None:
+    ``dof=4`` keeps x, y, z and rz of the estimate and drops its tilt (``θu_x = θu_y =
+    0``): a model trained on a 4-DOF draw has seen no tilt, and its tilt outputs are noise
+    the servo would otherwise turn the camera by."""
+
+    def __init__(self, regressor: Any, dof: int = 6) -> None:
+        if dof not in (4, 6):
+            raise ControllerError(f"dof must be 4 or 6, got {dof!r}")
         self.regressor = regressor
+        self.dof = dof
 
     def __call__(self, view: NDArray[np.uint8]) -> FloatArray:
-        out: FloatArray = np.asarray(self.regressor.pose(view), dtype=np.float64)
-        return out
+        vector = np.asarray(self.regressor.predict(view), dtype=np.float64).reshape(6)
+        if self.dof == 4:
+            vector[3:5] = 0.0
+        return pose_from_vector(vector)
 
 
 class SimulatorTruthEstimator:

@@ -128,9 +128,11 @@ def run_starts(
     sigma: Sequence[float],
     regressor: Any | None = None,
     settings: AloneSettings | None = None,
+    dof: int = 4,
 ) -> list[PbvsOutcome]:
     """Servo from each start back to ``r0``: with the pose net ``regressor`` (a
-    :class:`models.pose.PoseRegressor`), or the simulator's truth where it is None."""
+    :class:`models.pose.PoseRegressor`; ``dof=4``: its tilt dropped,
+    :class:`NetEstimator`), or the simulator's truth where it is None."""
     cfg = settings or AloneSettings()
     plant = EyePlant(card)
     try:
@@ -139,7 +141,7 @@ def run_starts(
         if regressor is None:
             estimate = SimulatorTruthEstimator(plant, wTc0)
         else:
-            estimate = NetEstimator(regressor)
+            estimate = NetEstimator(regressor, dof)
         desired = estimate(plant.eye_view())  # net(I*): the view at r0
         servo = PoseServo(
             desired,
@@ -269,6 +271,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     r.add_argument("--starts", type=int, default=50)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--scale", type=float, default=1.0, help="starts at this times sigma")
+    r.add_argument("--dof", type=int, choices=(4, 6), default=4, help="4: drop the net's tilt")
     r.add_argument("--json", type=Path, help="write the report here")
     return parser.parse_args(argv)
 
@@ -297,10 +300,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             regressor = Registry(args.registry).load_pose(args.ref)
         starts = draw_starts(np.asarray(sigma) * args.scale, args.starts, args.seed)
         began = time.perf_counter()
-        outcomes = run_starts(card, starts, sigma, regressor)
+        outcomes = run_starts(card, starts, sigma, regressor, dof=args.dof)
         report = {
             "card": card.name,
             "estimator": "simulator truth" if args.truth else args.ref,
+            "dof": None if args.truth else args.dof,
             "start_sigma": [float(v) * args.scale for v in sigma],
             "initial": _initial(starts),
             "settings": AloneSettings().__dict__,

@@ -20,7 +20,12 @@ from plant.cell.controllers.pbvs import (
     PbvsSettings,
     PoseServo,
 )
-from plant.cell.pbvs_loop import SimulatorTruthEstimator, camera_truth, run_pbvs
+from plant.cell.pbvs_loop import (
+    NetEstimator,
+    SimulatorTruthEstimator,
+    camera_truth,
+    run_pbvs,
+)
 from plant.sim.eye_plant import EyePlant
 from vsdata.cards import load_card
 from vsdata.pose import inverse, pose_from_vector, thetau_from_rotation
@@ -112,3 +117,28 @@ def test_an_unusable_estimate_aborts_at_once(plant: EyePlant) -> None:
     assert out.status == ABORTED and out.iterations == 1
     assert out.reason is not None and "unusable estimate" in out.reason
     assert out.translation_error == pytest.approx(0.002, abs=1e-6)  # the robot did not move
+
+
+def test_net_estimator_gives_the_pose_and_drops_the_tilt_of_a_4dof_model() -> None:
+    import torch
+
+    from models.architectures import PoseDeployModule, model_config, model_from_config
+    from models.pose import TASK, PosePreprocessing, PoseRegressor
+    from plant.errors import ControllerError
+
+    torch.manual_seed(0)  # an untrained pose net: what matters is how its output is used
+    net = model_from_config(model_config("compact", outputs=6, y_scale=(0.01,) * 3 + (0.3,) * 3))
+    meta = {"task": TASK, "component": "LED-pose", "arch": "compact", "metrics": {}}
+    regressor = PoseRegressor(
+        PoseDeployModule(net).eval(), PosePreprocessing(32, tuple(map(tuple, np.eye(3)))), meta
+    )
+    view = np.random.default_rng(0).integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    y = np.asarray(regressor.predict(view), dtype=np.float64)
+    assert np.allclose(NetEstimator(regressor)(view), pose_from_vector(y))
+    four = y.copy()
+    four[3:5] = 0.0
+    assert y[3:5].any() and np.allclose(
+        NetEstimator(regressor, dof=4)(view), pose_from_vector(four)
+    )
+    with pytest.raises(ControllerError, match="dof must be 4 or 6"):
+        NetEstimator(regressor, dof=5)
