@@ -433,7 +433,8 @@ def run_cosim(
     approach point above the nominal hole — an initial error for the
     controller to remove.  ``servo`` (stop-and-go) and ``continuous`` load ``model``
     (default ``<card>@deployed``) from the model registry and need an FMI 3.0 FMU; the
-    continuous servo's captures while moving are the FMU's crops at mid-exposure (no blur).
+    continuous servo's captures while moving are the FMU's own exposures (its sub-frames
+    averaged: blur), or the crops at mid-exposure of an FMU exported before exposures.
     """
     if controller not in CONTROLLERS:
         raise FmuError(f"unknown controller {controller!r} ({', '.join(CONTROLLERS)})")
