@@ -2,7 +2,8 @@
 
 From one reference image ``I0`` of a plane (the board), a virtual camera at ``c0Tc``
 sees what :func:`vsdata.pose.plane_homography` maps ``I0`` to; pixels it sees beyond
-``I0`` are black, as in the paper.  The poses are drawn as the paper draws them:
+``I0`` are black, as in the paper, unless the views are warped from a wider image of the
+same pose (``ViewSynth(..., source=)``).  The poses are drawn as the paper draws them:
 
 * ``coarse``: 10,000 from ``N(0, diag(σ))`` with ``σ = (1 cm, 1 cm, 1 cm, 10°, 10°,
   20°)`` for ``(tx, ty, tz, θux, θuy, θuz)`` at a depth of 20 cm; here the translations
@@ -83,10 +84,22 @@ def poses_from_vectors(vectors: ArrayLike) -> NDArray[np.float64]:
 
 
 class ViewSynth:
-    """Warps one reference image into ``r x r`` views of virtual cameras."""
+    """Warps one reference image into ``r x r`` views of virtual cameras.
+
+    The views have the reference camera's intrinsics ``K0`` rescaled to ``r``.  ``source``
+    (an image and its intrinsics, taken at the same pose ``r0``) is what they are warped
+    from instead of ``reference``: a wider image of ``r0`` (the same focal length, more
+    pixels) lets views reach beyond ``I0`` without the black border, whose width would
+    tell the pose where a real camera sees board."""
 
     def __init__(
-        self, reference: NDArray[np.uint8], K0: ArrayLike, n: ArrayLike, d: float, r: int
+        self,
+        reference: NDArray[np.uint8],
+        K0: ArrayLike,
+        n: ArrayLike,
+        d: float,
+        r: int,
+        source: tuple[NDArray[np.uint8], ArrayLike] | None = None,
     ) -> None:
         h, w = reference.shape[:2]
         self.reference = np.ascontiguousarray(reference)
@@ -96,15 +109,22 @@ class ViewSynth:
         self.size = (OVERSAMPLE * r, OVERSAMPLE * r)
         if h != w:
             raise PoseError(f"reference image: must be square, got {w}x{h}")
+        if source is None:
+            self.source, self.K_source = self.reference, self.K0
+        else:
+            self.source = np.ascontiguousarray(source[0])
+            self.K_source = np.asarray(source[1], dtype=np.float64)
+            if self.source.ndim != 3 or self.K_source.shape != (3, 3):
+                raise PoseError("source: expected an [H, W, 3] image and its 3x3 intrinsics")
 
     def homography(self, c0Tc: ArrayLike) -> FloatArray:
-        """``H`` from ``I0``'s pixels to the oversampled view's."""
-        return plane_homography(self.K0, c0Tc, self.n, self.d, self.K_big)
+        """``H`` from the source's (``I0``'s) pixels to the oversampled view's."""
+        return plane_homography(self.K_source, c0Tc, self.n, self.d, self.K_big)
 
     def view(self, c0Tc: ArrayLike) -> NDArray[np.uint8]:
         """The ``r x r`` view of the camera at ``c0Tc``."""
         big = cv2.warpPerspective(
-            self.reference,
+            self.source,
             self.homography(c0Tc),
             self.size,
             flags=cv2.INTER_LINEAR,

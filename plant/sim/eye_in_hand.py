@@ -198,6 +198,42 @@ class EyeRenderer:
         self._renderer.close()
 
 
+MAX_MARGIN = 3.0
+"""Widest :func:`render_wide` (the MJCF's offscreen buffer is 1280 px)."""
+
+
+def render_wide(
+    card: Card, margin: float, seed: int | None = None
+) -> tuple[NDArray[np.uint8], FloatArray]:
+    """The eye-in-hand image at ``r0`` ``margin`` times as wide (``ceil(margin w)`` px, the
+    same focal length: ``fovy = 2 atan(W/w tan(fovy/2))``) and its intrinsics: the source
+    of one-image views that reach beyond ``I0`` (:class:`vsdata.single_image.ViewSynth`).
+    Beyond the textured plate it shows what the plant's camera would: the rest of the
+    scene."""
+    eye = _eye(card)
+    if not (math.isfinite(margin) and 1.0 <= margin <= MAX_MARGIN):
+        raise ModelBuildError(f"margin must be in [1, {MAX_MARGIN:g}], got {margin!r}")
+    w = eye.image_size[0]
+    width = math.ceil(margin * w - 1e-9)
+    spec = eye_spec(card, seed)
+    cam = spec.camera(CAMERA)
+    cam.fovy = math.degrees(2.0 * math.atan(width / w * math.tan(0.5 * eye.fovy)))
+    cam.resolution = [width, width]
+    try:
+        model = spec.compile()
+    except (ValueError, mujoco.FatalError) as exc:
+        raise ModelBuildError(f"the eye-in-hand model does not compile: {exc}") from None
+    data = mujoco.MjData(model)
+    data.qpos[:3] = reference_tcp(card)
+    mujoco.mj_forward(model, data)
+    renderer = SceneRenderer(model, width, width)
+    try:
+        image = renderer.render(model, data, CAMERA).copy()
+    finally:
+        renderer.close()
+    return image, camera_from_mujoco(model, data, CAMERA, width, width).K
+
+
 def render_reference(card: Card, seed: int | None = None) -> Reference:
     """``I0``: the eye-in-hand image at the reference pose ``r0`` of ``card``."""
     renderer = EyeRenderer(card, seed)

@@ -13,6 +13,13 @@ views, within each draw (so the fine draw's held-out views decide the gate).
 Bad input — no ``[eye_in_hand]``, a reference image of the wrong size or format, NaN
 poses, a plane that does not lie in front of a camera, a bad perturbation — is found
 before anything is written: one line, exit 2.
+
+``--margin M`` warps the views from a render of ``r0`` ``M`` times as wide (the same focal
+length; :func:`plant.sim.eye_in_hand.render_wide`) instead of from ``I0``: a view that
+reaches beyond ``I0`` then shows board, as the plant's camera does, not the black border
+whose width tells the pose (``bench/pose_border.py``: a model trained on the black borders
+reads the pose off them and fails on the plant's images).  The stored reference is still
+``I0``; ``info.extra.margin`` records ``M`` (absent at 1, the build of before).
 """
 
 from __future__ import annotations
@@ -94,6 +101,14 @@ class SingleImageSource:
         parser.add_argument("--reference", type=Path, metavar="PNG", help="I0 of a real cell")
         parser.add_argument("--poses", type=Path, metavar="NPY", help="[n, 6] poses instead")
         parser.add_argument("--plane", metavar="NX,NY,NZ,D", help="the plane in c0 instead")
+        parser.add_argument(
+            "--margin",
+            type=float,
+            default=1.0,
+            metavar="M",
+            help="warp the views from a render of r0 M times as wide as I0 (1 to 3; default"
+            " 1: from I0, black beyond it)",
+        )
         parser.add_argument("--perturb", metavar="SPEC", help="perturb views, e.g. glow,patch:0.1")
         parser.add_argument("--perturb-share", type=float, default=0.5, metavar="P")
         parser.add_argument("--photos", default="train", metavar="SET|DIR")
@@ -110,6 +125,10 @@ class SingleImageSource:
         if args.shard < 1:
             raise SourceError(f"--shard must be >= 1, got {args.shard}")
         given = None if args.reference is None else read_reference(args.reference, eye.image_size)
+        if not (1.0 <= args.margin <= 3.0):
+            raise SourceError(f"--margin must be in [1, 3], got {args.margin:g}")
+        if given is not None and args.margin != 1.0:
+            raise SourceError("--margin renders the wider reference: not with --reference")
         perturber = None
         if args.perturb:
             perturber = Perturber(
@@ -155,9 +174,11 @@ class SingleImageSource:
                 "seed": args.seed,
                 "reference": "given" if given is not None else "rendered",
                 "perturb": None if perturber is None else perturber.describe(),
+                **({} if args.margin == 1.0 else {"margin": args.margin}),
             },
         )
-        synth = ViewSynth(image, info.K0, info.n, info.d, info.resolution)
+        source = None if args.margin == 1.0 else _render_wide(card, args.margin)
+        synth = ViewSynth(image, info.K0, info.n, info.d, info.resolution, source)
         for k, T in enumerate(poses):  # every pose checked before anything is written
             try:
                 synth.homography(T)
@@ -194,6 +215,15 @@ class SingleImageSource:
             "splits": {k: len(v) for k, v in splits.items()},
             "seconds": round(time.perf_counter() - start, 2),
         }
+
+
+def _render_wide(card: Card, margin: float) -> Any:
+    from plant.sim.eye_in_hand import render_wide
+
+    try:
+        return render_wide(card, margin)
+    except PlantError as exc:
+        raise SourceError(f"card {card.name!r}: cannot render the wide reference: {exc}") from None
 
 
 def _render(card: Card) -> Any:
