@@ -23,6 +23,15 @@ from vsdata.cards import Card
 from vsdata.types import FloatArray
 
 
+def require_positive(limits: object, what: str) -> None:
+    """Refuse ``limits`` unless its ``max_speed`` and ``max_acceleration`` are finite and
+    positive (``what`` names the kind in the message)."""
+    for name in ("max_speed", "max_acceleration"):
+        value = getattr(limits, name)
+        if not math.isfinite(value) or value <= 0:
+            raise ControllerError(f"{what} {name} must be positive, got {value!r}")
+
+
 @dataclass(frozen=True)
 class MotionLimits:
     """Cartesian speed (m/s) and acceleration (m/s^2) limits of the TCP."""
@@ -31,10 +40,7 @@ class MotionLimits:
     max_acceleration: float
 
     def __post_init__(self) -> None:
-        for name in ("max_speed", "max_acceleration"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise ControllerError(f"motion limit {name} must be positive, got {value!r}")
+        require_positive(self, "motion limit")
 
     @classmethod
     def from_card(cls, card: Card) -> MotionLimits:

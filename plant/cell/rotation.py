@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from plant.cell.motion import MotionLimits, MotionProfile, Tracker
+from plant.cell.motion import MotionLimits, MotionProfile, Tracker, require_positive
 from plant.errors import ControllerError
 from vsdata.cards import Card
 from vsdata.errors import PoseError
@@ -35,10 +35,7 @@ class AngularLimits:
     max_acceleration: float
 
     def __post_init__(self) -> None:
-        for name in ("max_speed", "max_acceleration"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise ControllerError(f"angular limit {name} must be positive, got {value!r}")
+        require_positive(self, "angular limit")
 
     @classmethod
     def from_card(cls, card: Card) -> AngularLimits:
