@@ -19,31 +19,28 @@ of training each under ``nice`` on 2 loaded cores)::
     vsdata build --source single-image --card LED --poses P.npy [--margin 2] --out D
     vszoo train --data D --card LED --registry R --dof 4 --epochs 1000 --patience 1000 \
         --max-seconds 1500
-    nice -n 19 python bench/pose_border.py diagnose --registry R --ref LED-pose/1
+    nice -n 19 python bench/pose_border.py diagnose --registry R --ref LED-pose/1 [--ref ...]
 
-Measured: the tool's dataset (``LED-pose/1``): held-out views lateral 2.48 mm, depth
-1.44 mm, rz 4.0 deg (spread 13.5 mm, 19.7 deg); on the plant's views at 40 starts lateral
-12.2 mm, depth 21.9 mm, rz 6.1 deg RMSE, masked by the truth 2.43 / 1.67 mm / 0.61 deg, on
-the homography's views 2.42 / 1.68 mm / 0.60 deg.  ``--margin 2`` (``LED-pose/2``):
-held-out views lateral 4.33 mm, depth 1.43 mm, rz 3.5 deg — worse on its own views (the
-border no longer helps); on the plant's views at the same 40 starts 6.04 / 1.48 mm /
-0.99 deg, on the tool's black-bordered views 8.36 / 23.1 mm / 4.9 deg (the reverse of
-``LED-pose/1``).  PBVS alone in the plant (``python -m plant.workflows.pbvs_alone
-run``, 50 starts of the draw) converged in 48 of 50, all 48 within the 4-DOF figures;
-``LED-pose/1`` converged in 3 of 50, 2 within them (the 4-DOF estimate, tilt dropped).
-``LED-pose/2`` was trained on a probe's dataset that ``--margin 2`` rebuilds bit for bit.
+Prints the figures and writes ``bench/pose_border.json`` (per model, the RMSE of each kind
+of view; the starts, the commit and the load beside them).  Measured with ``--ref
+LED-pose/1 --ref LED-pose/2`` (LED-pose/1 from the tool's dataset, LED-pose/2 from
+``--margin 2``): see the JSON.  PBVS alone in the plant with each: ``python -m
+plant.workflows.pbvs_alone run``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
 
 
-def diagnose(registry: Path, ref: str, starts: int = 40) -> None:
+def diagnose(registry: Path, ref: str, starts: int = 40) -> dict[str, dict[str, float]]:
     """The model's RMSE against the truth on raw, truth-masked and homography views."""
     from models.registry import Registry
     from plant.cell.pbvs_loop import camera_truth
@@ -73,9 +70,13 @@ def diagnose(registry: Path, ref: str, starts: int = 40) -> None:
         for name, view in zip(errors, (raw, masked, synth.view(T)), strict=True):
             e = pose_vector(model.pose(view)) - v
             errors[name].append([math.hypot(e[0], e[1]) * 1e3, abs(e[2]) * 1e3, math.degrees(e[5])])
+    plant.close()
+    out: dict[str, dict[str, float]] = {}
     for name, rows in errors.items():
         lat, depth, rz = np.sqrt(np.mean(np.square(rows), axis=0))
-        print(f"{name:>20}: RMSE lateral {lat:.2f} mm, depth {depth:.2f} mm, rz {rz:.2f} deg")
+        out[name] = {"lateral_rmse_mm": lat, "depth_rmse_mm": depth, "rz_rmse_deg": rz}
+        print(f"{ref} {name:>20}: RMSE lateral {lat:.2f} mm, depth {depth:.2f} mm, rz {rz:.2f} deg")
+    return {k: {m: round(float(x), 4) for m, x in v.items()} for k, v in out.items()}
 
 
 def main() -> int:
@@ -84,13 +85,35 @@ def main() -> int:
     sub = parser.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("diagnose")
     d.add_argument("--registry", type=Path, required=True)
-    d.add_argument("--ref", required=True)
+    d.add_argument("--ref", action="append", required=True, help="repeatable")
     d.add_argument("--starts", type=int, default=40)
+    d.add_argument("--out", type=Path, default=Path(__file__).with_suffix(".json"))
     args = parser.parse_args()
-    import os
-
     os.environ.setdefault("MUJOCO_GL", "egl")
-    diagnose(args.registry, args.ref, args.starts)
+    load_before = os.getloadavg()
+    models = {ref: diagnose(args.registry, ref, args.starts) for ref in args.ref}
+    git = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    result = {
+        "card": "LED",
+        "starts": args.starts,
+        "draw": "4-DOF (plant.workflows.pbvs_alone.four_dof_sigma at 0.2 m), seed 0",
+        "views": {
+            "plant": "the eye-in-hand camera's render at the start",
+            "masked by the truth": "the same, black beyond I0's footprint (uses the true pose)",
+            "synth": "the homography view of I0 (vsdata build --source single-image)",
+        },
+        "models": models,
+        "git": git,
+        "cpus": os.cpu_count(),
+        "load_average_before": [round(x, 2) for x in load_before],
+        "load_average_after": [round(x, 2) for x in os.getloadavg()],
+    }
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
     return 0
 
 
