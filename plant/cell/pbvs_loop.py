@@ -102,12 +102,14 @@ def camera_truth(plant: EyePlant) -> FloatArray:
 @dataclass(frozen=True)
 class PbvsTick:
     """One iteration: the simulated time at the capture, the servo's answer, the
-    estimate ``c0Tc`` it was given and the true ``c0Tc`` at the capture."""
+    estimate ``c0Tc`` it was given, the true ``c0Tc`` at the capture and the fraction of
+    the eye-in-hand image an occluder covered."""
 
     t: float
     step: PbvsStep
     true_c0Tc: FloatArray
     estimate: FloatArray
+    covered: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -150,6 +152,8 @@ class PbvsOutcome:
             "final_depth_mm": float(abs(t[2])) * 1e3,
             "final_rotation_deg": math.degrees(self.rotation_error),
             "final_rz_deg": math.degrees(abs(float(rot[2]))),
+            "eye_covered_max": max((k.covered for k in self.ticks), default=0.0),
+            "occluded_captures": sum(k.covered > 0 for k in self.ticks),
         }
 
 
@@ -205,7 +209,8 @@ def run_pbvs(
         clock.charge("inference", n_infer * dt)
         measured = c0Tw @ plant.camera_pose()
         step = servo.step(est, measured)
-        ticks.append(PbvsTick(t_capture, step, truth, np.asarray(est, dtype=np.float64)))
+        covered = plant.eye_occlusion
+        ticks.append(PbvsTick(t_capture, step, truth, np.asarray(est, dtype=np.float64), covered))
         if step.done:
             status, reason = step.status, step.reason
             break

@@ -631,6 +631,21 @@ def draw_capture(
     return CaptureDraw(int(capture), tuple(lights), tuple(occluders), tuple(noise))
 
 
+def draw_occluder(
+    card: Card, world: World, seed: int, capture: int, frame: OccluderFrame, j: int
+) -> OccluderDraw:
+    """The occluder of one more camera at capture ``capture``: :func:`draw_capture`'s draw for
+    a camera ``j`` beyond the card's fixed ones (the eye-in-hand camera), from the same
+    stream, placed in world space for ``frame`` (the camera moves on, the occluder stays)."""
+    if j < card.cameras.count:
+        raise ValueError(f"camera {j} is one of the card's fixed cameras")
+    eff = effective_ranges(card, world)
+    key = capture_key(seed, capture, STREAM_OCCLUDERS)
+    return _occluder(
+        frame, CameraPose(frame.c, (1.0, 0.0, 0.0, 0.0)), key, j, eff.occluders, world.extreme
+    )
+
+
 # --- image noise -----------------------------------------------------------------------------
 
 

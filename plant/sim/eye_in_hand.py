@@ -41,6 +41,9 @@ PLATE_LIFT = 1e-6
 KEEPOUT = 0.015
 """Half side of the square over the holes the plate leaves to the MJCF's board (m)."""
 _FLIP = np.diag([1.0, -1.0, -1.0])  # OpenCV camera axes from MuJoCo's
+LIT_CELL = 4e-3
+"""Side of the plate's squares (m) in a scene with local lights: a light's cone is ~30 mm
+across at the board (:mod:`plant.sim.conditions`)."""
 TEXEL = 0.2e-3
 """Texture resolution (m per texel): ~4 texels per pixel of LED's view at 128 px."""
 
@@ -65,7 +68,12 @@ def plate_square(card: Card) -> tuple[tuple[float, float], float]:
     return (eye.offset[0], eye.offset[1]), 2.0 * half
 
 
-def _plate_mesh(spec: mujoco.MjSpec, centre: tuple[float, float], side: float) -> None:
+def _plate_mesh(
+    spec: mujoco.MjSpec, centre: tuple[float, float], side: float, cell: float | None = None
+) -> None:
+    """The plate round the keep-out: four quads, each cut into squares of ``cell`` (m) at
+    most where the scene has local lights (MuJoCo lights per vertex: a light's spot on the
+    board shows only where the mesh has vertices to light)."""
     x0, x1 = centre[0] - side / 2, centre[0] + side / 2
     y0, y1 = centre[1] - side / 2, centre[1] + side / 2
     k = KEEPOUT
@@ -76,12 +84,20 @@ def _plate_mesh(spec: mujoco.MjSpec, centre: tuple[float, float], side: float) -
     tex: list[float] = []
     faces: list[int] = []
     for a, b, c, d in quads:
+        nx = 1 if cell is None else max(1, math.ceil((b - a) / cell))
+        ny = 1 if cell is None else max(1, math.ceil((d - c) / cell))
         base = len(verts) // 3
-        for x, y in ((a, c), (b, c), (b, d), (a, d)):
-            verts += [x, y, PLATE_LIFT]
-            # texture row 0 is board +y: v runs down the image
-            tex += [(x - x0) / side, (y1 - y) / side]
-        faces += [base, base + 1, base + 2, base, base + 2, base + 3]
+        for iy in range(ny + 1):
+            for ix in range(nx + 1):
+                x, y = a + (b - a) * ix / nx, c + (d - c) * iy / ny
+                verts += [x, y, PLATE_LIFT]
+                # texture row 0 is board +y: v runs down the image
+                tex += [(x - x0) / side, (y1 - y) / side]
+        for iy in range(ny):
+            for ix in range(nx):
+                v = base + iy * (nx + 1) + ix
+                w = v + nx + 1
+                faces += [v, v + 1, w + 1, v, w + 1, w]
     mesh = spec.add_mesh()
     mesh.name = "pcb"
     mesh.uservert = verts
@@ -116,7 +132,7 @@ def eye_spec(
     textures = [""] * len(mat.textures)
     textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = "pcb"
     mat.textures = textures
-    _plate_mesh(spec, centre, side)
+    _plate_mesh(spec, centre, side, LIT_CELL if "lights" in features else None)
     board = spec.body("board")
     plate = board.add_geom()
     plate.name = "pcb"

@@ -37,7 +37,7 @@ from plant.errors import ModelBuildError, SimulationError
 from plant.sim import conditions as cond
 from plant.sim.eye_in_hand import CAMERA, card_seed, eye_spec, reference_tcp
 from plant.sim.mjcf import KP, TCP_MASS, build_mjcf
-from plant.sim.physics import Plant
+from plant.sim.physics import VISIBLE_GROUPS, Plant
 from plant.sim.render import camera_from_mujoco
 from plant.sim.variation import Variation
 from vsdata.camera import Camera
@@ -46,6 +46,32 @@ from vsdata.errors import PoseError
 from vsdata.pose import check_rotation, homogeneous, inverse
 from vsdata.types import FloatArray
 
+EYE_OCCLUDER = "occ_eye_"
+"""Name prefix of the eye-in-hand camera's occluder bodies and geoms (slots 0..3, as a fixed
+camera's ``occ{j}_{s}``): things between the camera and the board (a cable, a second
+finger, a tweezer tip) that enter its view per capture in a world with ``occluders``."""
+EYE_LAMPS = 3
+"""Lamps of the eye-in-hand view in a world with ``lights`` (the paper's three, Bateux et al.
+Sec. V-B): spot lights ``eye_lamp{i}`` above the board, each drawn per capture."""
+EYE_LAMP_HEIGHT = (0.06, 0.15)
+"""Their height above the board (m), drawn per capture."""
+EYE_LAMP_CUTOFF = 20.0
+"""Their cone's half angle (deg): a spot tens of millimetres across in the view."""
+EYE_LAMP_LEAN = 0.3
+"""How far off vertical a lamp may aim: the aim point lies within this times its height of
+the point below it, per axis."""
+EYE_LAMP_GAIN = 2.0
+"""A lamp's diffuse and specular at most this times the card's ``lights`` (a desk lamp close
+to the board outshines the cell's key light)."""
+EYE_DIMMED = ("key", "fill")
+"""The cell's lights that dim per capture in a world with ``lights`` (the paper's global
+change), with the headlight, to as little as ``1 -`` :data:`EYE_DIM` of theirs at the
+world's full strength.  Fixed-function lighting clamps the lit colour before the texture
+modulates it, and these lights saturate the textured board 1.6 times over (LED): it
+darkens only below ~60 % of them, and a lamp's spot shows only there."""
+EYE_DIM = 0.8
+STREAM_EYE_LAMPS = 0x45594C
+"""The per-capture stream of the eye lamps (:func:`plant.sim.conditions.capture_key`)."""
 HINGES = ("rx", "ry", "rz")
 """The rotational DOFs, in joint order (joints ``tcp_j{name}``, actuators ``tcp_{name}``)."""
 TCP_INERTIA = 1e-3
@@ -62,8 +88,32 @@ _CACHE: dict[str, tuple[str, mujoco.MjModel, tuple[Camera, ...]]] = {}
 def turning_spec(
     card: Card, seed: int | None = None, features: frozenset[str] = frozenset()
 ) -> mujoco.MjSpec:
-    """The eye-in-hand model with the TCP's three hinges and their actuators (not compiled)."""
+    """The eye-in-hand model with the TCP's three hinges and their actuators (not compiled);
+    with ``occluders``, also the eye-in-hand camera's occluder bodies (:data:`EYE_OCCLUDER`)."""
     spec = eye_spec(card, seed, features)
+    if "lights" in features:
+        for i in range(EYE_LAMPS):
+            lamp = spec.worldbody.add_light()
+            lamp.name = f"eye_lamp{i}"
+            lamp.pos = [0.0, 0.0, 0.2]
+            lamp.dir = [0.0, 0.0, -1.0]
+            lamp.active = False
+            lamp.cutoff = EYE_LAMP_CUTOFF
+            lamp.exponent = 2
+            lamp.castshadow = False
+            lamp.diffuse = lamp.specular = lamp.ambient = [0.0, 0.0, 0.0]
+    if "occluders" in features:
+        for s in range(cond.OCCLUDER_SLOTS):
+            body = spec.worldbody.add_body()
+            body.name = f"{EYE_OCCLUDER}{s}"
+            body.pos = list(cond.OCCLUDER_AWAY)
+            geom = body.add_geom()
+            geom.name = f"{EYE_OCCLUDER}{s}"
+            geom.type = mujoco.mjtGeom.mjGEOM_BOX
+            geom.size = [0.001, 0.001, 0.0005]
+            geom.contype = geom.conaffinity = 0
+            geom.group = 2
+            geom.material = f"occ_{cond.OCCLUDER_KINDS[min(s, 2)]}"
     tcp = spec.body("tcp")
     for name, axis in zip(HINGES, np.eye(3), strict=True):
         joint = tcp.add_joint()
@@ -105,6 +155,29 @@ def rotation_xyz(q: ArrayLike) -> FloatArray:
     rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
     out: FloatArray = rx @ ry @ rz
     return out
+
+
+def eye_occluder_frame(card: Card, wTc0: ArrayLike) -> cond.OccluderFrame:
+    """Where the eye-in-hand camera's occluders go: its centre and axes at ``r0`` (``wTc0``,
+    OpenCV axes), the board point on its optical axis, and the side of its square view
+    there, so that an occluder covers up to the card's ``occluders`` fraction of the image."""
+    T = np.asarray(wTc0, dtype=np.float64)
+    c, R = T[:3, 3], T[:3, :3]
+    w = R[:, 2]
+    if w[2] >= -1e-9:
+        raise ModelBuildError("the eye-in-hand camera does not look down at the board")
+    dist = float(-c[2] / w[2])
+    h = c + dist * w
+    fovy = card.eye_in_hand.fovy  # type: ignore[union-attr]
+    side = 2.0 * dist * math.tan(0.5 * fovy)
+    t3 = lambda v: (float(v[0]), float(v[1]), float(v[2]))  # noqa: E731
+    return cond.OccluderFrame(c=t3(c), h=t3(h), u=t3(R[:, 0]), v=t3(R[:, 1]), w=t3(w), side=side)
+
+
+def _frame_quat(frame: cond.OccluderFrame) -> NDArray[np.float64]:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.array([frame.u, frame.v, frame.w]).T.reshape(9))
+    return quat
 
 
 def _compiled(card: Card, features: frozenset[str]) -> tuple[str, str, mujoco.MjModel, tuple]:
@@ -156,6 +229,33 @@ class EyePlant(Plant):
         mat = np.zeros(9)
         mujoco.mju_quat2Mat(mat, quat)
         self._tcp_T_eye = homogeneous(mat.reshape(3, 3) @ _FLIP, self.model.cam_pos[cam])
+        at_r0 = homogeneous(np.eye(3), reference_tcp(card))
+        self._eye_frame = eye_occluder_frame(card, self.camera_pose(at_r0))
+        self._eye_quat = _frame_quat(self._eye_frame)
+        self._eye_slots = [
+            (
+                int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"{EYE_OCCLUDER}{k}")),
+                int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"{EYE_OCCLUDER}{k}")),
+            )
+            for k in range(cond.OCCLUDER_SLOTS)
+            if "occluders" in self.features
+        ]
+        self._eye_occluder: cond.OccluderDraw | None = None
+        self._dimmed = [
+            int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_LIGHT, name))
+            for name in EYE_DIMMED
+            if "lights" in self.features
+        ]
+        m = self.model
+        self._undimmed = (
+            [(m.light_diffuse[i].copy(), m.light_ambient[i].copy()) for i in self._dimmed],
+            (m.vis.headlight.diffuse.copy(), m.vis.headlight.ambient.copy()),
+        )
+        self._eye_lamps = [
+            int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_LIGHT, f"eye_lamp{i}"))
+            for i in range(EYE_LAMPS)
+            if "lights" in self.features
+        ]
 
     def _pristine_model(self) -> tuple[str, str, mujoco.MjModel, tuple[Camera, ...]]:
         return _compiled(self.card, self.features)
@@ -232,6 +332,89 @@ class EyePlant(Plant):
 
     # --- the eye-in-hand camera ------------------------------------------------
 
+    def _ensure_capture(self) -> None:
+        fresh = self._capture_generation != self._generation
+        super()._ensure_capture()
+        if fresh and (self._eye_slots or self._eye_lamps):
+            self._place_eye_conditions()
+
+    def _place_eye_conditions(self) -> None:
+        """Put the eye-in-hand view's lamps, the dimming (:data:`EYE_DIMMED`) and the occluder
+        of the current capture in the scene.  The lamps (stream :data:`STREAM_EYE_LAMPS`):
+        each over a uniform point of the view, aimed near the point below it
+        (:data:`EYE_LAMP_LEAN`), its diffuse and specular :data:`EYE_LAMP_GAIN` times the
+        card's ``lights`` times a uniform.  The occluder:
+        :func:`plant.sim.conditions.draw_occluder`, camera index the card's count."""
+        m = self.model
+        key = cond.capture_key(self.capture_seed, self._capture.index, STREAM_EYE_LAMPS)
+        f = self._eye_frame
+        strength = cond.effective_ranges(self.card, self.world).lights
+        for i, lamp in enumerate(self._eye_lamps):
+            u = [cond.uniform(key, 8 * i + k) for k in range(6)]
+            at = [(u[0] - 0.5) * f.side, (u[1] - 0.5) * f.side]
+            lo, hi = EYE_LAMP_HEIGHT
+            z = lo + (hi - lo) * u[4]
+            lean = EYE_LAMP_LEAN * z  # the aim point's offset from the point below the lamp
+            pos = np.array([f.h[0] + at[0], f.h[1] + at[1], f.h[2] + z])
+            aim = np.array([(2.0 * u[2] - 1.0) * lean, (2.0 * u[3] - 1.0) * lean, -z])
+            gain = EYE_LAMP_GAIN * strength * (1.0 if self.world.extreme else u[5])
+            m.light_pos[lamp] = pos
+            m.light_dir[lamp] = aim / np.linalg.norm(aim)
+            m.light_diffuse[lamp] = m.light_specular[lamp] = (gain,) * 3
+            m.light_active[lamp] = 1 if gain > 0 else 0
+        share = 1.0 if self.world.extreme else cond.uniform(key, 8 * EYE_LAMPS)
+        dim = 1.0 - EYE_DIM * self.world.strength("lights") * share
+        lights, (head_diffuse, head_ambient) = self._undimmed
+        for i, (diffuse, ambient) in zip(self._dimmed, lights, strict=True):
+            m.light_diffuse[i] = diffuse * dim
+            m.light_ambient[i] = ambient * dim
+        if self._dimmed:
+            m.vis.headlight.diffuse = head_diffuse * dim
+            m.vis.headlight.ambient = head_ambient * dim
+        if not self._eye_slots:
+            mujoco.mj_camlight(m, self.data)
+            return
+        occ = cond.draw_occluder(
+            self.card,
+            self.world,
+            self.capture_seed,
+            self._capture.index,
+            self._eye_frame,
+            self.card.cameras.count,
+        )
+        for (b, g), box in zip(self._eye_slots, occ.boxes, strict=True):
+            if box is None:
+                m.body_pos[b] = cond.OCCLUDER_AWAY
+            else:
+                m.body_pos[b] = box.centre
+                m.body_quat[b] = self._eye_quat
+                m.geom_size[g] = box.half
+        mujoco.mj_kinematics(m, self.data)
+        mujoco.mj_camlight(m, self.data)
+        self._eye_occluder = occ
+
+    def _occluder_geoms(self) -> tuple[list[int], tuple[bool, ...]]:
+        """The fixed cameras' occluders and the eye's: an eye occluder in the scene may be in
+        any fixed camera's view too."""
+        geoms, occluded = super()._occluder_geoms()
+        if self._eye_occluder is None or self._eye_occluder.kind is None:
+            return geoms, occluded
+        return geoms + [g for _, g in self._eye_slots], (True,) * self.card.cameras.count
+
+    @property
+    def eye_occlusion(self) -> float:
+        """The fraction of the eye-in-hand image an occluder covers at the current capture
+        (a segmentation render; 0 with none in view)."""
+        self._sync()
+        self._ensure_capture()
+        if self._eye_occluder is None or self._eye_occluder.kind is None:
+            return 0.0
+        w, h = self.card.eye_in_hand.image_size  # type: ignore[union-attr]
+        renderer = self._renderer_for(w, h, segment=True)
+        renderer.set_groups(VISIBLE_GROUPS)
+        objid = renderer.segment(self.model, self.data, CAMERA)
+        return float(np.isin(objid, self._occluder_geoms()[0]).mean())
+
     def render_eye(self) -> NDArray[np.uint8]:
         """A capture of the eye-in-hand camera, ``uint8 [H, W, 3]`` at the card's image size
         (its lights and occluders; no sensor noise)."""
@@ -253,11 +436,14 @@ class EyePlant(Plant):
 
 
 __all__ = [
+    "EYE_LAMPS",
+    "EYE_OCCLUDER",
     "HINGES",
     "KP_ROT",
     "KV_ROT",
     "EyePlant",
     "euler_xyz",
+    "eye_occluder_frame",
     "rotation_xyz",
     "turning_spec",
 ]

@@ -494,17 +494,23 @@ class Plant:
             mujoco.mj_camlight(m, self.data)
         self._capture = Capture(index, draw)
 
+    def _occluder_geoms(self) -> tuple[list[int], tuple[bool, ...]]:
+        """The occluder geoms of the scene and, per camera, whether the current capture may
+        have one in its view (a subclass with more occluders adds them)."""
+        draw = self._capture.draw
+        occluded = draw.occluded if draw is not None else ()
+        return list(self._capture_ids["geoms"]), occluded
+
     def _measure_occlusion(self) -> NDArray[np.float32]:
         out = np.zeros(self.card.cameras.count, dtype=np.float32)
-        draw = self._capture.draw
-        if draw is None or not any(draw.occluded):
+        geoms, occluded = self._occluder_geoms()
+        if not any(occluded):
             return out
         renderer = self._renderer_for(*self.card.cameras.image_size, segment=True)
         renderer.set_groups(VISIBLE_GROUPS)
-        geoms = set(self._capture_ids["geoms"])
         r, s = self.card.cameras.resolution, self.card.cameras.oversample
         for j, name in enumerate(self._names):
-            if not draw.occluded[j]:
+            if not occluded[j]:
                 continue
             objid = renderer.segment(self.model, self.data, name)
             mask = np.isin(objid, list(geoms)).astype(np.uint8) * 255

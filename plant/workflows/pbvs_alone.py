@@ -48,6 +48,7 @@ from plant.cell.pbvs_loop import (
     run_pbvs,
 )
 from plant.errors import ExperimentError, PlantError
+from plant.sim.conditions import NONE, World, parse_world
 from plant.sim.eye_plant import EyePlant
 from plant.workflows.experiment.stats import wilson
 from vsdata.cards import Card, load_card
@@ -129,27 +130,29 @@ def run_starts(
     regressor: Any | None = None,
     settings: AloneSettings | None = None,
     dof: int = 4,
+    world: World | None = None,
 ) -> list[PbvsOutcome]:
     """Servo from each start back to ``r0``: with the pose net ``regressor`` (a
     :class:`models.pose.PoseRegressor`; ``dof=4``: its tilt dropped,
-    :class:`NetEstimator`), or the simulator's truth where it is None."""
+    :class:`NetEstimator`), or the simulator's truth where it is None.  ``world``: the
+    conditions (default ``none``); what changes per capture (the eye view's lamps, dimming
+    and occluders, :class:`plant.sim.eye_plant.EyePlant`) changes during the servo, the
+    captures numbered on across the starts, and ``net(I*)`` is taken in the clean world."""
     cfg = settings or AloneSettings()
-    plant = EyePlant(card)
+    clean = EyePlant(card, world=NONE)
+    plant = clean if world is None or world == NONE else EyePlant(card, world=world)
     try:
-        wTc0 = camera_truth(plant)
-        estimate: PoseEstimator
-        if regressor is None:
-            estimate = SimulatorTruthEstimator(plant, wTc0)
-        else:
-            estimate = NetEstimator(regressor, dof)
-        desired = estimate(plant.eye_view())  # net(I*): the view at r0
+        wTc0 = camera_truth(clean)
+        net = None if regressor is None else NetEstimator(regressor, dof)
+        desired = (net or SimulatorTruthEstimator(clean, wTc0))(clean.eye_view())  # net(I*)
         servo = PoseServo(
             desired,
             PbvsLimits.from_card(card),
             cfg.servo_settings(sigma),
-            hand_eye=inverse(plant.hand_eye),
+            hand_eye=inverse(clean.hand_eye),
         )
         outcomes = []
+        estimate: PoseEstimator = net or SimulatorTruthEstimator(plant, wTc0)
         for vector in starts:
             tcp = plant.tcp_pose_of_camera(wTc0 @ pose_from_vector(vector))
             plant.reset(tcp[:3, 3], tcp[:3, :3])
@@ -158,7 +161,7 @@ def run_starts(
             )
         return outcomes
     finally:
-        plant.close()
+        clean.close()
 
 
 def _share(hits: int, n: int) -> dict[str, Any]:
@@ -272,6 +275,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--scale", type=float, default=1.0, help="starts at this times sigma")
     r.add_argument("--dof", type=int, choices=(4, 6), default=4, help="4: drop the net's tilt")
+    r.add_argument("--world", default="none", help="conditions during the servo, e.g. lights")
     r.add_argument("--json", type=Path, help="write the report here")
     return parser.parse_args(argv)
 
@@ -300,11 +304,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             regressor = Registry(args.registry).load_pose(args.ref)
         starts = draw_starts(np.asarray(sigma) * args.scale, args.starts, args.seed)
         began = time.perf_counter()
-        outcomes = run_starts(card, starts, sigma, regressor, dof=args.dof)
+        world = parse_world(args.world)
+        outcomes = run_starts(card, starts, sigma, regressor, dof=args.dof, world=world)
         report = {
             "card": card.name,
             "estimator": "simulator truth" if args.truth else args.ref,
             "dof": None if args.truth else args.dof,
+            "world": world.name,
             "start_sigma": [float(v) * args.scale for v in sigma],
             "initial": _initial(starts),
             "settings": AloneSettings().__dict__,

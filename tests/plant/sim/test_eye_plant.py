@@ -15,6 +15,7 @@ from plant.errors import ModelBuildError, SimulationError
 from plant.sim.eye_in_hand import reference_tcp
 from plant.sim.eye_plant import EyePlant, euler_xyz, rotation_xyz
 from plant.sim.mjcf import build_mjcf
+from plant.sim.conditions import parse_world
 from plant.sim.physics import Plant
 from vsdata.cards import load_card
 from vsdata.pose import rotation_from_thetau, thetau_from_rotation
@@ -116,3 +117,35 @@ def test_bad_input_is_refused(plant: EyePlant) -> None:
         plant.set_pose_target(reference_tcp(plant.card), rotation_xyz([0.0, math.pi / 2, 0.0]))
     with pytest.raises(ModelBuildError, match="no \\[eye_in_hand\\] section"):
         EyePlant(load_card("PH"))
+
+
+def _views(plant: EyePlant, n: int) -> tuple[list[np.ndarray], list[float]]:
+    """``n`` captures of the eye-in-hand camera at slightly different poses."""
+    images, covered = [], []
+    for k in range(n):
+        plant.place_pose(plant.start_position + np.array([2e-4 * k, 0.0, 0.0]), np.eye(3))
+        images.append(plant.render_eye())
+        covered.append(plant.eye_occlusion)
+    return images, covered
+
+
+def test_eye_view_changes_per_capture_under_lights_and_occluders() -> None:
+    card = load_card("LED")
+    clean = EyePlant(card, seed=5, world=parse_world("none"))
+    plain, _ = _views(clean, 1)
+    lit = EyePlant(card, seed=5, world=parse_world("lights"))
+    lit_images, lit_covered = _views(lit, 8)
+    # the lamps and the dimming change the view from capture to capture, and only some
+    assert len({int(img.mean()) for img in lit_images}) > 1
+    assert min(img.mean() for img in lit_images) < plain[0].mean() - 5
+    assert lit_covered == [0.0] * 8
+    occluded = EyePlant(card, seed=5, world=parse_world("occluders"))
+    images, covered = _views(occluded, 16)
+    share = card.conditions.occluders  # the card's maximum fraction of the view
+    assert 0 < sum(c > 0 for c in covered) < 16
+    assert max(covered) <= share + 0.05
+    assert all(not np.array_equal(img, plain[0]) for img, c in zip(images, covered) if c > 0)
+    # the same seed draws the same captures
+    again, again_covered = _views(EyePlant(card, seed=5, world=parse_world("occluders")), 16)
+    assert again_covered == covered
+    assert all(np.array_equal(a, b) for a, b in zip(images, again, strict=True))
