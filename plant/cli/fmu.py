@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 
 from plant.errors import FmuError
-from plant.sim.conditions import add_conditions_argument, parse_world
+from plant.sim.conditions import DEFAULT_WORLD, add_conditions_argument, parse_world
 from vsdata.cards import load_card
 
 
@@ -39,7 +39,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="no camera outputs: the FMU declares no image variables and renders nothing (for "
         "masters without FMI 3.0 Binary or array outputs, e.g. OMSimulator)",
     )
+    p.add_argument(
+        "--eye-in-hand",
+        action="store_true",
+        help="export the turning eye-in-hand plant (the card's [eye_in_hand]): TCP rotation "
+        "inputs tcp.target.rx/ry/rz and outputs tcp.rx/ry/rz, and with FMI 3.0 the eye-in-hand "
+        "image camera.eye.image; the clean world only (--conditions defaults to none)",
+    )
     add_conditions_argument(p)
+    p.set_defaults(conditions=None)  # the default world depends on --eye-in-hand
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run_export)
 
@@ -77,7 +85,8 @@ def run_export(args: argparse.Namespace) -> int:
     from plant.fmu import export_fmu
 
     card = load_card(args.card)
-    world = parse_world(args.conditions)  # ConditionsError: exit 2, nothing written
+    conditions = args.conditions or ("none" if args.eye_in_hand else DEFAULT_WORLD)
+    world = parse_world(conditions)  # ConditionsError: exit 2, nothing written
     path = export_fmu(
         card,
         args.fmi,
@@ -86,6 +95,7 @@ def run_export(args: argparse.Namespace) -> int:
         n_seeds=args.seeds,
         cameras=not args.no_cameras,
         world=world,
+        eye_in_hand=args.eye_in_hand,
     )
     summary = {
         "fmu": str(path),
@@ -96,6 +106,7 @@ def run_export(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "cameras": not args.no_cameras and args.fmi == 3,
         "world": world.name,
+        "eye_in_hand": bool(args.eye_in_hand),
     }
     if args.json:
         json.dump(summary, sys.stdout)

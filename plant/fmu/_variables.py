@@ -10,6 +10,23 @@ are unchanged) the conditions of the insertion: the part's yaw and tilt, the boa
 height, the shadow light, the clutter's turn, the per-capture strengths of ``lights``,
 ``occluders`` and ``noise``, whether the world is ``all`` (``extreme``), the seed of the
 per-capture draws, and whether each clutter component is there.
+
+The turning eye-in-hand export (``export_fmu(..., eye_in_hand=True)``, ``vsplant export-fmu
+--eye-in-hand``: the model of :class:`plant.sim.eye_plant.EyePlant`) keeps every variable
+above, with its name and value reference, and adds, in the range 5000..5101 that no other
+export uses (``pegvs_fmu.h``):
+
+* inputs ``tcp.target.rx``, ``tcp.target.ry``, ``tcp.target.rz`` (5000..5002): the hinge
+  angle targets in radians, ``wRtcp = Rx(rx) Ry(ry) Rz(rz)`` (intrinsic x-y-z, the convention
+  of :func:`plant.sim.eye_plant.euler_xyz` and ``EyePlant.set_pose_target``), each within
+  ±:data:`ROTATION_LIMIT`;
+* outputs ``tcp.rx``, ``tcp.ry``, ``tcp.rz`` (5010..5012): the measured hinge angles;
+* FMI 3.0 with cameras: ``camera.eye.image`` (5100), the eye-in-hand camera's image as a
+  UInt8 array ``[H, W, 3]`` at the card's ``[eye_in_hand] image_size``, and
+  ``camera.eye.image_bytes`` (5101), the same bytes as one Binary value.
+
+Its ``target.z`` and ``start.z`` reach up to :data:`EYE_WORKSPACE_MAX` (the eye-in-hand
+reference pose puts the TCP at the top of the default workspace).
 """
 
 from __future__ import annotations
@@ -39,12 +56,25 @@ VR_VARIATION0 = 101
 VR_CROP0 = 1000
 VR_CROP_BINARY0 = 2000
 VR_COVERED0 = 3000
+VR_ROT_TARGET = (5000, 5001, 5002)
+VR_TCP_ROT = (5010, 5011, 5012)
+VR_EYE = 5100
+VR_EYE_BINARY = 5101
 
 WORKSPACE_MIN = (-0.05, -0.05, -0.02)
 WORKSPACE_MAX = (0.05, 0.05, 0.10)
 """The box (world, metres) TCP targets and start positions must lie in; others are rejected."""
 
+EYE_WORKSPACE_MIN = WORKSPACE_MIN
+EYE_WORKSPACE_MAX = (0.05, 0.05, 0.20)
+"""The turning eye-in-hand export's box: the default one up to 200 mm (the eye-in-hand camera
+up to 300 mm above the board, beyond the coarse stage's 150-250 mm)."""
+ROTATION_LIMIT = float(np.radians(30.0))
+"""The hinge angle targets of the turning export must lie in ±this (radians); others are
+rejected, like position targets outside the workspace."""
+
 AXES = ("x", "y", "z")
+HINGE_AXES = ("rx", "ry", "rz")
 
 
 @dataclass(frozen=True)
@@ -187,12 +217,17 @@ def fmu_variables(
     *,
     cameras: bool = True,
     clutter: int = 0,
+    eye_in_hand: bool = False,
 ) -> list[Var]:
     """Every variable of the FMU for ``card``, with the start values of ``variation``.
 
     ``cameras=False`` leaves out the camera crops (FMI 3.0's UInt8 arrays and Binary
-    outputs), for masters that cannot read them.
+    outputs), for masters that cannot read them.  ``eye_in_hand`` adds the turning
+    export's variables (the module docstring).
     """
+    box_lo, box_hi = (
+        (EYE_WORKSPACE_MIN, EYE_WORKSPACE_MAX) if eye_in_hand else (WORKSPACE_MIN, WORKSPACE_MAX)
+    )
     out: list[Var] = []
     if fmi_version == 3:
         out.append(Var("time", VR_TIME, "Real", "independent", "continuous", "Simulation time"))
@@ -206,8 +241,8 @@ def fmu_variables(
                 "continuous",
                 f"TCP target position {axis} (world): the position actuators' setpoint",
                 start=float(start_position[k]),
-                min=WORKSPACE_MIN[k],
-                max=WORKSPACE_MAX[k],
+                min=box_lo[k],
+                max=box_hi[k],
                 unit="m",
             )
         )
@@ -222,8 +257,8 @@ def fmu_variables(
                 f"TCP position {axis} at rest at the start time (world); the target follows it"
                 " unless set",
                 start=float(start_position[k]),
-                min=WORKSPACE_MIN[k],
-                max=WORKSPACE_MAX[k],
+                min=box_lo[k],
+                max=box_hi[k],
                 unit="m",
             )
         )
@@ -239,6 +274,8 @@ def fmu_variables(
                 unit="m",
             )
         )
+    if eye_in_hand:
+        out += turning_variables(card, fmi_version, cameras)
     out.append(
         Var(
             "force",
@@ -417,4 +454,73 @@ def fmu_variables(
                     fmi3_only=True,
                 )
             )
+    return out
+
+
+def turning_variables(card: Card, fmi_version: int, cameras: bool = True) -> list[Var]:
+    """The turning eye-in-hand export's own variables (the module docstring)."""
+    out: list[Var] = []
+    convention = (
+        "wRtcp = Rx(rx) Ry(ry) Rz(rz), intrinsic x-y-z hinge angles about the TCP frame's"
+        " axes (plant.sim.eye_plant.euler_xyz)"
+    )
+    for k, axis in enumerate(HINGE_AXES):
+        out.append(
+            Var(
+                f"tcp.target.{axis}",
+                VR_ROT_TARGET[k],
+                "Real",
+                "input",
+                "continuous",
+                f"TCP rotation target {axis}: the setpoint of hinge tcp_j{axis}, {convention};"
+                f" 0 at the start, within +-{np.degrees(ROTATION_LIMIT):g} deg",
+                start=0.0,
+                min=-ROTATION_LIMIT,
+                max=ROTATION_LIMIT,
+                unit="rad",
+            )
+        )
+    for k, axis in enumerate(HINGE_AXES):
+        out.append(
+            Var(
+                f"tcp.{axis}",
+                VR_TCP_ROT[k],
+                "Real",
+                "output",
+                "continuous",
+                f"Measured TCP rotation {axis}: the angle of hinge tcp_j{axis}, {convention}",
+                unit="rad",
+            )
+        )
+    eye = card.eye_in_hand
+    if fmi_version == 3 and cameras and eye is not None:
+        w, h = eye.image_size
+        what = (
+            "The eye-in-hand camera's image (plant.sim.eye_plant.EyePlant.render_eye): the"
+            " current state under its capture's lights and occluders, no sensor noise, no"
+            " exposure; rendered on demand"
+        )
+        out.append(
+            Var(
+                "camera.eye.image",
+                VR_EYE,
+                "UInt8",
+                "output",
+                "discrete",
+                f"{what}; [row, column, RGB], rows top-down",
+                dims=(h, w, 3),
+                fmi3_only=True,
+            )
+        )
+        out.append(
+            Var(
+                "camera.eye.image_bytes",
+                VR_EYE_BINARY,
+                "Binary",
+                "output",
+                "discrete",
+                f"The same eye-in-hand image as {w * h * 3} raw bytes (one Binary value)",
+                fmi3_only=True,
+            )
+        )
     return out

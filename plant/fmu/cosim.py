@@ -3,7 +3,9 @@
 :class:`FmuPlant` puts the FMU behind the part of the :class:`plant.Plant`
 interface that :func:`plant.cell.loop.run_controller` uses (``time``,
 ``tcp_position``, ``force_along_l``, ``inserted``, ``set_target``, ``step``,
-``crops``; and ``occlusion`` for the evaluation), so the very same master loop and the
+``crops``; and ``occlusion`` for the evaluation; of a turning eye-in-hand export also
+``set_pose_target``, ``tcp_angles``, ``tcp_rotation`` and ``render_eye``, as
+:class:`plant.sim.eye_plant.EyePlant` has them), so the very same master loop and the
 very same controllers run
 against the Python plant and against the FMU: ``step(n)`` is one FMI
 communication step of ``n`` MuJoCo timesteps.  :func:`run_cosim` runs the
@@ -35,13 +37,17 @@ from plant.fmu._variables import (
     VR_CROP_BINARY0,
     VR_DEPTH,
     VR_EXPOSE,
+    VR_EYE,
+    VR_EYE_BINARY,
     VR_FORCE,
     VR_INSERTED,
+    VR_ROT_TARGET,
     VR_SEED,
     VR_SIM_TIME,
     VR_START,
     VR_TARGET,
     VR_TCP,
+    VR_TCP_ROT,
     VR_TRUE_HOLE,
     VR_VARIATION0,
     base_parameters,
@@ -107,6 +113,9 @@ class FmuPlant:
             self.has_cameras = any(name.endswith(".crop_bytes") for name in self.vr)
             # FMUs exported since the covered fractions have camera.camJ.covered outputs
             self.has_covered = "camera.cam0.covered" in self.vr
+            # the turning eye-in-hand export (--eye-in-hand): hinges, and the eye's image
+            self.has_hinges = "tcp.target.rx" in self.vr
+            self.has_eye = "camera.eye.image_bytes" in self.vr
             self.timestep = float(self.md.defaultExperiment.stepSize)
             self.model = SimpleNamespace(opt=SimpleNamespace(timestep=self.timestep))
             self._instantiate(instance_name, logging)
@@ -241,6 +250,77 @@ class FmuPlant:
             self._set_real(list(VR_TARGET), target)
         except Exception as exc:
             raise FmuError(f"the FMU refused target {target}: {exc}") from None
+
+    # --- the turning eye-in-hand export ----------------------------------------------
+
+    def _require_hinges(self) -> None:
+        if not self.has_hinges:
+            raise FmuError(
+                f"{self.path.name} has no TCP rotation (tcp.target.rx ..): export it with"
+                " --eye-in-hand"
+            )
+
+    def set_rotation_target(self, angles: ArrayLike) -> None:
+        """Set the hinge angle targets ``(rx, ry, rz)`` (radians, ``wRtcp = Rx Ry Rz``; the
+        FMU rejects NaN and angles beyond its range)."""
+        self._require_hinges()
+        q = [float(v) for v in np.asarray(angles, dtype=np.float64).reshape(3)]
+        try:
+            self._set_real(list(VR_ROT_TARGET), q)
+        except Exception as exc:
+            raise FmuError(f"the FMU refused rotation target {q}: {exc}") from None
+
+    def set_pose_target(self, p: ArrayLike, rotation: ArrayLike) -> None:
+        """Set the TCP target pose: position (world, metres) and rotation ``wRtcp``
+        (:meth:`plant.sim.eye_plant.EyePlant.set_pose_target`)."""
+        from plant.sim.eye_plant import euler_xyz
+
+        self._require_hinges()
+        q = euler_xyz(rotation)
+        self.set_target(p)
+        self.set_rotation_target(q)
+
+    @property
+    def rotation_target(self) -> FloatArray:
+        """The hinge angle targets (radians)."""
+        self._require_hinges()
+        return np.asarray(self._get_real(list(VR_ROT_TARGET)))
+
+    @property
+    def tcp_angles(self) -> FloatArray:
+        """The measured hinge angles ``(rx, ry, rz)`` (radians; ``EyePlant.data.qpos[3:6]``)."""
+        self._require_hinges()
+        return np.asarray(self._get_real(list(VR_TCP_ROT)))
+
+    @property
+    def tcp_rotation(self) -> FloatArray:
+        """The measured TCP rotation ``wRtcp = Rx(rx) Ry(ry) Rz(rz)``."""
+        from plant.sim.eye_plant import rotation_xyz
+
+        return rotation_xyz(self.tcp_angles)
+
+    def render_eye(self, via: str = "binary") -> NDArray[np.uint8]:
+        """The eye-in-hand image ``uint8 [H, W, 3]`` of the current state, rendered inside the
+        FMU (``camera.eye.image_bytes``, or ``camera.eye.image`` with ``via="array"``)."""
+        if not self.has_eye:
+            raise FmuError(
+                f"{self.path.name} has no eye-in-hand image output: export it with"
+                " --eye-in-hand --fmi 3 and cameras"
+            )
+        if via not in ("binary", "array"):
+            raise FmuError(f"via must be 'binary' or 'array', got {via!r}")
+        eye = self.card.eye_in_hand
+        assert eye is not None  # the export requires it
+        w, h = eye.image_size
+        n = w * h * 3
+        try:
+            if via == "binary":
+                (raw,) = self._fmu.getBinary([VR_EYE_BINARY])
+                return np.frombuffer(raw, dtype=np.uint8, count=n).reshape(h, w, 3).copy()
+            values = self._fmu.getUInt8([VR_EYE], nValues=n)
+            return np.asarray(values, dtype=np.uint8).reshape(h, w, 3)
+        except Exception as exc:
+            raise FmuError(f"reading the eye-in-hand image failed: {exc}") from None
 
     def step(self, n: int = 1) -> None:
         """One communication step of ``n`` MuJoCo timesteps."""

@@ -13,6 +13,27 @@ The FMU holds:
   seed table and the world it was drawn in, readable;
 * ``sources/`` — the C sources (and FMI 3.0's ``buildDescription.xml``).
 
+The turning eye-in-hand export (``eye_in_hand=True``, ``vsplant export-fmu
+--eye-in-hand``; the card needs ``[eye_in_hand]``, the world must be ``none``) simulates the
+model of :class:`plant.sim.eye_plant.EyePlant` instead: ``resources/model.xml`` is
+:func:`plant.fmu._turning.turning_mjcf` (``build_mjcf``'s text with the eye-in-hand camera
+``eye``, the textured board plate and the TCP's hinges ``tcp_jrx/jry/jrz``, checked at export
+to compile to EyePlant's very model) and its board texture travels as ``resources/pcb.png``.
+What changes in its variable layout (:mod:`plant.fmu._variables`; the old variables keep
+their names and value references):
+
+* new inputs ``tcp.target.rx/ry/rz`` (value references 5000..5002, radians, within ±30°:
+  ``wRtcp = Rx(rx) Ry(ry) Rz(rz)``, intrinsic x-y-z, as ``EyePlant.set_pose_target``) and
+  outputs ``tcp.rx/ry/rz`` (5010..5012, the measured hinge angles), FMI 2.0 and 3.0;
+* FMI 3.0 with cameras: ``camera.eye.image`` (5100, UInt8 ``[H, W, 3]`` at the card's
+  ``[eye_in_hand] image_size``) and ``camera.eye.image_bytes`` (5101, the same bytes as a
+  Binary), rendered on demand from the current state like the crops before any exposure
+  (``EyePlant.render_eye``: no noise; exposures concern the fixed cameras' crops only);
+* ``target.z``/``start.z`` reach up to 0.20 m (the start is the reference pose ``r0``,
+  TCP 0.10 m above the board);
+* the FMU state (version 4, the default export's layout unchanged) holds the hinges'
+  angles, speeds and controls in its MuJoCo state and appends the three rotation targets.
+
 Step-size rule (also in ``pegvs_fmu.h``): MuJoCo advances in whole steps;
 after a communication step ending at master time ``t`` the FMU has taken
 ``round((t - t_start) / timestep)`` steps in all, so a step size that is not a
@@ -52,7 +73,11 @@ from plant.fmu._description import (
     model_description_fmi2,
     model_description_fmi3,
 )
+from plant.fmu._turning import TEXTURE_FILE, check_turning_model, turning_mjcf
 from plant.fmu._variables import (
+    EYE_WORKSPACE_MAX,
+    EYE_WORKSPACE_MIN,
+    ROTATION_LIMIT,
     WORKSPACE_MAX,
     WORKSPACE_MIN,
     fmu_variables,
@@ -60,6 +85,8 @@ from plant.fmu._variables import (
     variation_vector,
 )
 from plant.sim import conditions as cond
+from plant.sim.eye_in_hand import CAMERA as EYE_CAMERA
+from plant.sim.eye_plant import HINGES, EyePlant
 from plant.sim.mjcf import LIGHTS, build_mjcf, occluder_frames, sensor_layout
 from plant.sim.physics import INSERTED_FRACTION, NOMINAL_HOLE, Plant
 from plant.sim.variation import sample_variation
@@ -96,13 +123,25 @@ def crop_inverse_maps(plant: Plant) -> list[np.ndarray]:
 
 
 def config_text(
-    card: Card, guid: str, seed: int, seeds: list[int], plant: Plant, *, cameras: bool = True
+    card: Card,
+    guid: str,
+    seed: int,
+    seeds: list[int],
+    plant: Plant,
+    *,
+    cameras: bool = True,
+    eye_in_hand: bool = False,
 ) -> str:
     """``resources/pegvs.cfg`` for ``card`` (parsed by ``pegvs_config.c``).
 
     ``cameras=False`` writes ``render 0``: the FMU then never renders (its crops are not
     outputs); the camera lines stay, since the variation parameters include the cameras'.
+    ``eye_in_hand`` (``plant`` an :class:`plant.sim.eye_plant.EyePlant`) adds the hinges,
+    their range and the eye-in-hand camera.
     """
+    box_lo, box_hi = (
+        (EYE_WORKSPACE_MIN, EYE_WORKSPACE_MAX) if eye_in_hand else (WORKSPACE_MIN, WORKSPACE_MAX)
+    )
     model = plant.model
     layout = sensor_layout()
     for name in ("tcp_pos", "force", "depth"):
@@ -115,8 +154,8 @@ def config_text(
         f"guid {guid}",
         "model model.xml",
         "actuators tcp_x tcp_y tcp_z",
-        "target_min " + " ".join(_g(v) for v in WORKSPACE_MIN),
-        "target_max " + " ".join(_g(v) for v in WORKSPACE_MAX),
+        "target_min " + " ".join(_g(v) for v in box_lo),
+        "target_max " + " ".join(_g(v) for v in box_hi),
         "start_position " + " ".join(_g(v) for v in start),
         "sensor_tcp tcp_pos",
         "sensor_force force 2",
@@ -136,6 +175,16 @@ def config_text(
         f"render {int(cameras)}",
     ]
     lines += condition_lines(card, plant)
+    if eye_in_hand:
+        eye = card.eye_in_hand
+        if eye is None:  # pragma: no cover - export_fmu checks it
+            raise FmuBuildError(f"card {card.name!r} has no [eye_in_hand] section")
+        lines += [
+            "hinges " + " ".join(f"tcp_{a}" for a in HINGES),
+            "hinge_min " + " ".join(_g(-ROTATION_LIMIT) for _ in HINGES),
+            "hinge_max " + " ".join(_g(ROTATION_LIMIT) for _ in HINGES),
+            f"eye {EYE_CAMERA} {eye.image_size[0]} {eye.image_size[1]}",
+        ]
     w, h = card.cameras.image_size
     for j, inv in enumerate(crop_inverse_maps(plant)):
         lines.append(f"camera cam{j} {w} {h} " + " ".join(_g(v) for v in inv.ravel()))
@@ -225,6 +274,7 @@ def export_fmu(
     toolchain: Toolchain | None = None,
     cameras: bool = True,
     world: cond.World | str = cond.NONE,
+    eye_in_hand: bool = False,
 ) -> Path:
     """Write the FMU of ``card`` for FMI ``fmi_version`` (2 or 3) to ``out``; return its path.
 
@@ -240,6 +290,10 @@ def export_fmu(
     the camera crops out of the outputs, for masters that cannot read UInt8 arrays or
     Binary values (OMSimulator): the FMU then renders nothing and needs no OpenGL.  An
     FMI 2.0 FMU has no camera outputs either way.
+
+    ``eye_in_hand=True`` exports the turning eye-in-hand plant (the module docstring): the
+    card needs an ``[eye_in_hand]`` section and the world must be ``none`` (the eye-in-hand
+    view's own lamps and occluders are not in the FMU yet).
     """
     if fmi_version not in WRAPPERS:
         raise FmuBuildError(f"FMI version must be 2 or 3, got {fmi_version!r}")
@@ -252,14 +306,30 @@ def export_fmu(
         raise FmuBuildError(f"directory {out_path.parent} does not exist")
     seeds = _check_seed(seed, n_seeds)
     w = cond.parse_world(world)
+    if eye_in_hand:
+        if card.eye_in_hand is None:
+            raise FmuBuildError(
+                f"card {card.name!r} has no [eye_in_hand] section: --eye-in-hand needs one"
+            )
+        if w.features(card):
+            raise FmuBuildError(
+                f"--eye-in-hand exports the clean world only (--conditions none), not"
+                f" {w.name!r}: the eye-in-hand view's lamps and occluders are not in the FMU yet"
+            )
     tc = toolchain or find_toolchain()
     binary = build_binary(fmi_version, tc)
 
-    xml = build_mjcf(card, w.features(card))
+    texture = b""
+    if eye_in_hand:
+        xml, texture = turning_mjcf(card, w.features(card))
+        check_turning_model(card, w.features(card), xml, texture)
+    else:
+        xml = build_mjcf(card, w.features(card))
     variation = sample_variation(card, seed if seed >= 0 else 0, w)
-    plant = Plant(card, variation=variation, seed=max(seed, 0))
+    plant_type = EyePlant if eye_in_hand else Plant
+    plant = plant_type(card, variation=variation, seed=max(seed, 0))
     try:
-        if plant.mjcf != xml:
+        if not eye_in_hand and plant.mjcf != xml:
             raise FmuBuildError(
                 "plant.sim.mjcf.build_mjcf is not deterministic"
             )  # pragma: no cover
@@ -273,8 +343,9 @@ def export_fmu(
             str(n_seeds).encode(),
             b"" if cameras else b"no-cameras",
             json.dumps(w.to_dict(), sort_keys=True).encode(),
+            *((b"eye-in-hand", texture) if eye_in_hand else ()),
         )
-        cfg = config_text(card, guid, seed, seeds, plant, cameras=cameras)
+        cfg = config_text(card, guid, seed, seeds, plant, cameras=cameras, eye_in_hand=eye_in_hand)
         variables = fmu_variables(
             card,
             variation,
@@ -283,6 +354,7 @@ def export_fmu(
             fmi_version,
             cameras=cameras,
             clutter=clutter_count(plant),
+            eye_in_hand=eye_in_hand,
         )
         k = clutter_count(plant)
         timestep = plant.timestep
@@ -290,12 +362,18 @@ def export_fmu(
         plant.close()
 
     sources = [*CORE_SOURCES, WRAPPERS[fmi_version], *HEADERS]
-    model_name = f"pegvs_{card.name}"
+    model_name = f"pegvs_{card.name}" + ("_eye" if eye_in_hand else "")
     description = (
         f"pegvs insertion plant for {card.name} ({card.description}): MuJoCo "
         f"{mujoco.__version__} physics, TCP position targets in, TCP/force/depth out"
         + ("" if cameras or fmi_version == 2 else " (exported without camera outputs)")
     )
+    if eye_in_hand:
+        description += (
+            "; the turning eye-in-hand plant: TCP rotation targets tcp.target.rx/ry/rz in,"
+            " tcp.rx/ry/rz out"
+            + (", the eye-in-hand image camera.eye.image" if cameras and fmi_version == 3 else "")
+        )
     if fmi_version == 2:
         md = model_description_fmi2(
             model_name=model_name,
@@ -330,6 +408,8 @@ def export_fmu(
         ("resources/card.toml", card_bytes),
         ("resources/variations.json", (json.dumps(table, indent=1) + "\n").encode()),
     ]
+    if eye_in_hand:
+        files.append((f"resources/{TEXTURE_FILE}", texture))
     files += [(f"sources/{name}", (C_DIR / name).read_bytes()) for name in sources]
     if fmi_version == 3:
         files.append(

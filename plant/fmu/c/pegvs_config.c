@@ -257,6 +257,26 @@ int pv_config_load(pv_instance* inst, const char* path) {
       if (!parse_int(tok[1], &k) || k < 0 || k > PV_MAX_CLUTTER) FAIL("bad clutter count");
       cfg->nclutter = (int)k;
       DOUBLE(2, cfg->clutter_hide);
+    } else if (strcmp(key, "hinges") == 0) {
+      /* hinges ACT_RX ACT_RY ACT_RZ: the turning TCP's position actuators (--eye-in-hand) */
+      NEED(4);
+      cfg->nhinge = 3;
+      for (int k = 0; k < 3; k++) copy_name(cfg->hinge_actuator[k], tok[1 + k]);
+    } else if (strcmp(key, "hinge_min") == 0 || strcmp(key, "hinge_max") == 0) {
+      NEED(4);
+      double* dst = strcmp(key, "hinge_min") == 0 ? cfg->hinge_min : cfg->hinge_max;
+      for (int k = 0; k < 3; k++) DOUBLE(1 + k, dst[k]);
+    } else if (strcmp(key, "eye") == 0) {
+      /* eye NAME WIDTH HEIGHT: the eye-in-hand camera's image output */
+      NEED(4);
+      int64_t w, h;
+      if (!parse_int(tok[2], &w) || !parse_int(tok[3], &h) || w <= 0 || h <= 0 || w > 8192 ||
+          h > 8192)
+        FAIL("bad eye-in-hand image size");
+      cfg->eye = 1;
+      copy_name(cfg->eye_name, tok[1]);
+      cfg->eye_width = (int)w;
+      cfg->eye_height = (int)h;
     } else if (strcmp(key, "crop") == 0) {
       /* crop RESOLUTION OVERSAMPLE */
       NEED(3);
@@ -292,6 +312,8 @@ int pv_config_load(pv_instance* inst, const char* path) {
   if (cfg->ncam > 0 && cfg->crop_r <= 0) FAIL("cameras given without 'crop'");
   for (int k = 0; k < 3; k++) {
     if (!(cfg->target_min[k] < cfg->target_max[k])) FAIL("target_min must be below target_max");
+    if (cfg->nhinge && !(cfg->hinge_min[k] < cfg->hinge_max[k]))
+      FAIL("hinge_min must be below hinge_max");
   }
   return PV_OK;
 fail:

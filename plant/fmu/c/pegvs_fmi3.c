@@ -225,7 +225,7 @@ fmi3Status fmi3GetUInt8(fmi3Instance instance, const fmi3ValueReference valueRef
   for (size_t i = 0; i < nValueReferences; i++) {
     const uint8_t* bytes;
     size_t n;
-    if (valueReferences[i] >= PV_VR_CROP_BINARY0) {
+    if (pv_vr_is_binary(valueReferences[i])) {
       pv_log(CORE(instance), fmi3Error, "logError", "no UInt8 variable with value reference %u",
              valueReferences[i]);
       return fmi3Error;
@@ -251,7 +251,7 @@ fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueRe
   for (size_t i = 0; i < nValueReferences; i++) {
     const uint8_t* bytes;
     size_t n;
-    if (valueReferences[i] < PV_VR_CROP_BINARY0) {
+    if (!pv_vr_is_binary(valueReferences[i])) {
       pv_log(CORE(instance), fmi3Error, "logError", "no Binary variable with value reference %u",
              valueReferences[i]);
       return fmi3Error;

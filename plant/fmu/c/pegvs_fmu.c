@@ -277,6 +277,10 @@ static int pv_reset_physics(pv_instance* inst) {
     inst->d->qpos[inst->act_qpos[k]] = inst->start[k];
     inst->d->ctrl[inst->act_id[k]] = inst->target[k];
   }
+  for (int k = 0; k < inst->cfg.nhinge; k++) { /* at rest unturned (EyePlant.reset) */
+    inst->d->qpos[inst->hinge_qpos[k]] = 0.0;
+    inst->d->ctrl[inst->hinge_id[k]] = inst->rot_target[k];
+  }
   mj_forward(inst->m, inst->d);
   inst->steps_done = 0;
   inst->warned_bits = 0;
@@ -338,6 +342,7 @@ static int pv_do_step_impl(pv_instance* inst, void* arg) {
   const int64_t target_steps = (int64_t)llround((t_end - inst->t_start) / dt);
   int64_t n = target_steps - inst->steps_done;
   for (int k = 0; k < 3; k++) inst->d->ctrl[inst->act_id[k]] = inst->target[k];
+  for (int k = 0; k < inst->cfg.nhinge; k++) inst->d->ctrl[inst->hinge_id[k]] = inst->rot_target[k];
   int before[mjNWARNING];
   for (int w = 0; w < mjNWARNING; w++) before[w] = inst->d->warning[w].number;
   int status = PV_OK;
@@ -411,6 +416,25 @@ static int pv_find_ids(pv_instance* inst) {
       return PV_ERROR;
     }
     inst->act_qpos[k] = m->jnt_qposadr[m->actuator_trnid[2 * inst->act_id[k]]];
+  }
+  for (int k = 0; k < cfg->nhinge; k++) {
+    int a = mj_name2id(m, mjOBJ_ACTUATOR, cfg->hinge_actuator[k]);
+    int j = a >= 0 && m->actuator_trntype[a] == mjTRN_JOINT ? m->actuator_trnid[2 * a] : -1;
+    if (j < 0 || m->jnt_type[j] != mjJNT_HINGE) {
+      pv_log(inst, PV_ERROR, "logError", "model has no hinge actuator '%s'",
+             cfg->hinge_actuator[k]);
+      return PV_ERROR;
+    }
+    inst->hinge_id[k] = a;
+    inst->hinge_qpos[k] = m->jnt_qposadr[j];
+  }
+  inst->eye_id = -1;
+  if (cfg->eye) {
+    inst->eye_id = mj_name2id(m, mjOBJ_CAMERA, cfg->eye_name);
+    if (inst->eye_id < 0) {
+      pv_log(inst, PV_ERROR, "logError", "model has no camera '%s'", cfg->eye_name);
+      return PV_ERROR;
+    }
   }
   struct {
     int type;
@@ -491,6 +515,7 @@ static void pv_set_defaults(pv_instance* inst) {
   const pv_config* cfg = &inst->cfg;
   for (int k = 0; k < 3; k++) inst->target[k] = inst->start[k] = cfg->start_position[k];
   inst->target_set = 0;
+  for (int k = 0; k < 3; k++) inst->rot_target[k] = 0.0;
   inst->seed = cfg->seed_start;
   for (int i = 0; i < cfg->nparam; i++) inst->var[i] = cfg->param[i].start;
   inst->t_start = 0.0;
@@ -668,6 +693,14 @@ int pv_get_real(pv_instance* inst, uint32_t vr, double* value) {
     case PV_VR_CAPTURE_TIME:
       *value = inst->capture_time;
       return PV_OK;
+    case PV_VR_ROT_TARGET_X: case PV_VR_ROT_TARGET_Y: case PV_VR_ROT_TARGET_Z:
+      if (!inst->cfg.nhinge) break;
+      *value = inst->rot_target[vr - PV_VR_ROT_TARGET_X];
+      return PV_OK;
+    case PV_VR_TCP_RX: case PV_VR_TCP_RY: case PV_VR_TCP_RZ:
+      if (!inst->cfg.nhinge) break;
+      *value = d->qpos[inst->hinge_qpos[vr - PV_VR_TCP_RX]];
+      return PV_OK;
     default:
       break;
   }
@@ -711,6 +744,24 @@ int pv_set_real(pv_instance* inst, uint32_t vr, double value) {
       inst->target[k] = value;
       inst->target_set = 1;
     }
+    return PV_OK;
+  }
+  if (cfg->nhinge && vr >= PV_VR_ROT_TARGET_X && vr <= PV_VR_ROT_TARGET_Z) {
+    int k = (int)(vr - PV_VR_ROT_TARGET_X);
+    static const char* axis[3] = {"rx", "ry", "rz"};
+    if (!isfinite(value)) {
+      pv_log(inst, PV_ERROR, "logError", "tcp.target.%s = %g rejected: not a finite number",
+             axis[k], value);
+      return PV_ERROR;
+    }
+    if (value < cfg->hinge_min[k] || value > cfg->hinge_max[k]) {
+      pv_log(inst, PV_ERROR, "logError",
+             "tcp.target.%s = %.9g rad (%.6g deg) rejected: outside the hinge range [%.9g, %.9g] "
+             "rad",
+             axis[k], value, value * 180.0 / M_PI, cfg->hinge_min[k], cfg->hinge_max[k]);
+      return PV_ERROR;
+    }
+    inst->rot_target[k] = value;
     return PV_OK;
   }
   if (pv_is_variation(inst, vr)) {
@@ -791,6 +842,13 @@ int pv_get_bool(pv_instance* inst, uint32_t vr, int* value) {
 
 int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* nbytes) {
   int j;
+  if ((vr == PV_VR_EYE || vr == PV_VR_EYE_BINARY) && inst->cfg.eye) {
+    if (!inst->want_render) {
+      pv_log(inst, PV_ERROR, "logError", "this instance was created without cameras");
+      return PV_ERROR;
+    }
+    return pv_render_eye(inst, bytes, nbytes);
+  }
   if (vr >= PV_VR_CROP0 && vr < (uint32_t)(PV_VR_CROP0 + inst->cfg.ncam)) j = (int)(vr - PV_VR_CROP0);
   else if (vr >= PV_VR_CROP_BINARY0 && vr < (uint32_t)(PV_VR_CROP_BINARY0 + inst->cfg.ncam))
     j = (int)(vr - PV_VR_CROP_BINARY0);
@@ -830,6 +888,8 @@ int pv_get_covered(pv_instance* inst, uint32_t vr, double* value) {
  *   i64 capture_index | i64 expose | i64 expose_seen | i64 exp_elapsed | i64 exp_next
  *   | i64 exp_capture | f64 exp_t0 | f64 capture_time (version 3)
  *   | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
+ *   | f64 rot_target[3], the hinges' targets (the turning eye-in-hand export only: its
+ *     pegvs.cfg has "hinges"; the hinges' angles, speeds and controls are in mjstate)
  *   | u32 sums of the open exposure, every camera's image in turn, then f64 covered[ncam],
  *     the open exposure's covered fractions (flags & PV_ST_EXPOSING; version 4)
  *   | u8 crops of the last finished exposure, every camera's in turn, then f64 covered[ncam],
@@ -880,10 +940,14 @@ typedef struct {
   double exp_t0, capture_time;
 } pv_state_header;
 
+/* Doubles after the sensor values: the hinges' targets of a turning export (else none). */
+static size_t pv_state_extra(const pv_instance* inst) { return inst->cfg.nhinge ? 3u : 0u; }
+
 static size_t pv_state_size_for(const pv_instance* inst, uint32_t flags) {
   size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
   size_t n = sizeof(pv_state_header) +
-             sizeof(double) * ((size_t)inst->cfg.nparam + nstate + (size_t)inst->m->nsensordata);
+             sizeof(double) * ((size_t)inst->cfg.nparam + nstate + (size_t)inst->m->nsensordata +
+                               pv_state_extra(inst));
   if (flags & PV_ST_EXPOSING) n += pv_exposure_sums_size(inst);
   if (flags & PV_ST_EXPOSED) n += pv_exposure_crops_size(inst);
   return n;
@@ -936,7 +1000,9 @@ int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
   memcpy(p, inst->applied_var, sizeof(double) * h.nparam);
   mj_getState(inst->m, inst->d, p + h.nparam, PV_STATE_SIG);
   memcpy(p + h.nparam + h.nstate, inst->d->sensordata, sizeof(double) * h.nsensordata);
-  uint8_t* sums = (uint8_t*)(p + h.nparam + h.nstate + h.nsensordata);
+  double* extra = p + h.nparam + h.nstate + h.nsensordata;
+  if (pv_state_extra(inst)) memcpy(extra, inst->rot_target, sizeof(inst->rot_target));
+  uint8_t* sums = (uint8_t*)(extra + pv_state_extra(inst));
   uint8_t* crops = sums + ((flags & PV_ST_EXPOSING) ? pv_exposure_sums_size(inst) : 0);
   pv_exposure_save(inst, (flags & PV_ST_EXPOSING) ? sums : NULL,
                    (flags & PV_ST_EXPOSED) ? crops : NULL);
@@ -1016,6 +1082,7 @@ typedef struct {
   const double* var;
   const double* mjstate;
   const double* sensordata;
+  const double* rot_target; /* NULL: not a turning export */
   const uint8_t* sums;   /* NULL: no open exposure */
   const uint8_t* crops;  /* NULL: no exposure since the reset */
 } pv_set_state_args;
@@ -1042,6 +1109,7 @@ static int pv_state_set_impl(pv_instance* inst, void* arg) {
   inst->target_set = (int)h->target_set;
   memcpy(inst->target, h->target, sizeof(inst->target));
   memcpy(inst->start, h->start, sizeof(inst->start));
+  if (a->rot_target) memcpy(inst->rot_target, a->rot_target, sizeof(inst->rot_target));
   inst->captures = h->captures;
   inst->expose = h->expose;
   inst->expose_seen = h->expose_seen;
@@ -1067,7 +1135,7 @@ int pv_state_set(pv_instance* inst, const uint8_t* buffer, size_t size) {
   pv_state_header h;
   memcpy(&h, buffer, sizeof(h));
   /* copy out of the (possibly unaligned) buffer */
-  size_t nd = (size_t)h.nparam + h.nstate + h.nsensordata;
+  size_t nd = (size_t)h.nparam + h.nstate + h.nsensordata + pv_state_extra(inst);
   double* vals = malloc(sizeof(double) * (nd ? nd : 1));
   if (!vals) return PV_ERROR;
   memcpy(vals, buffer + sizeof(h), sizeof(double) * nd);
@@ -1077,6 +1145,7 @@ int pv_state_set(pv_instance* inst, const uint8_t* buffer, size_t size) {
                          vals,
                          vals + h.nparam,
                          vals + h.nparam + h.nstate,
+                         pv_state_extra(inst) ? vals + h.nparam + h.nstate + h.nsensordata : NULL,
                          (h.flags & PV_ST_EXPOSING) ? sums : NULL,
                          (h.flags & PV_ST_EXPOSED) ? crops : NULL};
   int status = pv_guarded(inst, pv_state_set_impl, &a);

@@ -41,9 +41,22 @@ enum {
   PV_VR_VARIATION0 = 101,      /* 101 .. 101 + nvariation - 1 */
   PV_VR_CROP0 = 1000,          /* UInt8 array [r, r, 3] of camera j at 1000 + j (FMI 3.0) */
   PV_VR_CROP_BINARY0 = 2000,   /* same bytes as one Binary value at 2000 + j (FMI 3.0) */
-  PV_VR_COVERED0 = 3000        /* Float64: the share of camera j's crop an occluder covers at
+  PV_VR_COVERED0 = 3000,       /* Float64: the share of camera j's crop an occluder covers at
                                   the capture its crop shows, at 3000 + j (FMI 3.0) */
+  /* The turning eye-in-hand export only (vsplant export-fmu --eye-in-hand; pegvs.cfg's
+   * "hinges" and "eye"): the TCP's three hinges tcp_jrx, tcp_jry, tcp_jrz after its slides,
+   * wRtcp = Rx(rx) Ry(ry) Rz(rz) (intrinsic x-y-z, radians: plant/sim/eye_plant.py), and
+   * the eye-in-hand camera.  An FMU without them answers these references with an error. */
+  PV_VR_ROT_TARGET_X = 5000, PV_VR_ROT_TARGET_Y = 5001, PV_VR_ROT_TARGET_Z = 5002, /* inputs */
+  PV_VR_TCP_RX = 5010, PV_VR_TCP_RY = 5011, PV_VR_TCP_RZ = 5012, /* measured hinge angles */
+  PV_VR_EYE = 5100,            /* UInt8 array [H, W, 3] of the eye-in-hand camera (FMI 3.0) */
+  PV_VR_EYE_BINARY = 5101      /* the same bytes as one Binary value (FMI 3.0) */
 };
+
+/* Whether an image value reference is one of the Binary ones (else a UInt8 array's). */
+static inline int pv_vr_is_binary(uint32_t vr) {
+  return (vr >= PV_VR_CROP_BINARY0 && vr < PV_VR_COVERED0) || vr == PV_VR_EYE_BINARY;
+}
 
 #define PV_MAX_VARIATION 256
 #define PV_MAX_CAMERAS 8
@@ -79,7 +92,10 @@ int pv_set_real(pv_instance* inst, uint32_t vr, double value);
 int pv_get_int(pv_instance* inst, uint32_t vr, int64_t* value);
 int pv_set_int(pv_instance* inst, uint32_t vr, int64_t value);
 int pv_get_bool(pv_instance* inst, uint32_t vr, int* value);
-/* The crop of camera j ([r, r, 3] bytes, row-major, rows top-down), rendered when stale. */
+/* The crop of camera j ([r, r, 3] bytes, row-major, rows top-down), rendered when stale;
+ * or, at PV_VR_EYE / PV_VR_EYE_BINARY, the eye-in-hand camera's image ([H, W, 3] bytes, rows
+ * top-down) of the current state, rendered when stale (its capture: lights and occluders;
+ * no sensor noise, no exposure: plant/sim/eye_plant.py EyePlant.render_eye). */
 int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* nbytes);
 /* The share of camera j's crop an occluder covers (vr PV_VR_COVERED0 + j), measured by a
  * segmentation render when stale and the capture has an occluder in that camera's view. */

@@ -84,6 +84,13 @@ typedef struct {
   double occ_present, occ_plane[2], occ_depth[2], occ_thickness, occ_away[3];
   int nclutter;               /* bodies clutter, clutter0 .. */
   double clutter_hide;
+  /* the turning eye-in-hand export (pegvs_fmu.h PV_VR_ROT_TARGET_X ..); 0 otherwise */
+  int nhinge;                 /* 0 or 3: the hinges' position actuators */
+  char hinge_actuator[3][PV_NAME];
+  double hinge_min[3], hinge_max[3];  /* the rotation targets' range (radians) */
+  int eye;                    /* the eye-in-hand camera is an output */
+  char eye_name[PV_NAME];
+  int eye_width, eye_height;
 } pv_config;
 
 typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINATED,
@@ -117,11 +124,14 @@ struct pv_instance {
   int tcp_adr, force_adr, depth_adr, hole_site;
   int local_id[PV_MAX_LOCAL], shadow_id, clutter_id, clutter_body[PV_MAX_CLUTTER];
   int occ_body[PV_MAX_CAMERAS][PV_OCC_SLOTS], occ_geom[PV_MAX_CAMERAS][PV_OCC_SLOTS];
+  int hinge_id[3], hinge_qpos[3];  /* the hinges' actuators and joints' qpos addresses */
+  int eye_id;                 /* the eye-in-hand camera, -1: none */
 
   /* variables */
   double target[3];
   double start[3];            /* where the TCP rests at time 0 */
   int target_set;             /* target given since instantiation/reset */
+  double rot_target[3];       /* the hinges' targets (radians; 0 at the start) */
   int64_t seed;
   double var[PV_MAX_VARIATION];
   double applied_var[PV_MAX_VARIATION];  /* what the model currently has */
@@ -176,6 +186,8 @@ void pv_config_free(pv_config* cfg);
 
 /* pegvs_render.c */
 int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n);
+/* the eye-in-hand camera's image of the current state, rendered when stale (guarded) */
+int pv_render_eye(pv_instance* inst, const uint8_t** bytes, size_t* n);
 /* camera cam's covered fraction (inst->covered), measured when stale (guarded) */
 int pv_render_covered(pv_instance* inst, int cam, double* value);
 /* an exposure: its capture and the renderer (begin), one sub-frame of every camera added

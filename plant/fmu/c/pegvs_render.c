@@ -309,6 +309,8 @@ typedef struct pv_render {
   uint32_t* acc[PV_MAX_CAMERAS]; /* an exposure's sums of its sub-frames (made on need) */
   uint8_t* seg_occ; /* segmentation: per scene geom index + 1, whether it is an occluder's */
   uint8_t* seg_crop; /* the crop of the occluders' mask */
+  uint8_t* eye;     /* the eye-in-hand image, top-down rows (a turning export's) */
+  uint64_t eye_gen; /* generation it was rendered at, 0 = never */
   int max_w, max_h;
   int ready;      /* pv_render_create finished */
 } pv_render;
@@ -355,6 +357,12 @@ static int pv_render_create(pv_instance* inst) {
       return PV_ERROR;
     }
     r->cam_id[j] = mj_name2id(inst->m0, mjOBJ_CAMERA, cfg->cam[j].name);
+  }
+  if (cfg->eye && (cfg->eye_width > r->max_w || cfg->eye_height > r->max_h)) {
+    pv_log(inst, PV_ERROR, "logError",
+           "eye-in-hand camera %s image %dx%d exceeds the offscreen buffer %dx%d of the model",
+           cfg->eye_name, cfg->eye_width, cfg->eye_height, r->max_w, r->max_h);
+    return PV_ERROR;
   }
   char why_egl[256] = "", why_osm[256] = "";
   /* PEGVS_FMU_GL=egl|osmesa picks one backend; by default EGL, falling back to OSMesa. */
@@ -430,6 +438,10 @@ static int pv_render_create(pv_instance* inst) {
   r->seg_occ = malloc((size_t)r->scn.maxgeom + 1);
   r->seg_crop = malloc((size_t)cfg->crop_r * (size_t)cfg->crop_r * 3);
   if (!r->rgb || !r->big || !r->scratch || !r->seg_occ || !r->seg_crop) return PV_ERROR;
+  if (cfg->eye) {
+    r->eye = malloc((size_t)cfg->eye_width * (size_t)cfg->eye_height * 3);
+    if (!r->eye) return PV_ERROR;
+  }
   r->ready = 1;
   pv_log(inst, PV_OK, "logInfo", "rendering with %s", r->backend == 1 ? "EGL" : "OSMesa");
   return PV_OK;
@@ -458,6 +470,7 @@ void pv_render_free(pv_instance* inst) {
   free(r->big);
   free(r->seg_occ);
   free(r->seg_crop);
+  free(r->eye);
   for (int j = 0; j < PV_MAX_CAMERAS; j++) {
     free(r->crop[j]);
     free(r->acc[j]);
@@ -563,22 +576,27 @@ static int pv_render_ready(pv_instance* inst) {
   return PV_OK;
 }
 
-/* Camera j's image of the current state into r->rgb (bottom-up rows), no noise. */
-static int pv_render_raw(pv_instance* inst, int j) {
+/* Model camera cam_id's w x h image of the current state into r->rgb (bottom-up rows). */
+static int pv_render_camera(pv_instance* inst, int cam_id, int w, int h) {
   pv_render* r = inst->render;
-  const pv_camera_cfg* c = &inst->cfg.cam[j];
   if (!pv_make_current(r)) {
     pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
     return PV_ERROR;
   }
   r->cam.type = mjCAMERA_FIXED;
-  r->cam.fixedcamid = r->cam_id[j];
+  r->cam.fixedcamid = cam_id;
   mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
-  mjrRect rect = {0, 0, c->width, c->height};
+  mjrRect rect = {0, 0, w, h};
   mjr_render(rect, &r->scn, &r->con);
   mjr_readPixels(r->rgb, NULL, rect, &r->con);
   pv_restore_current(r);
   return PV_OK;
+}
+
+/* Camera j's image of the current state into r->rgb (bottom-up rows), no noise. */
+static int pv_render_raw(pv_instance* inst, int j) {
+  const pv_camera_cfg* c = &inst->cfg.cam[j];
+  return pv_render_camera(inst, inst->render->cam_id[j], c->width, c->height);
 }
 
 /* Camera j's crop of `raw` (its image, bottom-up rows) into `out` (vsdata/crop.py). */
@@ -840,5 +858,36 @@ int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n)
   }
   *bytes = r->crop[cam];
   *n = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r * 3;
+  return PV_OK;
+}
+
+/* ------------------------------------------------------ the eye-in-hand camera
+ * plant/sim/eye_plant.py EyePlant.render_eye: the image of the current state under its
+ * capture's lights and occluders (the state made a capture, as a crop read makes it), no
+ * sensor noise, no exposure; rows top-down (SceneRenderer.render flips the read-back). */
+
+static int pv_eye_impl(pv_instance* inst, void* arg) {
+  (void)arg;
+  if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
+  pv_capture(inst);
+  const int w = inst->cfg.eye_width, h = inst->cfg.eye_height;
+  if (pv_render_camera(inst, inst->eye_id, w, h) != PV_OK) return PV_ERROR;
+  pv_render* r = inst->render;
+  const size_t row = (size_t)w * 3;
+  for (int y = 0; y < h; y++) memcpy(r->eye + (size_t)y * row, r->rgb + (size_t)(h - 1 - y) * row, row);
+  r->eye_gen = inst->generation;
+  return PV_OK;
+}
+
+int pv_render_eye(pv_instance* inst, const uint8_t** bytes, size_t* n) {
+  pv_render* r = inst->render;
+  if (!r || r->eye_gen != inst->generation) {
+    int status = pv_guarded(inst, pv_eye_impl, NULL);
+    pv_render_after_guard(inst);
+    if (status != PV_OK) return status;
+    r = inst->render;
+  }
+  *bytes = r->eye;
+  *n = (size_t)inst->cfg.eye_width * (size_t)inst->cfg.eye_height * 3;
   return PV_OK;
 }
