@@ -86,6 +86,35 @@ def four_dof_poses(views: int, depth: float, seed: int = 0) -> NDArray[np.float6
     )
 
 
+PAPER_LARGE = (0.01, -0.24, -0.09, math.radians(-10.0), math.radians(-16.0), math.radians(-43.0))
+"""The paper's large displacement ``(c0tc, θu)`` (Bateux et al. Sec. V-A: 1, -24, -9 cm and
+-10, -16, -43 deg) ..."""
+PAPER_LARGE_DEPTH = 0.80
+"""... at this distance from the scene (m): its translation scales with the working distance."""
+
+
+def wide_poses(views: int, depth: float, scale: float, seed: int = 0) -> NDArray[np.float64]:
+    """``[views, 6]`` of a wide 4-DOF draw: :func:`four_dof_sigma` times ``scale``, so that a
+    model trained on it with :func:`four_dof_poses` covers the large displacement."""
+    if views < 1 or not (math.isfinite(scale) and scale > 0):
+        raise ExperimentError(f"wide draw: need views >= 1 and scale > 0, got {views}, {scale}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, FOUR_DOF_SEED, 0x57]))
+    return rng.normal(size=(views, 6)) * np.asarray(four_dof_sigma(depth)) * scale
+
+
+def large_starts(depth: float, n: int, seed: int = 0, dof: int = 4) -> NDArray[np.float64]:
+    """``[n, 6]`` starts at the paper's large displacement (:data:`PAPER_LARGE`, translation
+    scaled from :data:`PAPER_LARGE_DEPTH` to ``depth``; ``dof=4``: its tilt dropped), each
+    moved by a draw of the fine sigma (a tenth of :func:`four_dof_sigma`) so they differ."""
+    base = np.array(PAPER_LARGE, dtype=np.float64)
+    base[:3] *= depth / PAPER_LARGE_DEPTH
+    if dof == 4:
+        base[3:5] = 0.0
+    fine = [v / 10 for v in four_dof_sigma(depth)]
+    out: NDArray[np.float64] = base[None, :] + draw_starts(fine, n, seed)
+    return out
+
+
 def draw_starts(sigma: Sequence[float], n: int, seed: int = 0) -> NDArray[np.float64]:
     """``[n, 6]`` start poses ``(c0tc, θu)`` from ``N(0, diag(sigma))``."""
     if n < 1:
@@ -265,6 +294,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--card", default="LED")
     p.add_argument("--views", type=int, default=5500)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--wide", type=int, default=0, help="also this many views of a wide draw")
+    p.add_argument("--wide-scale", type=float, default=2.5, help="its sigma: this x the coarse")
     p.add_argument("--out", type=Path, required=True)
     r = sub.add_parser("run", help="PBVS alone from starts of the 4-DOF draw")
     r.add_argument("--card", default="LED")
@@ -274,6 +305,22 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     r.add_argument("--starts", type=int, default=50)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--scale", type=float, default=1.0, help="starts at this times sigma")
+    r.add_argument(
+        "--workspace-mm",
+        type=float,
+        default=AloneSettings.workspace_radius * 1e3,
+        help="the servo's workspace: the camera within this of r0 (default %(default)g)",
+    )
+    r.add_argument(
+        "--large", action="store_true", help="starts at the paper's large displacement instead"
+    )
+    r.add_argument(
+        "--train-scale",
+        type=float,
+        default=1.0,
+        help="the model's draw reaches this times the coarse sigma (its --wide-scale; the"
+        " out-of-distribution check)",
+    )
     r.add_argument("--dof", type=int, choices=(4, 6), default=4, help="4: drop the net's tilt")
     r.add_argument("--world", default="none", help="conditions during the servo, e.g. lights")
     r.add_argument("--json", type=Path, help="write the report here")
@@ -291,7 +338,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ExperimentError(f"card {card.name!r} has no [eye_in_hand] section")
         depth = card.eye_in_hand.height
         if args.cmd == "poses":
-            np.save(args.out, four_dof_poses(args.views, depth, args.seed))
+            poses = four_dof_poses(args.views, depth, args.seed)
+            if args.wide:
+                poses = np.concatenate(
+                    [poses, wide_poses(args.wide, depth, args.wide_scale, args.seed)]
+                )
+            np.save(args.out, poses)
             print(f"wrote {args.out}", file=sys.stderr)
             return 0
         sigma = four_dof_sigma(depth)
@@ -302,18 +354,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             from models.registry import Registry
 
             regressor = Registry(args.registry).load_pose(args.ref)
-        starts = draw_starts(np.asarray(sigma) * args.scale, args.starts, args.seed)
+        if args.large:
+            starts = large_starts(depth, args.starts, args.seed, args.dof)
+        else:
+            starts = draw_starts(np.asarray(sigma) * args.scale, args.starts, args.seed)
+        trained = tuple(float(v) * args.train_scale for v in sigma)  # the model's draw
         began = time.perf_counter()
         world = parse_world(args.world)
-        outcomes = run_starts(card, starts, sigma, regressor, dof=args.dof, world=world)
+        settings = AloneSettings(workspace_radius=args.workspace_mm * 1e-3)
+        outcomes = run_starts(card, starts, trained, regressor, settings, args.dof, world)
         report = {
             "card": card.name,
             "estimator": "simulator truth" if args.truth else args.ref,
             "dof": None if args.truth else args.dof,
             "world": world.name,
-            "start_sigma": [float(v) * args.scale for v in sigma],
+            "starts": "paper's large displacement" if args.large else "the 4-DOF draw",
+            "start_sigma": None if args.large else [float(v) * args.scale for v in sigma],
+            "train_scale": args.train_scale,
             "initial": _initial(starts),
-            "settings": AloneSettings().__dict__,
+            "settings": settings.__dict__,
             "summary": summarise(outcomes),
             "runs": [o.as_dict() for o in outcomes],
             "wall_s": round(time.perf_counter() - began, 1),

@@ -20,6 +20,12 @@ reaches beyond ``I0`` then shows board, as the plant's camera does, not the blac
 whose width tells the pose (``bench/pose_border.py``: a model trained on the black borders
 reads the pose off them and fails on the plant's images).  The stored reference is still
 ``I0``; ``info.extra.margin`` records ``M`` (absent at 1, the build of before).
+
+``--render-views`` renders every view with the plant's eye-in-hand camera at its pose
+(:class:`plant.sim.eye_plant.EyePlant`, the clean world) instead of warping one image: not
+the paper's method (a real cell has one image), the simulation's check of what the planar
+assumption costs (issue 12 §6b): the pins and parts that stand off the board move with
+parallax in these views, and not in a homography's.  ``info.extra.views`` records it.
 """
 
 from __future__ import annotations
@@ -109,6 +115,12 @@ class SingleImageSource:
             help="warp the views from a render of r0 M times as wide as I0 (1 to 3; default"
             " 1: from I0, black beyond it)",
         )
+        parser.add_argument(
+            "--render-views",
+            action="store_true",
+            help="render each view with the plant's eye-in-hand camera at its pose instead of"
+            " warping I0 (the planar assumption's check; not with --reference or --margin)",
+        )
         parser.add_argument("--perturb", metavar="SPEC", help="perturb views, e.g. glow,patch:0.1")
         parser.add_argument("--perturb-share", type=float, default=0.5, metavar="P")
         parser.add_argument("--photos", default="train", metavar="SET|DIR")
@@ -129,6 +141,8 @@ class SingleImageSource:
             raise SourceError(f"--margin must be in [1, 3], got {args.margin:g}")
         if given is not None and args.margin != 1.0:
             raise SourceError("--margin renders the wider reference: not with --reference")
+        if args.render_views and (given is not None or args.margin != 1.0):
+            raise SourceError("--render-views renders every view: not with --reference or --margin")
         perturber = None
         if args.perturb:
             perturber = Perturber(
@@ -175,6 +189,7 @@ class SingleImageSource:
                 "reference": "given" if given is not None else "rendered",
                 "perturb": None if perturber is None else perturber.describe(),
                 **({} if args.margin == 1.0 else {"margin": args.margin}),
+                **({"views": "rendered by the plant"} if args.render_views else {}),
             },
         )
         source = None if args.margin == 1.0 else _render_wide(card, args.margin)
@@ -184,6 +199,7 @@ class SingleImageSource:
                 synth.homography(T)
             except PoseError as exc:
                 raise SourceError(f"pose {k}: {exc}") from None
+        maker: ViewSynth | PlantViews = PlantViews(card) if args.render_views else synth
         prng = np.random.default_rng(np.random.SeedSequence([args.seed, 0x9E7]))
         with (
             PoseDatasetWriter.create(out, info, image) as writer,
@@ -191,7 +207,7 @@ class SingleImageSource:
         ):
             for lo in range(0, len(poses), args.shard):
                 hi = min(lo + args.shard, len(poses))
-                views = synth.views(poses[lo:hi])
+                views = maker.views(poses[lo:hi])
                 if perturber is not None:
                     views = perturber(views, prng)
                 writer.add_shard(views, poses[lo:hi], draw_index[lo:hi])
@@ -215,6 +231,31 @@ class SingleImageSource:
             "splits": {k: len(v) for k, v in splits.items()},
             "seconds": round(time.perf_counter() - start, 2),
         }
+
+
+class PlantViews:
+    """Views ``uint8 [n, r, r, 3]`` of poses ``c0Tc`` rendered by the plant's eye-in-hand
+    camera (the TCP placed so that the camera is there), each area-averaged to the card's
+    resolution as :meth:`plant.sim.eye_plant.EyePlant.eye_view` gives the servo."""
+
+    def __init__(self, card: Card) -> None:
+        from plant.cell.pbvs_loop import camera_truth
+        from plant.sim.eye_plant import EyePlant
+
+        self._plant = EyePlant(card)
+        self._wTc0 = camera_truth(self._plant)
+
+    def views(self, poses: NDArray[np.float64]) -> NDArray[np.uint8]:
+        """The rendered views of ``poses`` (``[n, 4, 4]``)."""
+        out = []
+        for T in poses:
+            tcp = self._plant.tcp_pose_of_camera(self._wTc0 @ T)
+            try:
+                self._plant.place_pose(tcp[:3, 3], tcp[:3, :3])
+            except PlantError as exc:
+                raise SourceError(f"--render-views: {exc}") from None
+            out.append(self._plant.eye_view())
+        return np.stack(out)
 
 
 def _render_wide(card: Card, margin: float) -> Any:
