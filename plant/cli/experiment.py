@@ -13,6 +13,9 @@ write Table II, robustness: per card and world, every arm's share inserted, shar
 at the spiral centre, true residual and time, all on the same draws, with a
 figure against the fraction of the crops an occluder covered; and beside it each
 world's Table I.
+
+``--coarse pose`` runs the coarse stage's experiments instead (issue 12 §6, PBVS alone
+and the chain): see :mod:`plant.cli.experiment_pose`.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from plant.cli.experiment_pose import add_arguments as add_pose_arguments
+from plant.cli.experiment_pose import run_pose
 from plant.errors import ExperimentError
 from plant.sim.conditions import CONDITIONS, DEFAULT_WORLD, World, parse_world, parse_worlds
 from plant.workflows.experiment import (
@@ -136,6 +141,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     p.add_argument("--json", action="store_true", help="print results.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_pose_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -269,6 +275,8 @@ def merged_runs(
 
 def run(args: argparse.Namespace) -> int:
     """Run the experiment (or merge runs' trials, ``--from``), write the report, print it."""
+    if args.coarse == "pose":
+        return run_pose(args)
     if args.sources:
         trials, arms, runs, names, registry = merged_runs(args.sources)
         registry = args.registry or registry

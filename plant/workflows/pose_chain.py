@@ -351,7 +351,8 @@ def run(
     return records
 
 
-def _levels(text: str) -> list[float]:
+def levels_mm(text: str) -> list[float]:
+    """The error levels (m) of a comma-separated list in mm, e.g. ``1,2,3,5``."""
     try:
         values = [float(v) * 1e-3 for v in text.split(",") if v.strip()]
     except ValueError:
@@ -409,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         card = load_card(args.card)
         methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-        levels = _levels(args.levels)
+        levels = levels_mm(args.levels)
         models = _models(args, card, methods)
         inference = None if args.inference_time is None else args.inference_time * 1e-3
         settings = ChainSettings(
