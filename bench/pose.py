@@ -13,9 +13,12 @@ records when the fine draw's val views first met the card's pose gate
 (``seconds_to_gate``; None: not within the budget) and the gate's figures on the fine
 draw's test views.  Prints the figures and writes ``bench/pose.json`` with the machine's
 load average.  ``--train-only DIR`` trains on an existing pose dataset and replaces only
-the ``training`` entry of the JSON.
+the ``training`` entry of the JSON.  ``--margin M`` builds as ``vsdata build --margin M``
+does (the views warped from a render of ``r0`` ``M`` times as wide; the warp timing then
+warps from it too), ``--dof 4`` gates the training on x, y, z and rz.
 
     nice -n 19 python bench/pose.py [--views 11000] [--keep DIR] [--train-seconds 600]
+        [--margin 2] [--dof 4]
     nice -n 19 python bench/pose.py --train-only data/LED-pose
 """
 
@@ -37,13 +40,13 @@ TARGET_S = 120.0
 TRAIN_TARGET_S = 600.0
 
 
-def _train(data: Path, seconds: float) -> dict[str, object]:
+def _train(data: Path, seconds: float, dof: int) -> dict[str, object]:
     """Train the pose regressor on ``data`` for at most ``seconds``; its figures."""
     from models.pose import train_pose
 
     load_before = list(os.getloadavg())
     start = time.perf_counter()
-    result = train_pose(data, max_seconds=seconds, max_epochs=1000, progress=False)
+    result = train_pose(data, max_seconds=seconds, max_epochs=1000, progress=False, dof=dof)
     wall = time.perf_counter() - start
     m = result.metrics
     to_gate = m.get("seconds_to_gate")
@@ -101,18 +104,20 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=HERE / "pose.json")
     parser.add_argument("--train-seconds", type=float, default=TRAIN_TARGET_S, help="0: skip")
     parser.add_argument("--train-only", type=Path, metavar="DIR", help="an existing dataset")
+    parser.add_argument("--margin", type=float, default=1.0, help="vsdata build --margin")
+    parser.add_argument("--dof", type=int, choices=(4, 6), default=6, help="the gate's DOF")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.train_only is not None:
         previous = json.loads(args.out.read_text()) if args.out.is_file() else {}
-        previous["training"] = _train(args.train_only, args.train_seconds)
+        previous["training"] = _train(args.train_only, args.train_seconds, args.dof)
         for key, value in previous["training"].items():
             if key != "history":
                 print(f"{key:>22}: {value}")
         args.out.write_text(json.dumps(previous, indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.out}", file=sys.stderr)
         return 0
-    from plant.sim.eye_in_hand import render_reference
+    from plant.sim.eye_in_hand import render_reference, render_wide
     from vsdata.cards import load_card
     from vsdata.single_image import ViewSynth, draw_poses, paper_draws
 
@@ -127,18 +132,22 @@ def main() -> int:
     rng = np.random.default_rng(0)
     poses = np.concatenate([draw_poses(d, rng) for d in paper_draws(args.views, eye.height)])
     draw_s = time.perf_counter() - t
-    synth = ViewSynth(ref.image, ref.camera.K, ref.n, ref.d, eye.resolution)
+    wide = render_wide(card, args.margin) if args.margin != 1.0 else None
+    synth = ViewSynth(ref.image, ref.camera.K, ref.n, ref.d, eye.resolution, wide)
     t = time.perf_counter()
     synth.views(poses)
     warp_s = time.perf_counter() - t
     root = args.keep or Path(tempfile.mkdtemp(prefix="pegvs-pose-"))
     try:
-        plain_s = _build(root / "plain", args.views, [])
+        margin = ["--margin", f"{args.margin:g}"]
+        plain_s = _build(root / "plain", args.views, margin)
         perturbed_s = _build(
-            root / "perturbed", args.views, ["--perturb", "glow,patch:0.1,noise:5"]
+            root / "perturbed", args.views, [*margin, "--perturb", "glow,patch:0.1,noise:5"]
         )
         size = sum(p.stat().st_size for p in (root / "plain").rglob("*") if p.is_file())
-        training = _train(root / "plain", args.train_seconds) if args.train_seconds > 0 else None
+        training = (
+            _train(root / "plain", args.train_seconds, args.dof) if args.train_seconds > 0 else None
+        )
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
@@ -146,6 +155,7 @@ def main() -> int:
         "views": args.views,
         "card": "LED",
         "reference": f"{eye.image_size[0]}x{eye.image_size[1]}",
+        "margin": args.margin,
         "resolution": eye.resolution,
         "render_reference_s": round(render_s, 2),
         "draw_poses_s": round(draw_s, 3),
