@@ -24,10 +24,16 @@
    ``end_exposure``: the card's cameras, its conditions of the clean world) against the
    still capture ``Plant.crops()`` timed in the same rounds, alternating, as a ratio.
 
+Parts 1 and 3 run in the world of ``--conditions`` (default: the card's default world, as
+``vsdata build`` does): the build, the renderer baseline, the searches and the blurred
+captures all in it, so that the ratios compare like with like.  Part 2's plant law stays in
+the clean world (the law is the spiral's geometry).
+
 Prints the figures and writes ``bench/collect.json`` (``--blur-only`` runs part 3 alone
 and updates that part of the file).
 
     python bench/collect.py [--card LED] [--insertions N] [--directions 4] [--quick]
+                            [--conditions default]
                             [--against REV] [--rounds 3] [--blur-only] [--subframes 1,2,4,8]
 """
 
@@ -51,6 +57,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from plant.cell.controllers import hex_spacing, hex_spiral_nodes
 from plant.cell.loop import spiral_insert
+from plant.sim.conditions import DEFAULT_WORLD, parse_world
 from plant.sim.physics import Plant
 from plant.workflows.collect import with_resolution
 from vsdata.cards import load_card
@@ -60,7 +67,12 @@ EPS = 1e-4  # the paper's search tolerance, 0.1 mm
 
 
 def bench_build(
-    card_name: str, insertions: int, samples: int, resolution: int, tree: Path | None = None
+    card_name: str,
+    insertions: int,
+    samples: int,
+    resolution: int,
+    world: str,
+    tree: Path | None = None,
 ) -> dict[str, Any]:
     """Run ``vsdata build --source sim`` and time it end to end and in-process.
 
@@ -71,7 +83,7 @@ def bench_build(
     out = tmp / "ds"
     cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "sim", "--out", str(out)]
     cmd += ["--card", card_name, "--insertions", str(insertions), "--samples", str(samples)]
-    cmd += ["--resolution", str(resolution), "--json", "--quiet"]
+    cmd += ["--resolution", str(resolution), "--conditions", world, "--json", "--quiet"]
     env = dict(os.environ)
     if tree is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")]).rstrip(
@@ -118,26 +130,35 @@ def unpack_revision(rev: str) -> Path:
     return tree
 
 
-def bench_render(card_name: str, resolution: int, frames: int = 100) -> dict[str, Any]:
-    """Baseline: ``Plant.crops()`` (render every camera + extract) in a loop, nothing else."""
+def bench_render(card_name: str, resolution: int, world: str, frames: int = 100) -> dict[str, Any]:
+    """Baseline: ``Plant.crops()`` (render every camera + extract) in a loop, nothing else;
+    each a new capture (its lights, occluders and noise), as the build's are."""
     card = with_resolution(load_card(card_name), resolution)
-    plant = Plant(card, seed=0)
+    plant = Plant(card, seed=0, world=world)
+    start = plant.tcp_position
+    step = np.array([1e-6, 0.0, 0.0])
     plant.crops()
     began = time.perf_counter()
-    for _ in range(frames):
+    for i in range(frames):
+        plant.place(start + step * (i % 2))  # a new state: a new capture
         plant.crops()
     seconds = time.perf_counter() - began
     plant.close()
-    return {"samples": frames, "seconds": seconds, "samples_per_second": frames / seconds}
+    return {
+        "world": world,
+        "samples": frames,
+        "seconds": seconds,
+        "samples_per_second": frames / seconds,
+    }
 
 
 def bench_blur(
-    card_name: str, subframes: list[int], frames: int = 40, rounds: int = 5
+    card_name: str, subframes: list[int], world: str, frames: int = 40, rounds: int = 5
 ) -> dict[str, Any]:
     """Seconds per capture of an exposure of ``K`` sub-frames along a moving TCP (0.3 mm
     in the plane over the exposure) against the still capture in the same rounds."""
     card = load_card(card_name)
-    plant = Plant(card, seed=0)
+    plant = Plant(card, seed=0, world=world)
     start = plant.tcp_position
     sweep = np.array([0.3e-3, 0.0, 0.0])
     plant.crops()
@@ -172,6 +193,7 @@ def bench_blur(
         )
     return {
         "card": card_name,
+        "world": world,
         "cameras": card.cameras.count,
         "image_size": list(card.cameras.image_size),
         "rounds": rounds,
@@ -196,7 +218,7 @@ def _print_blur(blur: dict[str, Any]) -> None:
         )
 
 
-def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
+def bench_search(card_name: str, insertions: int, world: str) -> dict[str, Any]:
     """Baseline: the collection's spiral searches alone (physics and controller), the very
     searches of the build (:class:`plant.workflows.collect.CollectionHooks`' controller)."""
     from plant.cell.loop import run_controller
@@ -208,7 +230,7 @@ def bench_search(card_name: str, insertions: int) -> dict[str, Any]:
     attempts = []
     for i in range(insertions):
         s = insertion_seed(0, i)
-        plant = Plant(card, sample_variation(card, s), seed=s)
+        plant = Plant(card, sample_variation(card, s, parse_world(world)), seed=s)
         began = time.perf_counter()
         search_ctl = CollectionHooks().controller(card, plant)
         outcome = run_controller(
@@ -372,6 +394,11 @@ def main() -> None:
         "--rounds", type=int, default=3, help="builds per tree, alternating (default 3)"
     )
     parser.add_argument("--blur-only", action="store_true", help="part 3 alone")
+    parser.add_argument(
+        "--conditions",
+        default=DEFAULT_WORLD,
+        help=f"the world of parts 1 and 3 (default {DEFAULT_WORLD})",
+    )
     parser.add_argument("--subframes", default="1,2,4,8", help="sub-frame counts of part 3")
     args = parser.parse_args()
     try:
@@ -383,7 +410,7 @@ def main() -> None:
         raise SystemExit(2) from None
     path = HERE / "collect.json"
     if args.blur_only:
-        blur = bench_blur(args.card, subframes)
+        blur = bench_blur(args.card, subframes, args.conditions)
         _print_blur(blur)
         previous = json.loads(path.read_text()) if path.exists() else {}
         previous["blur"] = blur
@@ -393,9 +420,9 @@ def main() -> None:
         args.insertions = load_card(args.card).collection.insertions
 
     print(f"== collection: vsdata build --source sim, {args.card}, r = {args.resolution}")
-    render = bench_render(args.card, args.resolution)
+    render = bench_render(args.card, args.resolution, args.conditions)
     print(f"baseline renderer alone (Plant.crops): {render['samples_per_second']:.1f} samples/s")
-    search = bench_search(args.card, args.insertions)
+    search = bench_search(args.card, args.insertions, args.conditions)
     print(
         f"baseline spiral searches alone: {search['wall_seconds_per_insertion']:.2f} s wall"
         f" per insertion ({np.mean(search['attempts']):.1f} attempts,"
@@ -409,11 +436,22 @@ def main() -> None:
         # Rounds alternate this tree's build and the other revision's, so that both see
         # the same swings of the machine's load; the medians are the figures.
         for _ in range(args.rounds):
-            ours.append(bench_build(args.card, args.insertions, args.samples, args.resolution))
+            ours.append(
+                bench_build(
+                    args.card, args.insertions, args.samples, args.resolution, args.conditions
+                )
+            )
             _print_build("vsdata build", ours[-1], render)
             if tree is not None:
                 theirs.append(
-                    bench_build(args.card, args.insertions, args.samples, args.resolution, tree)
+                    bench_build(
+                        args.card,
+                        args.insertions,
+                        args.samples,
+                        args.resolution,
+                        args.conditions,
+                        tree,
+                    )
                 )
                 _print_build(f"  the same at {args.against}", theirs[-1], render)
     finally:
@@ -471,6 +509,7 @@ def main() -> None:
         "collection": {
             "card": args.card,
             "resolution": args.resolution,
+            "world": args.conditions,
             "cameras": load_card(args.card).cameras.count,
             "build": build,
             "build_against_revision": against,
@@ -480,7 +519,7 @@ def main() -> None:
         },
         "spiral": {"tolerance_mm": EPS * 1e3, "grid": grid, "plant": plant},
     }
-    blur = bench_blur(args.card, subframes)
+    blur = bench_blur(args.card, subframes, args.conditions)
     _print_blur(blur)
     result["blur"] = blur
     _write(path, result)
