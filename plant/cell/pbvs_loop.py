@@ -1,6 +1,8 @@
-"""PBVS in the loop on the Python plant: the pose net's estimates drive the turning TCP.
+"""PBVS in the loop: the pose net's estimates drive the turning TCP.
 
-:func:`run_pbvs` is the glue between :class:`plant.sim.eye_plant.EyePlant`, a pose
+:func:`run_pbvs` is the glue between a turning eye-in-hand plant (:class:`EyeInHandPlant`:
+the Python :class:`plant.sim.eye_plant.EyePlant`, or the turning FMU through
+:class:`plant.fmu.cosim.FmuPlant`), a pose
 estimator (the pose net, :class:`NetEstimator`, or the simulator's truth,
 :class:`SimulatorTruthEstimator`, for checking the loop and the law) and the pure
 controller :class:`plant.cell.controllers.pbvs.PoseServo`.  Stop and go, one servo tick
@@ -39,7 +41,8 @@ from plant.cell.controllers.pbvs import ABORTED, CONVERGED, PbvsStep, PoseServo
 from plant.cell.loop import DEFAULT_CONTROL_PERIOD
 from plant.cell.rotation import PoseTracker
 from plant.errors import ControllerError
-from plant.sim.eye_plant import EyePlant
+from vsdata.camera import Camera
+from vsdata.cards import Card
 from vsdata.pose import (
     check_pose,
     exp_twist,
@@ -51,6 +54,41 @@ from vsdata.pose import (
 from vsdata.types import FloatArray
 
 TIMED_OUT = "timed out"
+
+
+class EyeInHandPlant(Protocol):
+    """What :func:`run_pbvs` needs of a plant: the turning TCP with the eye-in-hand camera.
+
+    :class:`plant.sim.eye_plant.EyePlant` and :class:`plant.fmu.cosim.FmuPlant` (of a
+    ``--eye-in-hand`` export) have it.  ``eye_camera`` is the simulator's truth of the
+    camera (evaluation only: :func:`camera_truth`); ``camera_pose`` is the robot's own
+    kinematic pose of it (the measured TCP and the hand-eye transform), the one the servo
+    is given.  A plant may also have ``eye_occlusion`` (the fraction of the view an
+    occluder covers at the capture; taken as 0 where it has none)."""
+
+    @property
+    def card(self) -> Card: ...
+
+    @property
+    def time(self) -> float: ...
+
+    @property
+    def timestep(self) -> float: ...
+
+    def step(self, n: int = 1) -> None: ...
+
+    def set_pose_target(self, p: ArrayLike, rotation: ArrayLike) -> None: ...
+
+    @property
+    def tcp_pose(self) -> FloatArray: ...
+
+    def camera_pose(self, tcp_pose: ArrayLike | None = None) -> FloatArray: ...
+
+    def tcp_pose_of_camera(self, wTc: ArrayLike) -> FloatArray: ...
+
+    def eye_view(self) -> NDArray[np.uint8]: ...
+
+    def eye_camera(self) -> Camera: ...
 
 
 class PoseEstimator(Protocol):
@@ -82,9 +120,9 @@ class NetEstimator:
 class SimulatorTruthEstimator:
     """A ground-truth "regressor" for checking the loop and the law, never a method: it
     ignores the view and returns the camera's true ``c0Tc`` from the simulator (the pose
-    of :meth:`EyePlant.eye_camera` in the reference camera ``wTc0``)."""
+    of the plant's ``eye_camera`` in the reference camera ``wTc0``)."""
 
-    def __init__(self, plant: EyePlant, reference: ArrayLike) -> None:
+    def __init__(self, plant: EyeInHandPlant, reference: ArrayLike) -> None:
         self.plant = plant
         self.c0Tw = inverse(check_pose(reference, "reference wTc0"))
 
@@ -93,7 +131,7 @@ class SimulatorTruthEstimator:
         return out
 
 
-def camera_truth(plant: EyePlant) -> FloatArray:
+def camera_truth(plant: EyeInHandPlant) -> FloatArray:
     """``wTc`` of the eye-in-hand camera as the simulator renders it (OpenCV axes)."""
     cam = plant.eye_camera()
     return homogeneous(cam.rotation, cam.position)
@@ -162,7 +200,7 @@ def _steps(seconds: float, dt: float) -> int:
 
 
 def run_pbvs(
-    plant: EyePlant,
+    plant: EyeInHandPlant,
     servo: PoseServo,
     estimate: PoseEstimator | Callable[[NDArray[np.uint8]], FloatArray],
     reference: ArrayLike,
@@ -209,7 +247,7 @@ def run_pbvs(
         clock.charge("inference", n_infer * dt)
         measured = c0Tw @ plant.camera_pose()
         step = servo.step(est, measured)
-        covered = plant.eye_occlusion
+        covered = float(getattr(plant, "eye_occlusion", 0.0))
         ticks.append(PbvsTick(t_capture, step, truth, np.asarray(est, dtype=np.float64), covered))
         if step.done:
             status, reason = step.status, step.reason
@@ -232,6 +270,7 @@ __all__ = [
     "ABORTED",
     "CONVERGED",
     "TIMED_OUT",
+    "EyeInHandPlant",
     "NetEstimator",
     "PbvsOutcome",
     "PbvsTick",

@@ -4,9 +4,11 @@
 interface that :func:`plant.cell.loop.run_controller` uses (``time``,
 ``tcp_position``, ``force_along_l``, ``inserted``, ``set_target``, ``step``,
 ``crops``; and ``occlusion`` for the evaluation; of a turning eye-in-hand export also
-``set_pose_target``, ``tcp_angles``, ``tcp_rotation`` and ``render_eye``, as
-:class:`plant.sim.eye_plant.EyePlant` has them), so the very same master loop and the
-very same controllers run
+``set_pose_target``, ``tcp_angles``, ``tcp_rotation``, ``tcp_pose``, ``hand_eye``,
+``camera_pose``, ``tcp_pose_of_camera``, ``render_eye``, ``eye_view``, ``eye_camera`` and
+``eye_occlusion``, as :class:`plant.sim.eye_plant.EyePlant` has them: the
+:class:`plant.cell.pbvs_loop.EyeInHandPlant` that :func:`plant.cell.pbvs_loop.run_pbvs`
+drives), so the very same master loops and the very same controllers run
 against the Python plant and against the FMU: ``step(n)`` is one FMI
 communication step of ``n`` MuJoCo timesteps.  :func:`run_cosim` runs the
 spiral search or the visual servo followed by the spiral (FMI 3.0, cameras
@@ -56,8 +58,67 @@ from plant.fmu._variables import (
 from plant.sim.conditions import NONE, World, height_range
 from plant.sim.physics import L_DIRECTION, NOMINAL_HOLE
 from plant.sim.variation import Variation
+from vsdata.camera import Camera
 from vsdata.cards import Card, load_card
 from vsdata.types import FloatArray
+
+
+class _Kinematics:
+    """The exported turning model compiled here (``resources/model.xml``), for kinematics
+    only: the TCP rotation of the hinge angles and the eye-in-hand camera's pose, computed
+    as :class:`plant.sim.eye_plant.EyePlant` computes them from its own state (MuJoCo's
+    forward kinematics), so that a master gets them bit for bit from the FMU's outputs
+    (``tcp.x`` .. and ``tcp.rx`` ..; the export checks that the text compiles to the Python
+    plant's model)."""
+
+    def __init__(self, xml: Path) -> None:
+        import mujoco
+
+        from plant.sim.eye_in_hand import CAMERA
+        from plant.sim.eye_plant import HINGES
+        from vsdata.pose import homogeneous
+
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(xml))
+        except ValueError as exc:
+            raise FmuError(f"the FMU's model does not compile here: {exc}") from None
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.body = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "tcp"))
+        self.cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA))
+        self.hinges = [
+            int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"tcp_j{n}")])
+            for n in HINGES
+        ]
+        if self.body < 0 or self.cam < 0 or min(self.hinges) < 0:
+            raise FmuError("the FMU's model has no turning TCP with the camera 'eye'")
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, np.array(m.cam_quat[self.cam]))
+        flip = np.diag([1.0, -1.0, -1.0])  # OpenCV camera axes from MuJoCo's
+        self.tcp_T_eye = homogeneous(mat.reshape(3, 3) @ flip, m.cam_pos[self.cam])
+        self._mujoco = mujoco
+
+    def _pose(self, angles: FloatArray, position: FloatArray | None = None) -> None:
+        mj, m, d = self._mujoco, self.model, self.data
+        d.qpos[self.hinges] = angles
+        mj.mj_kinematics(m, d)
+        if position is not None:  # the FMU's TCP position is the body's (framepos, ipos 0)
+            d.xpos[self.body] = position
+            mj.mj_camlight(m, d)
+
+    def rotation(self, angles: FloatArray) -> FloatArray:
+        """``wRtcp`` of the hinge angles (the TCP body's ``xmat``)."""
+        self._pose(angles)
+        out: FloatArray = self.data.xmat[self.body].reshape(3, 3).copy()
+        return out
+
+    def camera(self, position: FloatArray, angles: FloatArray, width: int, height: int) -> Camera:
+        """The eye-in-hand camera with the TCP at ``position`` turned by ``angles``."""
+        from plant.sim.eye_in_hand import CAMERA
+        from plant.sim.render import camera_from_mujoco
+
+        self._pose(angles, position)
+        return camera_from_mujoco(self.model, self.data, CAMERA, width, height)
 
 
 def _fmu_world(unpacked: Path) -> World:
@@ -117,6 +178,7 @@ class FmuPlant:
             self.has_hinges = "tcp.target.rx" in self.vr
             self.has_eye = "camera.eye.image_bytes" in self.vr
             self.timestep = float(self.md.defaultExperiment.stepSize)
+            self._kin: _Kinematics | None = None
             self.model = SimpleNamespace(opt=SimpleNamespace(timestep=self.timestep))
             self._instantiate(instance_name, logging)
             self._initialize(seed, variation, start)
@@ -292,12 +354,72 @@ class FmuPlant:
         self._require_hinges()
         return np.asarray(self._get_real(list(VR_TCP_ROT)))
 
+    def _kinematics(self) -> _Kinematics:
+        """The kinematic mirror of the exported model (built on first use)."""
+        self._require_hinges()
+        if self._kin is None:
+            self._kin = _Kinematics(self._dir / "resources" / "model.xml")
+        return self._kin
+
     @property
     def tcp_rotation(self) -> FloatArray:
-        """The measured TCP rotation ``wRtcp = Rx(rx) Ry(ry) Rz(rz)``."""
-        from plant.sim.eye_plant import rotation_xyz
+        """The measured TCP rotation ``wRtcp = Rx(rx) Ry(ry) Rz(rz)`` of the hinge angles, as
+        MuJoCo composes it (bit for bit :attr:`plant.sim.eye_plant.EyePlant.tcp_rotation`)."""
+        return self._kinematics().rotation(self.tcp_angles)
 
-        return rotation_xyz(self.tcp_angles)
+    @property
+    def tcp_pose(self) -> FloatArray:
+        """The measured TCP pose ``wTtcp`` (4x4, metres; as
+        :attr:`plant.sim.eye_plant.EyePlant.tcp_pose`)."""
+        from vsdata.pose import homogeneous
+
+        return homogeneous(self.tcp_rotation, self.tcp_position)
+
+    @property
+    def hand_eye(self) -> FloatArray:
+        """``tcpTc``: the eye-in-hand camera (OpenCV axes) in the TCP frame, from the
+        exported model's camera ``eye``."""
+        return self._kinematics().tcp_T_eye.copy()
+
+    def camera_pose(self, tcp_pose: ArrayLike | None = None) -> FloatArray:
+        """``wTc`` of the eye-in-hand camera with the TCP at ``tcp_pose`` (default: the
+        measured one)."""
+        T = self.tcp_pose if tcp_pose is None else np.asarray(tcp_pose, dtype=np.float64)
+        out: FloatArray = T @ self._kinematics().tcp_T_eye
+        return out
+
+    def tcp_pose_of_camera(self, wTc: ArrayLike) -> FloatArray:
+        """``wTtcp`` that puts the eye-in-hand camera at ``wTc``."""
+        from vsdata.pose import inverse
+
+        out: FloatArray = np.asarray(wTc, dtype=np.float64) @ inverse(self._kinematics().tcp_T_eye)
+        return out
+
+    def eye_camera(self) -> Camera:
+        """The eye-in-hand camera's calibration at the current state (world-from-camera), as
+        :meth:`plant.sim.eye_plant.EyePlant.eye_camera` computes it: the mirror's kinematics
+        of the FMU's hinge angles, its TCP position the FMU's."""
+        eye = self.card.eye_in_hand
+        assert eye is not None  # the export requires it
+        w, h = eye.image_size
+        return self._kinematics().camera(self.tcp_position, self.tcp_angles, w, h)
+
+    def eye_view(self, image: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
+        """The pose net's input: ``image`` (default a new :meth:`render_eye`) area-averaged to
+        the card's ``[eye_in_hand] resolution`` (:meth:`plant.sim.eye_plant.EyePlant.eye_view`)."""
+        import cv2
+
+        img = self.render_eye() if image is None else image
+        eye = self.card.eye_in_hand
+        assert eye is not None
+        r = eye.resolution
+        return np.asarray(cv2.resize(img, (r, r), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+
+    @property
+    def eye_occlusion(self) -> float:
+        """0: the turning export simulates the clean world only (no eye-in-hand occluders)."""
+        self._require_hinges()
+        return 0.0
 
     def render_eye(self, via: str = "binary") -> NDArray[np.uint8]:
         """The eye-in-hand image ``uint8 [H, W, 3]`` of the current state, rendered inside the

@@ -1,0 +1,221 @@
+"""PBVS through the FMU (issue 12 §5): :func:`plant.cell.pbvs_loop.run_pbvs` drives the
+turning eye-in-hand FMU (``--eye-in-hand``, world ``none``) through :class:`FmuPlant` as it
+drives the Python :class:`EyePlant`, and the two runs agree.
+
+The start: the FMU has start position parameters but no start rotation, so both plants
+begin at rest at the start position with the TCP unturned and are then driven to the start
+rotation by one pose target held for :data:`SETTLE` MuJoCo steps (critically damped at
+500 rad/s: at rest to far below a nanoradian), the same steps in both; the servo runs from
+there.  Two estimators: the simulator's truth (:class:`SimulatorTruthEstimator`, of each
+plant's own ``eye_camera``), and a real pose net (2 epochs on 200 rendered views at 64 px,
+4-DOF, as the experiment's test trains one) on each plant's own eye-in-hand view.  Both
+runs agree bit for bit: the FMU's physics and eye image are the Python plant's, and
+:class:`FmuPlant` computes the TCP pose and the camera's truth with MuJoCo's kinematics of
+the exported model from the FMU's outputs."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from plant.cell.controllers.pbvs import PbvsLimits, PbvsSettings, PoseServo
+from plant.cell.pbvs_loop import (
+    EyeInHandPlant,
+    NetEstimator,
+    PbvsOutcome,
+    SimulatorTruthEstimator,
+    camera_truth,
+    run_pbvs,
+)
+from plant.fmu import export_fmu
+from plant.fmu.cosim import FmuPlant
+from plant.sim.eye_plant import EyePlant
+from plant.sim.variation import sample_variation
+from vsdata.cards import Card, load_card
+from vsdata.pose import inverse, pose_from_vector
+
+pytestmark = pytest.mark.slow
+
+SEED = 3
+SETTLE = 400  # MuJoCo steps holding the start pose target before the servo begins
+SETTINGS = PbvsSettings(gain=5.0, period=0.1, max_steps=40)  # λT = 0.5
+NET_SETTINGS = PbvsSettings(
+    gain=5.0, period=0.1, max_steps=25, stop_translation=2e-5, stop_rotation=math.radians(0.01)
+)
+"""A 2-epoch net has learnt little (its estimates move by a fraction of the error): a tight
+stop keeps it servoing for many iterations, which is what the comparison needs."""
+LED_CARD = Path(__file__).resolve().parents[3] / "cards" / "LED.toml"
+
+
+def _python_plant(card: Card, start: np.ndarray | None = None) -> EyePlant:
+    """The Python plant of the FMU's seed, at rest at ``start``'s position (default ``r0``)."""
+    plant = EyePlant(card, sample_variation(card, SEED))
+    plant.reset(None if start is None else start[:3, 3])
+    return plant
+
+
+def _reference(card: Card, error: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``wTc0`` (the eye-in-hand camera at ``r0``, the plant at rest unturned) and the TCP
+    pose that puts the camera at ``c0Tc = error`` (x, y, z, θu)."""
+    plant = _python_plant(card)
+    try:
+        wTc0 = camera_truth(plant)
+        return wTc0, plant.tcp_pose_of_camera(wTc0 @ pose_from_vector(error))
+    finally:
+        plant.close()
+
+
+def _turn_to(plant: EyeInHandPlant, start: np.ndarray) -> None:
+    plant.set_pose_target(start[:3, 3], start[:3, :3])
+    plant.step(SETTLE)
+
+
+def _servo(
+    plant: EyePlant | FmuPlant, desired: np.ndarray, settings: PbvsSettings = SETTINGS
+) -> PoseServo:
+    limits = PbvsLimits.from_card(plant.card)
+    return PoseServo(desired, limits, settings, hand_eye=inverse(plant.hand_eye))
+
+
+def _run(
+    plant: EyePlant | FmuPlant, wTc0: np.ndarray, start: np.ndarray, desired: np.ndarray, net: Any
+) -> tuple[PbvsOutcome, np.ndarray, float]:
+    _turn_to(plant, start)
+    estimate = SimulatorTruthEstimator(plant, wTc0) if net is None else net
+    servo = _servo(plant, desired, SETTINGS if net is None else NET_SETTINGS)
+    began = time.perf_counter()
+    out = run_pbvs(plant, servo, estimate, wTc0, inference_time=0.005)
+    return out, plant.tcp_pose, time.perf_counter() - began
+
+
+def _compare(a: PbvsOutcome, b: PbvsOutcome, atol: float) -> float:
+    """Check two runs agree; the largest difference of their estimates."""
+    assert (a.status, a.reason, a.iterations) == (b.status, b.reason, b.iterations)
+    assert [k.step.status for k in a.ticks] == [k.step.status for k in b.ticks]
+    assert [k.t for k in a.ticks] == [k.t for k in b.ticks]
+    est = max(
+        float(np.abs(x.estimate - y.estimate).max()) for x, y in zip(a.ticks, b.ticks, strict=True)
+    )
+    assert est <= atol
+    for x, y in zip(a.ticks, b.ticks, strict=True):
+        np.testing.assert_allclose(x.step.v, y.step.v, rtol=0, atol=atol)
+        np.testing.assert_allclose(x.step.w, y.step.w, rtol=0, atol=atol)
+        np.testing.assert_allclose(x.true_c0Tc, y.true_c0Tc, rtol=0, atol=atol)
+    np.testing.assert_allclose(a.true_c0Tc, b.true_c0Tc, rtol=0, atol=atol)
+    assert a.time == b.time
+    return est
+
+
+@pytest.fixture(scope="module")
+def eye(card: Card, fmu_dir: Path) -> Path:
+    return export_fmu(
+        card, 3, fmu_dir / "LED3-eye-pbvs.fmu", n_seeds=8, world="none", eye_in_hand=True
+    )
+
+
+def test_fmu_plant_has_the_python_plants_kinematics(card: Card, eye: Path) -> None:
+    """Pose, hand-eye, camera truth and view of the FMU's turned TCP, bit for bit."""
+    plant = EyePlant(card, sample_variation(card, SEED))
+    try:
+        with FmuPlant(eye, seed=SEED) as fmu:
+            for p in (plant, fmu):
+                _turn_to(p, pose_from_vector((0.002, -0.001, 0.1, 0.05, -0.03, 0.2)))
+            np.testing.assert_array_equal(fmu.hand_eye, plant.hand_eye)
+            np.testing.assert_array_equal(fmu.tcp_pose, plant.tcp_pose)
+            np.testing.assert_array_equal(fmu.camera_pose(), plant.camera_pose())
+            np.testing.assert_array_equal(camera_truth(fmu), camera_truth(plant))
+            goal = camera_truth(plant) @ pose_from_vector((0.001, 0, 0, 0, 0, 0.1))
+            np.testing.assert_array_equal(
+                fmu.tcp_pose_of_camera(goal), plant.tcp_pose_of_camera(goal)
+            )
+            np.testing.assert_array_equal(fmu.eye_view(), plant.eye_view())
+            assert fmu.eye_occlusion == 0.0
+    finally:
+        plant.close()
+
+
+@pytest.mark.parametrize(
+    "error",
+    [
+        (0.004, -0.003, 0.004, 0.0, 0.0, math.radians(8.0)),
+        (0.003, 0.002, -0.002, math.radians(2.0), math.radians(-3.0), math.radians(5.0)),
+    ],
+    ids=["4dof", "6dof"],
+)
+def test_pbvs_with_the_truth_runs_alike_in_python_and_through_the_fmu(
+    card: Card, eye: Path, error: tuple[float, ...]
+) -> None:
+    wTc0, start = _reference(card, error)
+    plant = _python_plant(card, start)
+    try:
+        ref, tcp_ref, _ = _run(plant, wTc0, start, np.eye(4), None)
+    finally:
+        plant.close()
+    with FmuPlant(eye, seed=SEED, start=start[:3, 3]) as fmu:
+        got, tcp_got, _ = _run(fmu, wTc0, start, np.eye(4), None)
+    assert ref.converged and ref.iterations > 3
+    assert _compare(ref, got, atol=0.0) == 0.0
+    np.testing.assert_array_equal(tcp_got, tcp_ref)
+
+
+@pytest.fixture(scope="module")
+def pose_net(tmp_path_factory: pytest.TempPathFactory) -> tuple[Card, Any, Path]:
+    """A 64 px LED card, a 2-epoch 4-DOF pose net trained on 200 of its views, and the
+    card's turning FMU."""
+    from models.pose import pose_regressor_from_training, train_pose
+
+    root = tmp_path_factory.mktemp("pbvs-fmu-net")
+    text = LED_CARD.read_text()
+    at = text.index("[eye_in_hand]")
+    tail = re.sub(r"(?m)^resolution = \d+", "resolution = 64", text[at:], count=1)
+    card_path = root / "LED.toml"
+    card_path.write_text(text[:at] + tail)
+    data = root / "LED-pose"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "single-image", "--card",
+           str(card_path), "--views", "200", "--out", str(data), "--quiet"]  # fmt: skip
+    subprocess.run(cmd, check=True, env=env, capture_output=True)
+    result = train_pose(data, card=card_path, max_epochs=2, dof=4, progress=False)
+    card = load_card(card_path)
+    fmu = export_fmu(card, 3, root / "LED64-eye.fmu", n_seeds=8, world="none", eye_in_hand=True)
+    return card, pose_regressor_from_training(result), fmu
+
+
+def test_pbvs_with_a_pose_net_runs_alike_in_python_and_through_the_fmu(
+    pose_net: tuple[Card, Any, Path],
+) -> None:
+    card, regressor, fmu_path = pose_net
+    net = NetEstimator(regressor, dof=4)
+    wTc0, start = _reference(card, (0.003, -0.002, 0.002, 0.0, 0.0, math.radians(6.0)))
+    plant = _python_plant(card)
+    try:
+        desired = net(plant.eye_view())  # net(I*) at r0
+        plant.reset(start[:3, 3])
+        ref, tcp_ref, wall_ref = _run(plant, wTc0, start, desired, net)
+    finally:
+        plant.close()
+    with FmuPlant(fmu_path, seed=SEED) as fmu:
+        np.testing.assert_array_equal(net(fmu.eye_view()), desired)  # the FMU rests at r0
+    with FmuPlant(fmu_path, seed=SEED, start=start[:3, 3]) as fmu:
+        got, tcp_got, wall_got = _run(fmu, wTc0, start, desired, net)
+    assert ref.iterations > 3
+    # the net's estimates follow the view and the servo turned and moved the camera
+    assert np.ptp([k.estimate[:3, 3] for k in ref.ticks], axis=0).max() > 1e-6
+    moved = inverse(ref.ticks[0].true_c0Tc) @ ref.true_c0Tc
+    assert np.linalg.norm(moved[:3, 3]) > 1e-4
+    est = _compare(ref, got, atol=1e-12)
+    np.testing.assert_allclose(tcp_got, tcp_ref, rtol=0, atol=1e-12)
+    print(
+        f"pose net: {ref.status} after {ref.iterations} iterations ({ref.reason});"
+        f" max |estimate python - fmu| {est:.3g}; wall per iteration python"
+        f" {wall_ref / ref.iterations * 1e3:.1f} ms, fmu {wall_got / got.iterations * 1e3:.1f} ms"
+    )
