@@ -26,6 +26,16 @@ event              fields besides ``event`` and ``insertion``
                    in-plane correction ``e``), ``capture_stamp`` (ns: the images it used),
                    ``tcp`` [3] (the TCP at that capture)
 ``insertion_end``  ``success`` (bool) — optional
+``pbvs_start``     a PBVS run (:mod:`plant.bags.pbvs`): ``reference`` (4x4 ``wTc0``),
+                   ``hand_eye`` (4x4 ``tcpTc``), ``desired`` (4x4 ``c0Tc*``), ``reference_stamp``
+                   (ns of the eye image ``I*``), ``resolution``, ``dof``, ``settings``,
+                   ``limits``, ``start`` [6] (the start's ``c0Tc`` as x, y, z, θu: truth)
+``pbvs_step``      ``iteration`` (1-based), ``capture_stamp`` (ns of the eye image),
+                   ``measured_stamp`` (ns of the TCP pose the servo was given), ``estimate``
+                   (4x4 ``c0Tc``), ``v`` [3], ``w`` [3], ``status``, ``reason``,
+                   ``error_translation``, ``error_rotation``, ``clamped``, ``true_c0Tc``
+                   (4x4, truth), ``covered``
+``pbvs_end``       ``status``, ``reason``, ``iterations``, ``time``, ``true_c0Tc`` (4x4, truth)
 =================  ==========================================================================
 
 Only ``success`` and ``sample_start``/``sample_end`` are needed to build a
@@ -51,6 +61,9 @@ SAMPLE_START = "sample_start"
 SAMPLE_END = "sample_end"
 SERVO_ITERATION = "servo_iteration"
 INSERTION_END = "insertion_end"
+PBVS_START = "pbvs_start"
+PBVS_STEP = "pbvs_step"
+PBVS_END = "pbvs_end"
 
 EVENT_KINDS = (
     SESSION,
@@ -63,6 +76,9 @@ EVENT_KINDS = (
     SAMPLE_END,
     SERVO_ITERATION,
     INSERTION_END,
+    PBVS_START,
+    PBVS_STEP,
+    PBVS_END,
 )
 
 

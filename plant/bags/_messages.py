@@ -177,11 +177,20 @@ class Codec:
 
     def transforms(self, stamp: int, parent: str, children: Sequence[tuple[str, Camera]]) -> Any:
         """A ``TFMessage`` with ``parent -> child`` for each ``(child frame, camera)``."""
+        return self.tf_message(
+            stamp, parent, [(child, c.rotation, c.position) for child, c in children]
+        )
+
+    def tf_message(
+        self, stamp: int, parent: str, children: Sequence[tuple[str, ArrayLike, ArrayLike]]
+    ) -> Any:
+        """A ``TFMessage`` with ``parent -> child`` for each ``(child frame, rotation,
+        translation)`` (the child's axes and origin in the parent's frame)."""
         out = []
-        for child, camera in children:
-            qx, qy, qz, qw = quaternion_from_matrix(camera.rotation)
+        for child, rotation, translation in children:
+            qx, qy, qz, qw = quaternion_from_matrix(rotation)
             transform = self._types["geometry_msgs/msg/Transform"](
-                translation=self._vector("geometry_msgs/msg/Vector3", camera.position),
+                translation=self._vector("geometry_msgs/msg/Vector3", translation),
                 rotation=self._types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
             )
             out.append(
@@ -193,14 +202,27 @@ class Codec:
             )
         return self._types[TF_MESSAGE](transforms=out)
 
-    def pose(self, stamp: int, frame: str, position: ArrayLike, publisher: str = "") -> Any:
-        """A ``PoseStamped`` at ``position`` with the identity orientation.
+    def pose(
+        self,
+        stamp: int,
+        frame: str,
+        position: ArrayLike,
+        publisher: str = "",
+        orientation: ArrayLike | None = None,
+    ) -> Any:
+        """A ``PoseStamped`` at ``position`` turned by ``orientation`` (a unit quaternion
+        ``(x, y, z, w)``, written as given; default the identity).
 
         ``publisher`` tells apart two pose streams in one frame (ROS 1 ``seq``).
         """
+        qx, qy, qz, qw = (
+            (0.0, 0.0, 0.0, 1.0)
+            if orientation is None
+            else (float(v) for v in np.asarray(orientation, dtype=np.float64).reshape(4))
+        )
         pose = self._types["geometry_msgs/msg/Pose"](
             position=self._vector("geometry_msgs/msg/Point", position),
-            orientation=self._types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation=self._types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
         )
         return self._types[POSE_STAMPED](
             header=self._header(stamp, frame, POSE_STAMPED + publisher), pose=pose

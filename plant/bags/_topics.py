@@ -14,6 +14,10 @@ Topics (``<cam>`` is a camera name, e.g. ``cam0``; their order is fixed by the
 - ``/pegvs/tcp/wrench`` — ``geometry_msgs/msg/WrenchStamped``, frame ``world``.
 - ``/pegvs/hole`` — ``geometry_msgs/msg/PointStamped``, frame ``world``: the nominal hole ``h``.
 - ``/pegvs/events`` — ``std_msgs/msg/String``, one JSON object each (:mod:`plant.bags._events`).
+- ``/pegvs/eye/image_raw`` (or ``.../compressed``) and ``/pegvs/eye/camera_info`` — the
+  eye-in-hand camera of a PBVS recording (:mod:`plant.bags.pbvs`), frame ``eye_optical_frame``,
+  whose ``/tf_static`` parent is ``tcp`` (the hand-eye transform); the TCP pose then carries
+  the TCP's rotation.
 
 Frames: ``world`` is the cell frame (z up, the board in the x-y plane, so
 ``l = (0, 0, -1)`` for a flat board).  ``<cam>_optical_frame`` has the OpenCV
@@ -49,6 +53,9 @@ TCP_TARGET_TOPIC = "/pegvs/tcp/target"
 WRENCH_TOPIC = "/pegvs/tcp/wrench"
 HOLE_TOPIC = "/pegvs/hole"
 TF_STATIC_TOPIC = "/tf_static"
+EYE = "eye"
+"""The eye-in-hand camera's name: topics ``/pegvs/eye/image_raw`` and ``/pegvs/eye/camera_info``,
+frame ``eye_optical_frame`` (a child of ``tcp`` on ``/tf_static``)."""
 
 DEFAULT_TOLERANCE = 0.005
 """Largest gap (s) between an image's stamp and the TCP pose paired with it."""

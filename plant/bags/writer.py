@@ -29,6 +29,7 @@ from plant.bags._events import make_event
 from plant.bags._topics import (
     EVENTS_TOPIC,
     HOLE_TOPIC,
+    TCP_FRAME,
     TCP_POSE_TOPIC,
     TCP_TARGET_TOPIC,
     TF_STATIC_TOPIC,
@@ -151,16 +152,45 @@ class BagWriter:
             self._write(camera_info_topic(name), m.CAMERA_INFO, stamp, info)
             self.images_written += 1
 
-    def write_pose(self, stamp: int, position: ArrayLike) -> None:
-        """The measured TCP position (world)."""
-        self._write(
-            TCP_POSE_TOPIC, m.POSE_STAMPED, stamp, self.codec.pose(stamp, WORLD_FRAME, position)
-        )
+    def write_pose(
+        self, stamp: int, position: ArrayLike, orientation: ArrayLike | None = None
+    ) -> None:
+        """The measured TCP pose (world): its position, and its rotation as a unit quaternion
+        ``(x, y, z, w)`` (default the identity: a TCP that does not turn)."""
+        msg = self.codec.pose(stamp, WORLD_FRAME, position, orientation=orientation)
+        self._write(TCP_POSE_TOPIC, m.POSE_STAMPED, stamp, msg)
 
-    def write_target(self, stamp: int, position: ArrayLike) -> None:
-        """The commanded TCP target (world)."""
-        msg = self.codec.pose(stamp, WORLD_FRAME, position, publisher=TCP_TARGET_TOPIC)
+    def write_target(
+        self, stamp: int, position: ArrayLike, orientation: ArrayLike | None = None
+    ) -> None:
+        """The commanded TCP target (world; ``orientation`` as :meth:`write_pose`)."""
+        msg = self.codec.pose(
+            stamp, WORLD_FRAME, position, publisher=TCP_TARGET_TOPIC, orientation=orientation
+        )
         self._write(TCP_TARGET_TOPIC, m.POSE_STAMPED, stamp, msg)
+
+    def write_hand_eye(self, stamp: int, camera: str, tcp_T_camera: ArrayLike) -> None:
+        """``/tf_static``: ``tcp -> <camera>_optical_frame``, a camera on the TCP (the
+        hand-eye transform ``tcpTc``, OpenCV axes)."""
+        T = np.asarray(tcp_T_camera, dtype=np.float64)
+        msg = self.codec.tf_message(
+            stamp, TCP_FRAME, [(optical_frame(camera), T[:3, :3], T[:3, 3])]
+        )
+        self._write(TF_STATIC_TOPIC, m.TF_MESSAGE, stamp, msg)
+
+    def write_camera_image(self, stamp: int, camera: Camera, rgb: NDArray[np.uint8]) -> None:
+        """One image of a camera that is not one of :meth:`set_cameras`' (the eye-in-hand
+        camera, which moves with the TCP), with its ``CameraInfo`` (``camera``'s
+        intrinsics), in frame ``<name>_optical_frame``."""
+        name, frame = camera.name, optical_frame(camera.name)
+        if self.compressed_images:
+            msg = self.codec.compressed_image(stamp, frame, rgb)
+            self._write(image_topic(name, compressed=True), m.COMPRESSED_IMAGE, stamp, msg)
+        else:
+            self._write(image_topic(name), m.IMAGE, stamp, self.codec.image(stamp, frame, rgb))
+        info = self.codec.camera_info(stamp, frame, camera)
+        self._write(camera_info_topic(name), m.CAMERA_INFO, stamp, info)
+        self.images_written += 1
 
     def write_wrench(self, stamp: int, force_along_l: float, l: ArrayLike) -> None:  # noqa: E741
         """The contact force ``force_along_l`` (N, positive pressing) as world vector ``-f l``."""
