@@ -58,7 +58,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "print the insertion outcome and write it with the trajectory as JSON.",
     )
     c.add_argument("--fmu", required=True, type=Path, help="FMU from vsplant export-fmu")
-    c.add_argument("--controller", required=True, choices=("spiral", "servo", "continuous"))
+    c.add_argument(
+        "--controller",
+        required=True,
+        choices=("spiral", "servo", "continuous", "pbvs"),
+        help="pbvs: PBVS of a pose model through a turning --eye-in-hand FMU",
+    )
     c.add_argument(
         "--model", help="registry reference of the servo's model (default CARD@deployed)"
     )
@@ -73,6 +78,17 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="initial in-plane error of the start position (mm)",
     )
     c.add_argument("--max-time", type=float, default=300.0, help="simulated seconds at most")
+    c.add_argument("--pose-model", help="pbvs: the pose model (none: the simulator's truth)")
+    c.add_argument("--pose-registry", help="pbvs: its registry (default: $PEGVS_REGISTRY)")
+    c.add_argument("--dof", type=int, choices=(4, 6), default=4, help="pbvs: estimator DOF")
+    c.add_argument(
+        "--start",
+        type=float,
+        nargs=6,
+        default=(3.0, -2.0, 2.0, 0.0, 0.0, 5.0),
+        metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
+        help="pbvs: the start's c0Tc, mm and θu in degrees (default 3 -2 2 0 0 5)",
+    )
     c.add_argument(
         "--out", type=Path, help="JSON file for outcome and trajectory (default FMU.cosim.json)"
     )
@@ -122,6 +138,8 @@ def run_cosim_command(args: argparse.Namespace) -> int:
 
     if not args.fmu.is_file():
         raise FmuError(f"no FMU at {args.fmu}")
+    if args.controller == "pbvs":
+        return _pbvs_cosim(args)
     result = run_cosim(
         args.fmu,
         args.controller,
@@ -161,3 +179,44 @@ def run_cosim_command(args: argparse.Namespace) -> int:
             f"{o.time.total:.3f} s simulated, at {where}; wrote {out}"
         )
     return 0 if o.success else 1
+
+
+def _pbvs_cosim(args: argparse.Namespace) -> int:
+    """``vsplant cosim --controller pbvs``: PBVS through the turning FMU; exit 0 when it
+    converged."""
+    import math
+
+    from plant.fmu.cosim import run_pbvs_cosim
+
+    regressor = None
+    if args.pose_model:
+        from models.registry import Registry
+
+        registry = args.pose_registry or os.environ.get("PEGVS_REGISTRY")
+        if not registry:
+            raise FmuError("--pose-model needs --pose-registry (or $PEGVS_REGISTRY)")
+        regressor = Registry(registry).load_pose(args.pose_model)
+    s = args.start
+    start = [s[0] * 1e-3, s[1] * 1e-3, s[2] * 1e-3, *(math.radians(v) for v in s[3:])]
+    result = run_pbvs_cosim(
+        args.fmu,
+        regressor,
+        start,
+        dof=args.dof,
+        seed=args.seed,
+        max_time=args.max_time,
+        estimator=args.pose_model or "simulator truth",
+    )
+    out = args.out or args.fmu.with_suffix(".pbvs.json")
+    out.write_text(json.dumps(result.as_dict()) + "\n")
+    summary = result.outcome.as_dict()
+    if args.json:
+        json.dump({"estimator": result.estimator, **summary, "written": str(out)}, sys.stdout)
+        print()
+    else:
+        print(
+            f"pbvs ({result.estimator}) on {args.fmu.name}: {summary['status']} after"
+            f" {summary['iterations']} iterations, {summary['final_translation_mm']:.3f} mm /"
+            f" {summary['final_rotation_deg']:.3f} deg from r0 (truth); wrote {out}"
+        )
+    return 0 if result.outcome.converged else 1

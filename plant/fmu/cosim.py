@@ -718,3 +718,91 @@ def _servo_controller(
         model.regressor, model.geometry, card, l=l, contact_plane=NOMINAL_HOLE
     )
     return ServoThenSpiral(servo, lambda centre: SpiralSearch.from_card(card, centre, l))
+
+
+SETTLE_STEPS = 400
+"""MuJoCo steps :func:`run_pbvs_cosim` holds the start pose target before the servo begins:
+the FMU starts unturned (it has start position parameters, no start rotation), and its
+critically damped hinges (500 rad/s) are at rest far below a nanoradian after them."""
+
+
+@dataclass(frozen=True)
+class PbvsCosimResult:
+    """What :func:`run_pbvs_cosim` did."""
+
+    fmu: str
+    seed: int | None
+    estimator: str
+    start: FloatArray  # the start's c0Tc as (x, y, z, θu)
+    outcome: Any  # plant.cell.pbvs_loop.PbvsOutcome
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form (the outcome's summary and each tick's estimate and screw)."""
+        return {
+            "fmu": self.fmu,
+            "seed": self.seed,
+            "estimator": self.estimator,
+            "start": self.start.tolist(),
+            "outcome": self.outcome.as_dict(),
+            "ticks": [
+                {
+                    "t": k.t,
+                    "status": k.step.status,
+                    "estimate": k.estimate.tolist(),
+                    "true_c0Tc": k.true_c0Tc.tolist(),
+                    "v": k.step.v.tolist(),
+                    "w": k.step.w.tolist(),
+                }
+                for k in self.outcome.ticks
+            ],
+        }
+
+
+def run_pbvs_cosim(
+    fmu: str | os.PathLike[str],
+    regressor: Any | None,
+    start: ArrayLike,
+    *,
+    dof: int = 4,
+    seed: int | None = None,
+    settings: Any | None = None,
+    inference_time: float = 0.005,
+    max_time: float = 120.0,
+    estimator: str = "pose net",
+) -> PbvsCosimResult:
+    """PBVS (:func:`plant.cell.pbvs_loop.run_pbvs`) through a turning eye-in-hand FMU
+    (``--eye-in-hand``): the pose net ``regressor`` (None: the simulator's truth, the check
+    of the loop) servos the camera from ``start`` (its ``c0Tc`` as x, y, z, θu) back to the
+    desired pose ``net(I*)``.  ``r0`` and ``I*`` are the FMU's own at rest at its start
+    position, unturned; the run's instance starts at the start position and is turned to
+    the start rotation in :data:`SETTLE_STEPS` steps first."""
+    from plant.cell.controllers.pbvs import PbvsLimits, PbvsSettings, PoseServo
+    from plant.cell.pbvs_loop import NetEstimator, SimulatorTruthEstimator, camera_truth, run_pbvs
+    from vsdata.pose import inverse, pose_from_vector
+
+    vector = np.asarray(start, dtype=np.float64).reshape(-1)
+    if vector.shape != (6,) or not np.all(np.isfinite(vector)):
+        raise FmuError(f"start must be 6 finite numbers (x, y, z, θu), got {start!r}")
+    net = None if regressor is None else NetEstimator(regressor, dof)
+    with FmuPlant(fmu, seed=seed) as ref:
+        if not (ref.has_hinges and ref.has_eye):
+            raise FmuError(
+                f"PBVS needs the turning eye-in-hand FMU: export {ref.path.name} with"
+                " --eye-in-hand --fmi 3"
+            )
+        wTc0 = camera_truth(ref)
+        hand_eye = ref.hand_eye
+        desired = np.eye(4) if net is None else net(ref.eye_view())  # net(I*)
+        tcp = ref.tcp_pose_of_camera(wTc0 @ pose_from_vector(vector))
+        card = ref.card
+    cfg = settings or PbvsSettings(gain=5.0, period=0.1, max_steps=100)
+    with FmuPlant(fmu, seed=seed, start=tcp[:3, 3]) as plant:
+        plant.set_pose_target(tcp[:3, 3], tcp[:3, :3])
+        plant.step(SETTLE_STEPS)
+        servo = PoseServo(desired, PbvsLimits.from_card(card), cfg, hand_eye=inverse(hand_eye))
+        estimate = net or SimulatorTruthEstimator(plant, wTc0)
+        outcome = run_pbvs(
+            plant, servo, estimate, wTc0, inference_time=inference_time, max_time=max_time
+        )
+    name = "simulator truth" if net is None else estimator
+    return PbvsCosimResult(str(fmu), seed, name, vector, outcome)

@@ -219,3 +219,29 @@ def test_pbvs_with_a_pose_net_runs_alike_in_python_and_through_the_fmu(
         f" max |estimate python - fmu| {est:.3g}; wall per iteration python"
         f" {wall_ref / ref.iterations * 1e3:.1f} ms, fmu {wall_got / got.iterations * 1e3:.1f} ms"
     )
+
+
+def test_cosim_cli_runs_pbvs_through_the_fmu(
+    eye: Path, fmu3: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``vsplant cosim --controller pbvs`` (the truth here: no --pose-model) converges, as
+    :func:`run_pbvs_cosim` does; a default FMU (no hinges, no eye) is one line, exit 2."""
+    import json
+
+    from plant.cli import main as vsplant
+    from plant.fmu.cosim import run_pbvs_cosim
+
+    out = tmp_path / "pbvs.json"
+    argv = ["cosim", "--fmu", str(eye), "--controller", "pbvs", "--seed", str(SEED),
+            "--start", "3", "-2", "2", "0", "0", "5", "--out", str(out), "--json"]  # fmt: skip
+    assert vsplant(argv) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["status"] == "converged" and printed["estimator"] == "simulator truth"
+    written = json.loads(out.read_text())
+    assert len(written["ticks"]) == printed["iterations"] > 3
+    start = (0.003, -0.002, 0.002, 0.0, 0.0, math.radians(5.0))
+    again = run_pbvs_cosim(eye, None, start, seed=SEED)
+    assert again.outcome.as_dict() == written["outcome"]
+    assert vsplant(["cosim", "--fmu", str(fmu3), "--controller", "pbvs"]) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "--eye-in-hand" in lines[0]
