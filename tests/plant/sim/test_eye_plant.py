@@ -12,10 +12,10 @@ import pytest
 
 from plant.cell.rotation import AngularLimits, PoseTracker, turn_time
 from plant.errors import ModelBuildError, SimulationError
+from plant.sim.conditions import parse_world
 from plant.sim.eye_in_hand import reference_tcp
 from plant.sim.eye_plant import EyePlant, euler_xyz, rotation_xyz
 from plant.sim.mjcf import build_mjcf
-from plant.sim.conditions import parse_world
 from plant.sim.physics import Plant
 from vsdata.cards import load_card
 from vsdata.pose import rotation_from_thetau, thetau_from_rotation
@@ -144,7 +144,9 @@ def test_eye_view_changes_per_capture_under_lights_and_occluders() -> None:
     share = card.conditions.occluders  # the card's maximum fraction of the view
     assert 0 < sum(c > 0 for c in covered) < 16
     assert max(covered) <= share + 0.05
-    assert all(not np.array_equal(img, plain[0]) for img, c in zip(images, covered) if c > 0)
+    assert all(
+        not np.array_equal(img, plain[0]) for img, c in zip(images, covered, strict=True) if c > 0
+    )
     # the same seed draws the same captures
     again, again_covered = _views(EyePlant(card, seed=5, world=parse_world("occluders")), 16)
     assert again_covered == covered
