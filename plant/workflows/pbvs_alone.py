@@ -31,7 +31,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,7 @@ from plant.cell.pbvs_loop import (
 from plant.errors import ExperimentError, PlantError
 from plant.sim.conditions import NONE, World, parse_world
 from plant.sim.eye_plant import EyePlant
+from plant.sim.variation import sample_variation
 from plant.workflows.experiment.stats import wilson
 from vsdata.cards import Card, load_card
 from vsdata.pose import inverse, pose_from_vector, thetau_from_rotation
@@ -59,6 +60,10 @@ FOUR_DOF_SEED = 0x4D0F
 """Stream of :func:`four_dof_poses` (with the seed)."""
 START_SEED = 0x57A7
 """Stream of :func:`draw_starts` (with the seed): never the dataset's."""
+START_CAPTURES = 0x5C00
+"""Start ``i``'s per-capture draws (lights, occluders) come from seed ``START_CAPTURES + i``
+(a reset starts an insertion's captures again: one seed for all would give every start
+the same sequence)."""
 FIGURES_4DOF = {"lateral_mm": 0.3, "depth_mm": 0.5, "rz_deg": 0.3}
 FIGURES_6DOF = {"translation_mm": 1.0, "rotation_deg": 0.5}
 TILT_SIGMA = math.radians(1.0)
@@ -165,11 +170,12 @@ def run_starts(
     :class:`models.pose.PoseRegressor`; ``dof=4``: its tilt dropped,
     :class:`NetEstimator`), or the simulator's truth where it is None.  ``world``: the
     conditions (default ``none``); what changes per capture (the eye view's lamps, dimming
-    and occluders, :class:`plant.sim.eye_plant.EyePlant`) changes during the servo, the
-    captures numbered on across the starts, and ``net(I*)`` is taken in the clean world."""
+    and occluders, :class:`plant.sim.eye_plant.EyePlant`) changes during the servo, start
+    ``i``'s captures drawn from seed ``START_CAPTURES + i`` (the board that of seed 0 in
+    every start), and ``net(I*)`` is taken in the clean world."""
     cfg = settings or AloneSettings()
     clean = EyePlant(card, world=NONE)
-    plant = clean if world is None or world == NONE else EyePlant(card, world=world)
+    board = None if world is None or world == NONE else sample_variation(card, 0, world)
     try:
         wTc0 = camera_truth(clean)
         net = None if regressor is None else NetEstimator(regressor, dof)
@@ -181,8 +187,11 @@ def run_starts(
             hand_eye=inverse(clean.hand_eye),
         )
         outcomes = []
-        estimate: PoseEstimator = net or SimulatorTruthEstimator(plant, wTc0)
-        for vector in starts:
+        for i, vector in enumerate(starts):
+            plant = (
+                clean if board is None else EyePlant(card, replace(board, seed=START_CAPTURES + i))
+            )
+            estimate: PoseEstimator = net or SimulatorTruthEstimator(plant, wTc0)
             tcp = plant.tcp_pose_of_camera(wTc0 @ pose_from_vector(vector))
             plant.reset(tcp[:3, 3], tcp[:3, :3])
             outcomes.append(

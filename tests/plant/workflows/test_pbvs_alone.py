@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from plant.errors import ExperimentError
+from plant.sim.conditions import parse_world
 from plant.workflows.pbvs_alone import (
     FIGURES_4DOF,
     draw_starts,
@@ -77,3 +78,14 @@ def test_command_line_writes_a_report_and_refuses_bad_input(
     npy = tmp_path / "p.npy"
     assert main(["poses", "--views", "22", "--out", str(npy)]) == 0
     assert np.load(npy).shape == (22, 6)
+
+
+def test_each_start_draws_its_own_captures_in_a_world_with_occluders() -> None:
+    card = load_card("LED")
+    sigma = four_dof_sigma(card.eye_in_hand.height)  # type: ignore[union-attr]
+    starts = np.repeat(draw_starts(np.asarray(sigma) * 0.3, 1), 3, axis=0)  # one start, 3 times
+    runs = run_starts(card, starts, sigma, world=parse_world("occluders"))
+    covered = [tuple(t.covered for t in o.ticks) for o in runs]
+    assert len(set(covered)) == 3  # the same start, three different sequences of occluders
+    assert any(c > 0 for seq in covered for c in seq)
+    assert all(o.converged for o in runs)  # the simulator's truth does not see them
