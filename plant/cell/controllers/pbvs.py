@@ -25,7 +25,11 @@ Safety (issue 12 §5) — each step is
   smallest value for ``divergence_steps`` ticks running, or the estimate jumps by more
   than the robot moved: ``jump_translation`` / ``jump_rotation``), or leave the
   distribution the model was trained on (any DOF of ``c0Tc`` beyond ``ood_sigmas``
-  standard deviations of the training draw).
+  standard deviations of the training draw).  A jump or an estimate out of the
+  distribution is first rejected as an outlier: the robot holds (a zero screw, status
+  still ``running``, the reason ``rejected: ...``) and the next capture is judged against
+  the last estimate accepted; ``outlier_retries`` rejections in a row, and the next one
+  aborts (a light or an occluder that passes is ridden out, one that stays is not).
 
 An aborted start is a failure; the cell falls back to the spiral.  The controller works
 on poses: :func:`plant.cell.pbvs_loop.run_pbvs` runs it on the Python plant's turning TCP
@@ -102,6 +106,7 @@ class PbvsSettings:
     divergence_steps: int = 5
     jump_translation: float = 0.01  # m: estimate moved this much more than the robot did
     jump_rotation: float = math.radians(5.0)
+    outlier_retries: int = 2  # estimates rejected in a row (the robot holding) before an abort
     # Standard deviations of the training draw of c0Tc: (tx, ty, tz) m, (θux, θuy, θuz) rad;
     # None: no distribution check.
     sigma: tuple[float, float, float, float, float, float] | None = None
@@ -127,6 +132,8 @@ class PbvsSettings:
             raise ControllerError("PBVS setting divergence_factor must exceed 1")
         if self.max_steps < 1 or self.divergence_steps < 1:
             raise ControllerError("PBVS settings max_steps and divergence_steps must be >= 1")
+        if self.outlier_retries < 0:
+            raise ControllerError("PBVS setting outlier_retries must be >= 0")
         if self.sigma is not None and (
             len(self.sigma) != 6 or not all(math.isfinite(s) and s > 0 for s in self.sigma)
         ):
@@ -207,6 +214,7 @@ class PoseServo:
         self._best = (math.inf, math.inf)
         self._growing = 0
         self._last: tuple[FloatArray, FloatArray] | None = None
+        self._rejected = 0
         self.status = RUNNING
         self.reason: str | None = None
 
@@ -291,14 +299,17 @@ class PoseServo:
         et = float(np.linalg.norm(cdTc[:3, 3]))
         er = float(np.linalg.norm(thetau_from_rotation(cdTc[:3, :3])))
         self._steps += 1
-        for check in (
-            lambda: self._out_of_distribution(est),
-            lambda: self._jumped(est, meas),
-            lambda: self._diverging(et, er),
-        ):
-            reason = check()
-            if reason is not None:
-                return self._stop(ABORTED, reason, et, er)
+        reason = self._out_of_distribution(est) or self._jumped(est, meas)
+        if reason is not None and self._rejected < s.outlier_retries:
+            self._rejected += 1
+            self._v, self._w = np.zeros(3), np.zeros(3)
+            info = {"rejected_in_a_row": self._rejected}
+            hold = np.zeros(3)
+            return PbvsStep(hold, hold, RUNNING, f"rejected: {reason}", et, er, info=info)
+        reason = reason or self._diverging(et, er)
+        if reason is not None:
+            return self._stop(ABORTED, reason, et, er)
+        self._rejected = 0
         self._last = (est, meas)
         if et < s.stop_translation and er < s.stop_rotation:
             return self._stop(CONVERGED, None, et, er)

@@ -111,6 +111,9 @@ def test_estimate_out_of_the_training_distribution_aborts() -> None:
     sigma = (0.01, 0.01, 0.01, math.radians(10), math.radians(10), math.radians(20))
     servo = PoseServo(np.eye(4), WIDE, PbvsSettings(sigma=sigma, ood_sigmas=4.0))
     bad = pose_from_vector([0.0, 0.045, 0.0, 0.0, 0.0, 0.0])
+    for _ in range(servo.settings.outlier_retries):  # rejected while the robot holds
+        held = servo.step(bad, np.eye(4))
+        assert held.status == "running" and "ty at +4.5 sigma" in (held.reason or "")
     out = servo.step(bad, np.eye(4))
     assert out.status == ABORTED and "ty at +4.5 sigma" in (out.reason or "")
     assert not np.any(out.v) and not np.any(out.w)
@@ -129,7 +132,30 @@ def test_an_estimate_that_jumps_away_from_the_robot_aborts() -> None:
 
     _, results = _run(servo, START, 100, estimate)
     assert results[-1].status == ABORTED and "jumped" in (results[-1].reason or "")
-    assert len(results) == 6
+    # ticks 5 and 6 are rejected (the robot holds), tick 7 aborts: the blob stays
+    retries = servo.settings.outlier_retries
+    assert retries == 2 and len(results) == 6 + retries
+    for held in results[5:-1]:
+        assert held.status == "running" and (held.reason or "").startswith("rejected: ")
+        assert not np.any(held.v) and not np.any(held.w)
+
+
+def test_an_outlier_that_passes_is_ridden_out_and_one_that_stays_is_not() -> None:
+    blob = pose_from_vector([0.03, 0.0, 0.0, 0.0, 0.0, math.radians(20)])
+
+    def passing(k: int, pose: np.ndarray) -> np.ndarray:
+        return pose @ blob if k in (4, 5, 9) else pose  # an occluder in three captures
+
+    servo = PoseServo(GOAL, WIDE, PbvsSettings(period=0.05, gain=2.0, max_steps=400))
+    trace, results = _run(servo, START, 400, passing)
+    assert results[-1].status == CONVERGED
+    assert [k for k, r in enumerate(results) if r.reason] == [4, 5, 9]
+    assert np.array_equal(trace[4], trace[5]) and np.array_equal(trace[5], trace[6])  # held
+    strict = PoseServo(GOAL, WIDE, PbvsSettings(period=0.05, gain=2.0, outlier_retries=0))
+    _, results = _run(strict, START, 400, passing)
+    assert results[-1].status == ABORTED and len(results) == 5  # today's rule: at once
+    with pytest.raises(ControllerError, match="outlier_retries"):
+        PbvsSettings(outlier_retries=-1)
 
 
 def test_a_slowly_drifting_estimate_diverges() -> None:
