@@ -192,6 +192,7 @@ class PbvsOutcome:
             "final_rz_deg": math.degrees(abs(float(rot[2]))),
             "eye_covered_max": max((k.covered for k in self.ticks), default=0.0),
             "occluded_captures": sum(k.covered > 0 for k in self.ticks),
+            "rejected": sum((k.step.reason or "").startswith("rejected") for k in self.ticks),
         }
 
 

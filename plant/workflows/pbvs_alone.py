@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -261,7 +262,8 @@ def summarise(outcomes: Sequence[PbvsOutcome]) -> dict[str, Any]:
     reasons: dict[str, int] = {}
     for r in rows:
         if r["status"] != CONVERGED:
-            key = f"{r['status']}: {(r['reason'] or '').split(':')[0]}"
+            # the reason without its figures: "aborted: the estimate jumped", ...
+            key = f"{r['status']}: {re.split(r'[:0-9]', r['reason'] or '')[0].strip()}"
             reasons[key] = reasons.get(key, 0) + 1
     return {
         "starts": n,
@@ -284,6 +286,7 @@ def summarise(outcomes: Sequence[PbvsOutcome]) -> dict[str, Any]:
         "estimate_vs_truth_at_start": estimate_errors(outcomes, 0),
         "estimate_vs_truth_at_end": estimate_errors(outcomes, -1),
         "iterations": _quantiles([float(r["iterations"]) for r in rows]),
+        "rejected_estimates": _quantiles([float(r["rejected"]) for r in rows]),
         "sim_time_s": _quantiles([r["time"]["total"] for r in rows]),
     }
 

@@ -159,9 +159,9 @@ def table_markdown(report: dict[str, Any]) -> str:
     """One row per model, world and start set."""
     lines = [
         "| model | DOF | world | starts | converged [Wilson 95 %] | 4-DOF figures | 6-DOF"
-        " figures | final lateral mm (median / p95) | depth mm | rz deg | iterations | sim"
-        " time s | stopped otherwise |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " figures | final lateral mm (median / p95) | depth mm | rz deg | iterations | rejected"
+        " (mean) | sim time s | stopped otherwise |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in report["rows"]:
         s = row["summary"]
@@ -173,7 +173,8 @@ def table_markdown(report: dict[str, Any]) -> str:
             f" | {_pct(s['within_6dof_figures'])}"
             f" | {f['final_lateral_mm']['median']:.2f} / {f['final_lateral_mm']['p95']:.2f}"
             f" | {f['final_depth_mm']['median']:.2f} | {f['final_rz_deg']['median']:.2f}"
-            f" | {s['iterations']['median']:.0f} | {s['sim_time_s']['mean']:.2f} | {other} |"
+            f" | {s['iterations']['median']:.0f} | {s['rejected_estimates']['mean']:.1f}"
+            f" | {s['sim_time_s']['mean']:.2f} | {other} |"
         )
     four = ", ".join(f"{k} <= {v:g}" for k, v in FIGURES_4DOF.items())
     six = ", ".join(f"{k} <= {v:g}" for k, v in FIGURES_6DOF.items())
