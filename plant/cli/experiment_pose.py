@@ -47,6 +47,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--chain", metavar="LEVELS", help="the chain at these initial errors (mm)")
     p.add_argument(
+        "--fuse",
+        type=int,
+        default=1,
+        help="PBVS steers on the mean of the last N captures' corrections through the robot's"
+        " kinematics (default 1: the last estimate alone)",
+    )
+    p.add_argument(
         "--max-rotation",
         type=float,
         default=5.0,
@@ -104,6 +111,7 @@ def run_pose(args: argparse.Namespace) -> int:
             args.seed,
             inference,
             None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True)),
+            args.fuse,
         )
         report["wall_s"] = round(time.perf_counter() - began, 1)
         pbvs_table.write_report(report, where)
@@ -142,7 +150,9 @@ def _chain(
     summaries = {}
     for world in worlds:
         settings = pose_chain.ChainSettings(
-            world=world.name, inference_time=inference, pbvs=AloneSettings(inference_time=inference)
+            world=world.name,
+            inference_time=inference,
+            pbvs=AloneSettings(inference_time=inference, fuse=args.fuse),
         )
         began = time.perf_counter()
         records = pose_chain.run(

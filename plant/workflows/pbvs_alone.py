@@ -143,6 +143,7 @@ class AloneSettings:
     workspace_radius: float = 0.06
     workspace_angle: float = math.radians(90.0)
     inference_time: float | None = None  # None: the measured time
+    fuse: int = 1  # captures fused through the kinematics (PbvsSettings.fuse)
 
     def servo_settings(self, sigma: Sequence[float]) -> PbvsSettings:
         """:class:`PbvsSettings` with the training draw's sigma (tilt floored at
@@ -155,6 +156,7 @@ class AloneSettings:
             workspace_radius=self.workspace_radius,
             workspace_angle=self.workspace_angle,
             sigma=ood,  # type: ignore[arg-type]
+            fuse=self.fuse,
         )
 
 
@@ -335,6 +337,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     r.add_argument("--dof", type=int, choices=(4, 6), default=4, help="4: drop the net's tilt")
     r.add_argument("--world", default="none", help="conditions during the servo, e.g. lights")
+    r.add_argument("--fuse", type=int, default=1, help="captures fused (PbvsSettings.fuse)")
     r.add_argument("--json", type=Path, help="write the report here")
     return parser.parse_args(argv)
 
@@ -373,7 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         trained = tuple(float(v) * args.train_scale for v in sigma)  # the model's draw
         began = time.perf_counter()
         world = parse_world(args.world)
-        settings = AloneSettings(workspace_radius=args.workspace_mm * 1e-3)
+        settings = AloneSettings(workspace_radius=args.workspace_mm * 1e-3, fuse=args.fuse)
         outcomes = run_starts(card, starts, trained, regressor, settings, args.dof, world)
         report = {
             "card": card.name,

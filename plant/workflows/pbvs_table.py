@@ -98,6 +98,7 @@ def run_table(
     seed: int = 0,
     inference_time: float | None = None,
     progress: Callable[[str], None] | None = None,
+    fuse: int = 1,
 ) -> dict[str, Any]:
     """Every model in every world from the same starts; the report (rows and settings)."""
     if card.eye_in_hand is None:
@@ -113,7 +114,9 @@ def run_table(
                 began = time.perf_counter()
                 points = starts_for(card, model.dof, kind, n, seed)
                 radius = LARGE_WORKSPACE if kind == "large" else AloneSettings.workspace_radius
-                settings = AloneSettings(workspace_radius=radius, inference_time=inference_time)
+                settings = AloneSettings(
+                    workspace_radius=radius, inference_time=inference_time, fuse=fuse
+                )
                 outcomes = run_starts(
                     card, points, model.sigma, model.regressor, settings, model.dof, world
                 )
@@ -143,7 +146,7 @@ def run_table(
         "large_starts": large,
         "seed": seed,
         "settings": {
-            **AloneSettings(inference_time=inference_time).__dict__,
+            **AloneSettings(inference_time=inference_time, fuse=fuse).__dict__,
             "large_workspace_radius": LARGE_WORKSPACE,
         },
         "rows": rows,

@@ -379,6 +379,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     r.add_argument("--servo-registry", type=Path)
     r.add_argument("--servo-ref", default="CARD@deployed")
     r.add_argument("--inference-time", type=float, help="ms per forward pass (default measured)")
+    r.add_argument("--fuse", type=int, default=1, help="PBVS captures fused (PbvsSettings.fuse)")
     r.add_argument("--json", action="store_true", help="print the summary as JSON")
     r.add_argument("--out", type=Path, help="write results.json, table.md, chain.png here")
     return parser.parse_args(argv)
@@ -416,7 +417,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         settings = ChainSettings(
             world=args.world,
             inference_time=inference,
-            pbvs=AloneSettings(inference_time=inference),
+            pbvs=AloneSettings(inference_time=inference, fuse=args.fuse),
         )
         began = time.perf_counter()
 

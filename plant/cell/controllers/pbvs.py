@@ -31,6 +31,12 @@ Safety (issue 12 §5) — each step is
   the last estimate accepted; ``outlier_retries`` rejections in a row, and the next one
   aborts (a light or an occluder that passes is ridden out, one that stays is not).
 
+Fusion (``fuse = N > 1``): the robot's kinematics are exact between captures and the
+net's estimates are not, so the servo steers on the mean of the last ``N`` accepted
+corrections ``C = c0Tc_estimated (c0Tc_measured)⁻¹`` (translations averaged, rotations
+through the mean θu of ``C R₀ᵀ``) applied to the current measured pose: the board's
+displacement seen through ``N`` captures instead of one.  ``N = 1`` is the plain law.
+
 An aborted start is a failure; the cell falls back to the spiral.  The controller works
 on poses: :func:`plant.cell.pbvs_loop.run_pbvs` runs it on the Python plant's turning TCP
 (:class:`plant.sim.eye_plant.EyePlant`).
@@ -48,7 +54,15 @@ from numpy.typing import ArrayLike
 from plant.errors import ControllerError
 from vsdata.cards import Card
 from vsdata.errors import PoseError
-from vsdata.pose import check_pose, exp_twist, inverse, pose_vector, thetau_from_rotation
+from vsdata.pose import (
+    check_pose,
+    exp_twist,
+    homogeneous,
+    inverse,
+    pose_vector,
+    rotation_from_thetau,
+    thetau_from_rotation,
+)
 from vsdata.types import FloatArray
 
 RUNNING, CONVERGED, ABORTED = "running", "converged", "aborted"
@@ -107,6 +121,7 @@ class PbvsSettings:
     jump_translation: float = 0.01  # m: estimate moved this much more than the robot did
     jump_rotation: float = math.radians(5.0)
     outlier_retries: int = 2  # estimates rejected in a row (the robot holding) before an abort
+    fuse: int = 1  # accepted estimates fused through the robot's kinematics (1: the last alone)
     # Standard deviations of the training draw of c0Tc: (tx, ty, tz) m, (θux, θuy, θuz) rad;
     # None: no distribution check.
     sigma: tuple[float, float, float, float, float, float] | None = None
@@ -134,6 +149,8 @@ class PbvsSettings:
             raise ControllerError("PBVS settings max_steps and divergence_steps must be >= 1")
         if self.outlier_retries < 0:
             raise ControllerError("PBVS setting outlier_retries must be >= 0")
+        if self.fuse < 1:
+            raise ControllerError("PBVS setting fuse must be >= 1")
         if self.sigma is not None and (
             len(self.sigma) != 6 or not all(math.isfinite(s) and s > 0 for s in self.sigma)
         ):
@@ -215,6 +232,7 @@ class PoseServo:
         self._growing = 0
         self._last: tuple[FloatArray, FloatArray] | None = None
         self._rejected = 0
+        self._corrections: list[FloatArray] = []
         self.status = RUNNING
         self.reason: str | None = None
 
@@ -275,6 +293,17 @@ class PoseServo:
             )
         return None
 
+    def _fused(self, estimate: FloatArray, measured: FloatArray) -> FloatArray:
+        """The estimate of ``fuse`` captures: the mean correction applied to ``measured``."""
+        self._corrections = [*self._corrections, estimate @ inverse(measured)][
+            -self.settings.fuse :
+        ]
+        R0 = self._corrections[0][:3, :3]
+        t = np.mean([C[:3, 3] for C in self._corrections], axis=0)
+        tu = np.mean([thetau_from_rotation(C[:3, :3] @ R0.T) for C in self._corrections], axis=0)
+        mean: FloatArray = homogeneous(rotation_from_thetau(tu) @ R0, t) @ measured
+        return mean
+
     # --- the tick -------------------------------------------------------------
     def _stop(self, status: str, reason: str | None, et: float, er: float) -> PbvsStep:
         self.status, self.reason = status, reason
@@ -306,6 +335,10 @@ class PoseServo:
             info = {"rejected_in_a_row": self._rejected}
             hold = np.zeros(3)
             return PbvsStep(hold, hold, RUNNING, f"rejected: {reason}", et, er, info=info)
+        if reason is None and s.fuse > 1:
+            cdTc = self._inv_desired @ self._fused(est, meas)
+            et = float(np.linalg.norm(cdTc[:3, 3]))
+            er = float(np.linalg.norm(thetau_from_rotation(cdTc[:3, :3])))
         reason = reason or self._diverging(et, er)
         if reason is not None:
             return self._stop(ABORTED, reason, et, er)

@@ -180,3 +180,23 @@ def test_nan_estimate_aborts_and_bad_settings_refused() -> None:
         PbvsSettings(gain=0.0)
     with pytest.raises(ControllerError):
         PbvsLimits(0.05, 0.5, -1.0, 1.0)
+
+
+def test_fusing_captures_through_the_kinematics_steers_past_noisy_estimates() -> None:
+    offset = pose_from_vector([0.003, -0.002, 0.001, 0.0, 0.0, 0.02])  # the board's shift
+    outcomes = {}
+    for fuse in (1, 8):
+        noise = np.random.default_rng(2).normal(0.0, 1.0, (400, 6)) * np.r_[[6e-4] * 3, [1e-3] * 3]
+
+        def noisy(k: int, pose: np.ndarray, noise: np.ndarray = noise) -> np.ndarray:
+            return offset @ pose @ pose_from_vector(noise[k])  # ~1 mm of noise per capture
+
+        servo = PoseServo(np.eye(4), WIDE, PbvsSettings(period=0.05, gain=2.0, fuse=fuse))
+        trace, results = _run(servo, START, 400, noisy)
+        true_error = float(np.linalg.norm((offset @ trace[-1])[:3, 3]))
+        outcomes[fuse] = (results[-1].status, results[-1].reason or "", true_error)
+    # one capture at a time, the noise near the goal looks like a diverging error
+    assert outcomes[1][0] == ABORTED and "diverges" in outcomes[1][1]
+    assert outcomes[8][0] == CONVERGED and outcomes[8][2] < 0.5e-3
+    with pytest.raises(ControllerError, match="fuse"):
+        PbvsSettings(fuse=0)
