@@ -138,15 +138,15 @@ def _chain(
     from plant.cell.servo_model import load_servo
     from plant.workflows import pose_chain
     from plant.workflows.pbvs_alone import AloneSettings
-    from plant.workflows.pose_chain_report import summarise, table_markdown, write_report
+    from plant.workflows.pose_chain_report import table_markdown, write_report
 
+    levels = pose_chain.levels_mm(args.chain, "--chain")
     ref = _refs(args.pose_models, card)[0][1]
     alias = (args.models or "deployed").split(",")[0].strip()
     servo_ref = alias if "@" in alias or "/" in alias else f"{card.name}@{alias}"
     servo = load_servo(servo_ref, args.registry)
     servo.require_card(card)
     models = pose_chain.Models(servo, registry.load_pose(ref))
-    levels = pose_chain.levels_mm(args.chain)
     summaries = {}
     for world in worlds:
         settings = pose_chain.ChainSettings(
@@ -165,20 +165,10 @@ def _chain(
             args.seed,
             math.radians(args.max_rotation),
         )
-        report = {
-            "card": card.name,
-            "world": world.name,
-            "pose_model": ref,
-            "servo_model": str(servo.ref),
-            "levels_mm": [v * 1e3 for v in levels],
-            "trials_per_level": args.trials,
-            "max_rotation_deg": args.max_rotation,
-            "seed": args.seed,
-            "settings": settings.to_dict(),
-            "summary": summarise(records),
-            "trials": records,
-            "wall_s": round(time.perf_counter() - began, 1),
-        }
+        report = pose_chain.chain_report(
+            card, ref, models, levels, args.trials, args.max_rotation, args.seed, settings, records
+        )
+        report["wall_s"] = round(time.perf_counter() - began, 1)
         write_report(report, out if len(worlds) == 1 else out / world.name)
         if not args.json:
             print(table_markdown(report))

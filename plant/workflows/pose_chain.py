@@ -351,14 +351,45 @@ def run(
     return records
 
 
-def levels_mm(text: str) -> list[float]:
-    """The error levels (m) of a comma-separated list in mm, e.g. ``1,2,3,5``."""
+def chain_report(
+    card: Card,
+    pose_model: str,
+    models: Models,
+    levels: Sequence[float],
+    trials: int,
+    max_rotation_deg: float,
+    seed: int,
+    settings: ChainSettings,
+    records: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """The report of a run (:mod:`plant.workflows.pose_chain_report` writes it): what ran,
+    on what, the summary and every trial."""
+    from plant.workflows.pose_chain_report import summarise
+
+    return {
+        "card": card.name,
+        "world": settings.world,
+        "pose_model": pose_model,
+        "servo_model": None if models.servo is None else str(models.servo.ref),
+        "levels_mm": [v * 1e3 for v in levels],
+        "trials_per_level": trials,
+        "max_rotation_deg": max_rotation_deg,
+        "seed": seed,
+        "settings": settings.to_dict(),
+        "summary": summarise(records),
+        "trials": records,
+    }
+
+
+def levels_mm(text: str, flag: str = "--levels") -> list[float]:
+    """The error levels (m) of a comma-separated list in mm, e.g. ``1,2,3,5`` (``flag``: the
+    option named in an error)."""
     try:
         values = [float(v) * 1e-3 for v in text.split(",") if v.strip()]
     except ValueError:
-        raise ExperimentError(f"--levels: expected mm values like 1,2,3,5, got {text!r}") from None
+        raise ExperimentError(f"{flag}: expected mm values like 1,2,3,5, got {text!r}") from None
     if not values or any(not (math.isfinite(v) and v >= 0) for v in values):
-        raise ExperimentError(f"--levels: expected mm values >= 0, got {text!r}")
+        raise ExperimentError(f"{flag}: expected mm values >= 0, got {text!r}")
     return values
 
 
@@ -405,7 +436,7 @@ def _models(args: argparse.Namespace, card: Card, methods: Sequence[str]) -> Mod
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line (see the module docstring); errors: one line, exit 2."""
     from models.errors import ModelsError
-    from plant.workflows.pose_chain_report import summarise, write_report
+    from plant.workflows.pose_chain_report import write_report
 
     args = _parse(argv)
     try:
@@ -441,20 +472,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             math.radians(args.max_rotation),
             tick,
         )
-        report = {
-            "card": card.name,
-            "world": args.world,
-            "pose_model": "simulator truth" if args.truth else args.pose_ref,
-            "servo_model": None if models.servo is None else str(models.servo.ref),
-            "levels_mm": [v * 1e3 for v in levels],
-            "trials_per_level": args.trials,
-            "max_rotation_deg": args.max_rotation,
-            "seed": args.seed,
-            "settings": settings.to_dict(),
-            "summary": summarise(records),
-            "trials": records,
-            "wall_s": round(time.perf_counter() - began, 1),
-        }
+        report = chain_report(
+            card,
+            "simulator truth" if args.truth else args.pose_ref,
+            models,
+            levels,
+            args.trials,
+            args.max_rotation,
+            args.seed,
+            settings,
+            records,
+        )
+        report["wall_s"] = round(time.perf_counter() - began, 1)
         if args.out is not None:
             write_report(report, args.out)
     except (PlantError, ModelsError, OSError, ValueError) as exc:

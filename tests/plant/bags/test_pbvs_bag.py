@@ -11,10 +11,6 @@ once, which is what the replay needs."""
 from __future__ import annotations
 
 import json
-import os
-import re
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +18,13 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from models import Registry, train_pose
+from models import Registry
 from plant.bags.pbvs import replay_pbvs, rotation_of_quaternion
 from plant.cli import main as vsplant
+from tests.plant.pose_models import small_pose_model
 
 pytestmark = pytest.mark.slow
 
-LED_CARD = Path(__file__).resolve().parents[3] / "cards" / "LED.toml"
 STEPS = 12
 
 
@@ -36,18 +32,8 @@ STEPS = 12
 def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A 64 px LED card and a registry holding a 2-epoch 4-DOF ``LED-pose/1``."""
     root = tmp_path_factory.mktemp("pbvs-bag")
-    text = LED_CARD.read_text()
-    eye = text.index("[eye_in_hand]")
-    tail = re.sub(r"(?m)^resolution = \d+", "resolution = 64", text[eye:], count=1)
-    card = root / "LED.toml"
-    card.write_text(text[:eye] + tail)
-    data = root / "LED-pose"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "single-image", "--card",
-           str(card), "--views", "200", "--out", str(data), "--quiet"]  # fmt: skip
-    subprocess.run(cmd, check=True, env=env, capture_output=True)
-    registry = Registry(root / "zoo")
-    registry.publish(train_pose(data, card=card, max_epochs=2, dof=4, progress=False))
+    card, result = small_pose_model(root)
+    Registry(root / "zoo").publish(result)
     return card, root / "zoo"
 
 

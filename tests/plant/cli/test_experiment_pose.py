@@ -6,36 +6,21 @@ rendered views at 64 px: the test checks the experiment's bookkeeping, not its f
 from __future__ import annotations
 
 import json
-import os
-import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from models import Registry, train_pose
+from models import Registry
 from plant.cli import main as vsplant
-
-LED_CARD = Path(__file__).resolve().parents[3] / "cards" / "LED.toml"
+from tests.plant.pose_models import small_pose_model
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A 64 px LED card and a registry holding a 2-epoch 4-DOF ``LED-pose/1``."""
     root = tmp_path_factory.mktemp("pose-exp")
-    text = LED_CARD.read_text()
-    eye = text.index("[eye_in_hand]")
-    tail = re.sub(r"(?m)^resolution = \d+", "resolution = 64", text[eye:], count=1)
-    card = root / "LED.toml"
-    card.write_text(text[:eye] + tail)
-    data = root / "LED-pose"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "single-image", "--card",
-           str(card), "--views", "200", "--out", str(data), "--quiet"]  # fmt: skip
-    subprocess.run(cmd, check=True, env=env, capture_output=True)
-    registry = Registry(root / "zoo")
-    registry.publish(train_pose(data, card=card, max_epochs=2, dof=4, progress=False))
+    card, result = small_pose_model(root)
+    Registry(root / "zoo").publish(result)
     return card, root / "zoo"
 
 
@@ -81,6 +66,11 @@ def test_bad_input_is_one_line_and_writes_nothing(
         (["--cards", "PH", *model], "none has an [eye_in_hand] section"),
         (["--cards", str(card), *model[:3], "LED-pose/9"], "LED-pose has no version 9"),
         (["--cards", str(card), *model, "--conditions", "rain"], "rain"),
+        (["--cards", str(card), *model, "--chain", "x"], "--chain: expected mm values"),
+        (
+            ["--cards", str(card), *model, "--chain", "5", "--registry", str(tmp_path / "no")],
+            "LED@deployed",
+        ),
     ]
     for extra, message in cases:
         assert vsplant(base + extra) == 2

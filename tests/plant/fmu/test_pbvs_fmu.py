@@ -16,10 +16,6 @@ the exported model from the FMU's outputs."""
 from __future__ import annotations
 
 import math
-import os
-import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -40,6 +36,7 @@ from plant.fmu import export_fmu
 from plant.fmu.cosim import FmuPlant
 from plant.sim.eye_plant import EyePlant
 from plant.sim.variation import sample_variation
+from tests.plant.pose_models import small_pose_model
 from vsdata.cards import Card, load_card
 from vsdata.pose import inverse, pose_from_vector
 
@@ -53,7 +50,6 @@ NET_SETTINGS = PbvsSettings(
 )
 """A 2-epoch net has learnt little (its estimates move by a fraction of the error): a tight
 stop keeps it servoing for many iterations, which is what the comparison needs."""
-LED_CARD = Path(__file__).resolve().parents[3] / "cards" / "LED.toml"
 
 
 def _python_plant(card: Card, start: np.ndarray | None = None) -> EyePlant:
@@ -171,20 +167,10 @@ def test_pbvs_with_the_truth_runs_alike_in_python_and_through_the_fmu(
 def pose_net(tmp_path_factory: pytest.TempPathFactory) -> tuple[Card, Any, Path]:
     """A 64 px LED card, a 2-epoch 4-DOF pose net trained on 200 of its views, and the
     card's turning FMU."""
-    from models.pose import pose_regressor_from_training, train_pose
+    from models.pose import pose_regressor_from_training
 
     root = tmp_path_factory.mktemp("pbvs-fmu-net")
-    text = LED_CARD.read_text()
-    at = text.index("[eye_in_hand]")
-    tail = re.sub(r"(?m)^resolution = \d+", "resolution = 64", text[at:], count=1)
-    card_path = root / "LED.toml"
-    card_path.write_text(text[:at] + tail)
-    data = root / "LED-pose"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "single-image", "--card",
-           str(card_path), "--views", "200", "--out", str(data), "--quiet"]  # fmt: skip
-    subprocess.run(cmd, check=True, env=env, capture_output=True)
-    result = train_pose(data, card=card_path, max_epochs=2, dof=4, progress=False)
+    card_path, result = small_pose_model(root)
     card = load_card(card_path)
     fmu = export_fmu(card, 3, root / "LED64-eye.fmu", n_seeds=8, world="none", eye_in_hand=True)
     return card, pose_regressor_from_training(result), fmu
