@@ -124,6 +124,7 @@ def _bad_inputs(tmp: Path) -> list[tuple[list[str], str]]:
         (["--plane", "0,0,-1,0.2"], "not lie in front"),
         (["--plane", "0,0,1,-0.2"], "in front of the camera"),
         (["--views", "40", "--perturb", "sparkle"], "unknown perturbation"),
+        (["--views", "40", "--render-views", "--margin", "2"], "not with --reference or --margin"),
     ]  # fmt: skip
 
 
@@ -162,3 +163,26 @@ def test_in_plane_commands_refuse_a_pose_dataset(
     assert code == 2
     assert "not an in-plane one" in capsys.readouterr().err
     assert not (tmp_path / "zoo").exists() or not any((tmp_path / "zoo").rglob("*.onnx"))
+
+
+def test_views_rendered_by_the_plant_are_its_eye_views(tmp_path: Path) -> None:
+    from plant.cell.pbvs_loop import camera_truth
+    from plant.sim.eye_plant import EyePlant
+
+    vectors = np.array([[0.0] * 6, [0.004, -0.003, 0.002, 0.0, 0.0, 0.1]])
+    np.save(tmp_path / "p.npy", vectors)
+    out = tmp_path / "R"
+    assert _build(out, "--poses", str(tmp_path / "p.npy"), "--render-views") == 0
+    ds = PoseDataset.open(out)
+    assert ds.info.extra["views"] == "rendered by the plant"
+    plant = EyePlant(load_card("LED"))
+    wTc0 = camera_truth(plant)
+    for k, vector in enumerate(vectors):
+        tcp = plant.tcp_pose_of_camera(wTc0 @ pose_from_vector(vector))
+        plant.place_pose(tcp[:3, 3], tcp[:3, :3])
+        np.testing.assert_array_equal(ds.images([k])[0], plant.eye_view())
+        np.testing.assert_allclose(ds.labels[k], vector, atol=1e-6)
+    # the views differ from the homography's where the scene is not the board's plane
+    warped = tmp_path / "W"
+    assert _build(warped, "--poses", str(tmp_path / "p.npy")) == 0
+    assert not np.array_equal(PoseDataset.open(warped).images([1]), ds.images([1]))
