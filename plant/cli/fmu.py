@@ -44,7 +44,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         action="store_true",
         help="export the turning eye-in-hand plant (the card's [eye_in_hand]): TCP rotation "
         "inputs tcp.target.rx/ry/rz and outputs tcp.rx/ry/rz, and with FMI 3.0 the eye-in-hand "
-        "image camera.eye.image; the clean world only (--conditions defaults to none)",
+        "image camera.eye.image, its lamps and occluder drawn per capture as the Python "
+        "EyePlant's in a world with lights or occluders (--conditions defaults to none)",
     )
     add_conditions_argument(p)
     p.set_defaults(conditions=None)  # the default world depends on --eye-in-hand

@@ -24,8 +24,9 @@ import mujoco
 import numpy as np
 
 from plant.errors import FmuBuildError
+from plant.sim import conditions as cond
 from plant.sim.eye_in_hand import card_seed
-from plant.sim.eye_plant import HINGES, turning_spec
+from plant.sim.eye_plant import EYE_LAMPS, EYE_OCCLUDER, HINGES, turning_spec
 from plant.sim.mjcf import build_mjcf
 from vsdata.cards import Card
 
@@ -102,6 +103,47 @@ def turning_mjcf(card: Card, features: frozenset[str] = frozenset()) -> tuple[st
             group=str(plate.group),
         )
     )
+    worldbody = root.find("worldbody")
+    if worldbody is None:
+        raise FmuBuildError("build_mjcf's text lacks <worldbody>")
+    for i in range(EYE_LAMPS):  # the eye-in-hand view's lamps (features "lights")
+        if "lights" not in features:
+            break
+        lamp = spec.light(f"eye_lamp{i}")
+        worldbody.append(
+            ET.Element(
+                "light",
+                name=f"eye_lamp{i}",
+                pos=_f(lamp.pos),
+                dir=_f(lamp.dir),
+                directional="false",
+                active="true" if lamp.active else "false",
+                cutoff=_f(lamp.cutoff, float32=True),
+                exponent=_f(lamp.exponent, float32=True),
+                attenuation=_f(lamp.attenuation, float32=True),
+                diffuse=_f(lamp.diffuse, float32=True),
+                specular=_f(lamp.specular, float32=True),
+                ambient=_f(lamp.ambient, float32=True),
+                castshadow="true" if lamp.castshadow else "false",
+            )
+        )
+    for s in range(cond.OCCLUDER_SLOTS):  # the eye-in-hand view's occluders ("occluders")
+        if "occluders" not in features:
+            break
+        name = f"{EYE_OCCLUDER}{s}"
+        body, geom = spec.body(name), spec.geom(name)
+        element = ET.SubElement(worldbody, "body", name=name, pos=_f(body.pos), quat=_f(body.quat))
+        ET.SubElement(
+            element,
+            "geom",
+            name=name,
+            type="box",
+            size=_f(geom.size),
+            contype=str(geom.contype),
+            conaffinity=str(geom.conaffinity),
+            group=str(geom.group),
+            material=geom.material,
+        )
     tcp = _by_name(root, "body", "tcp")
     last_joint = max(i for i, e in enumerate(tcp) if e.tag == "joint")
     for k, name in enumerate(HINGES):

@@ -18,6 +18,7 @@ needed) and returns the :class:`plant.cell.loop.Outcome`.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
 import tempfile
@@ -417,9 +418,11 @@ class FmuPlant:
 
     @property
     def eye_occlusion(self) -> float:
-        """0: the turning export simulates the clean world only (no eye-in-hand occluders)."""
+        """0 in a world without occluders; NaN in one with them: the turning export draws the
+        eye view's occluder but has no output of the fraction it covers (the Python
+        ``EyePlant.eye_occlusion`` measures it)."""
         self._require_hinges()
-        return 0.0
+        return math.nan if "occluders" in self.world.features(self.card) else 0.0
 
     def render_eye(self, via: str = "binary") -> NDArray[np.uint8]:
         """The eye-in-hand image ``uint8 [H, W, 3]`` of the current state, rendered inside the

@@ -14,11 +14,27 @@ The FMU holds:
 * ``sources/`` — the C sources (and FMI 3.0's ``buildDescription.xml``).
 
 The turning eye-in-hand export (``eye_in_hand=True``, ``vsplant export-fmu
---eye-in-hand``; the card needs ``[eye_in_hand]``, the world must be ``none``) simulates the
-model of :class:`plant.sim.eye_plant.EyePlant` instead: ``resources/model.xml`` is
+--eye-in-hand``; the card needs ``[eye_in_hand]``; any world whose MJCF features are among
+:data:`EYE_FEATURES`, i.e. every world today) simulates the model of
+:class:`plant.sim.eye_plant.EyePlant` instead: ``resources/model.xml`` is
 :func:`plant.fmu._turning.turning_mjcf` (``build_mjcf``'s text with the eye-in-hand camera
-``eye``, the textured board plate and the TCP's hinges ``tcp_jrx/jry/jrz``, checked at export
-to compile to EyePlant's very model) and its board texture travels as ``resources/pcb.png``.
+``eye``, the textured board plate — in 4 mm squares with ``lights`` —, the eye view's lamps
+``eye_lamp{i}`` and occluder bodies ``occ_eye_{s}`` of the world's features and the TCP's
+hinges ``tcp_jrx/jry/jrz``, checked at export to compile to EyePlant's very model) and its
+board texture travels as ``resources/pcb.png``.
+
+The eye view's conditions (``EyePlant._place_eye_conditions``) are drawn per capture in the
+C core (``pegvs_conditions.c``) from the constants :func:`eye_condition_lines` writes into
+``pegvs.cfg``: the lamps' positions, directions, diffuse/specular and active flags from
+stream ``STREAM_EYE_LAMPS``, the dimming of ``EYE_DIMMED`` and of the headlight, and the eye
+occluder (the occluders stream, camera index the card's camera count, placed in the frame of
+``eye_occluder_frame``); an eye occluder in view also counts in every fixed camera's covered
+fraction (``EyePlant._occluder_geoms``).  Capture numbering, as the Python plant's
+(``Plant._ensure_capture``): a capture is a state rendered, numbered 0, 1, ... from the
+reset; the first read of any image output of a new state (a crop, a covered fraction, the
+eye image) or an exposure's start makes it the next capture, and every later read of the
+same state is that capture again, so a master that reads the eye image and the crops at a
+state sees one capture, as ``render_eye()`` then ``crops()`` on ``EyePlant`` does.
 What changes in its variable layout (:mod:`plant.fmu._variables`; the old variables keep
 their names and value references):
 
@@ -86,13 +102,32 @@ from plant.fmu._variables import (
 )
 from plant.sim import conditions as cond
 from plant.sim.eye_in_hand import CAMERA as EYE_CAMERA
-from plant.sim.eye_plant import HINGES, EyePlant
+from plant.sim.eye_in_hand import reference_tcp
+from plant.sim.eye_plant import (
+    EYE_DIM,
+    EYE_DIMMED,
+    EYE_LAMP_GAIN,
+    EYE_LAMP_HEIGHT,
+    EYE_LAMP_LEAN,
+    EYE_LAMPS,
+    EYE_OCCLUDER,
+    HINGES,
+    STREAM_EYE_LAMPS,
+    EyePlant,
+    _frame_quat,
+    eye_occluder_frame,
+)
 from plant.sim.mjcf import LIGHTS, build_mjcf, occluder_frames, sensor_layout
 from plant.sim.physics import INSERTED_FRACTION, NOMINAL_HOLE, Plant
 from plant.sim.variation import sample_variation
 from vsdata.cards import Card
 from vsdata.crop import crop_geometry
+from vsdata.pose import homogeneous
 
+EYE_FEATURES = frozenset({"lights", "occluders", "shadows", "clutter"})
+"""The MJCF features (:data:`plant.sim.conditions.MJCF_FEATURES`) the turning eye-in-hand
+export supports, its eye image equal to ``EyePlant.render_eye`` bit for bit
+(``tests/plant/fmu/test_turning_conditions.py``); it refuses a world with any other."""
 DEFAULT_SEEDS = 100
 """Seeds 0 .. DEFAULT_SEEDS-1 get a row in the FMU's seed table."""
 
@@ -185,6 +220,7 @@ def config_text(
             "hinge_max " + " ".join(_g(ROTATION_LIMIT) for _ in HINGES),
             f"eye {EYE_CAMERA} {eye.image_size[0]} {eye.image_size[1]}",
         ]
+        lines += eye_condition_lines(card, plant)
     w, h = card.cameras.image_size
     for j, inv in enumerate(crop_inverse_maps(plant)):
         lines.append(f"camera cam{j} {w} {h} " + " ".join(_g(v) for v in inv.ravel()))
@@ -246,6 +282,34 @@ def condition_lines(card: Card, plant: Plant) -> list[str]:
     return out
 
 
+def eye_condition_lines(card: Card, plant: Plant) -> list[str]:
+    """The eye-in-hand view's conditions in ``pegvs.cfg`` (``plant`` an
+    :class:`plant.sim.eye_plant.EyePlant`; see ``EyePlant._place_eye_conditions``): the frame
+    its lamps and occluder go in (:func:`plant.sim.eye_plant.eye_occluder_frame` of the eye
+    camera at ``r0``) with the occluder bodies' quaternion, the lamps, the lights dimmed with
+    the headlight, and the occluder's bodies and camera index (the card's camera count)."""
+    feats = plant.features & {"lights", "occluders"}
+    if not feats:
+        return []
+    at_r0 = homogeneous(np.eye(3), reference_tcp(card))
+    f = eye_occluder_frame(card, plant.camera_pose(at_r0))  # type: ignore[attr-defined]
+    quat = _frame_quat(f)
+    out = [
+        "eye_frame "
+        + " ".join(_g(v) for v in (*f.c, *f.h, *f.u, *f.v, *f.w, f.side, *quat.tolist()))
+    ]
+    if "lights" in feats:
+        lo, hi = EYE_LAMP_HEIGHT
+        out.append(
+            f"eye_lamps eye_lamp {EYE_LAMPS} {STREAM_EYE_LAMPS} "
+            + " ".join(_g(v) for v in (EYE_LAMP_GAIN, lo, hi, EYE_LAMP_LEAN, EYE_DIM))
+        )
+        out.append("eye_dimmed " + " ".join(EYE_DIMMED))
+    if "occluders" in feats:
+        out.append(f"eye_occluders {EYE_OCCLUDER} {card.cameras.count}")
+    return out
+
+
 def _guid(*parts: bytes) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -292,8 +356,9 @@ def export_fmu(
     FMI 2.0 FMU has no camera outputs either way.
 
     ``eye_in_hand=True`` exports the turning eye-in-hand plant (the module docstring): the
-    card needs an ``[eye_in_hand]`` section and the world must be ``none`` (the eye-in-hand
-    view's own lamps and occluders are not in the FMU yet).
+    card needs an ``[eye_in_hand]`` section and the world's MJCF features must be among
+    :data:`EYE_FEATURES` (the eye view's lamps and occluder are drawn per capture as
+    ``EyePlant`` draws them).
     """
     if fmi_version not in WRAPPERS:
         raise FmuBuildError(f"FMI version must be 2 or 3, got {fmi_version!r}")
@@ -311,10 +376,11 @@ def export_fmu(
             raise FmuBuildError(
                 f"card {card.name!r} has no [eye_in_hand] section: --eye-in-hand needs one"
             )
-        if w.features(card):
+        unsupported = sorted(w.features(card) - EYE_FEATURES)
+        if unsupported:
             raise FmuBuildError(
-                f"--eye-in-hand exports the clean world only (--conditions none), not"
-                f" {w.name!r}: the eye-in-hand view's lamps and occluders are not in the FMU yet"
+                f"--eye-in-hand exports worlds with {', '.join(sorted(EYE_FEATURES))} only, not"
+                f" {w.name!r}: {', '.join(unsupported)} of the turning plant is not in the FMU"
             )
     tc = toolchain or find_toolchain()
     binary = build_binary(fmi_version, tc)

@@ -1,6 +1,8 @@
 /* The plant's conditions in the FMU: plant/sim/conditions.py and plant/sim/variation.py
  * (writes 6 to 9) re-implemented operation for operation, so that the same parameters give
- * the same model and the same crops bit for bit.  Built with -ffp-contract=off: every
+ * the same model and the same crops bit for bit; in the turning eye-in-hand export also
+ * plant/sim/eye_plant.py EyePlant._place_eye_conditions (the eye view's lamps, dimming and
+ * occluder), so that its eye image is EyePlant.render_eye's bit for bit.  Built with -ffp-contract=off: every
  * double expression below rounds like Python's, in the same order; sin, cos and sqrt are
  * libm's on both sides; the image noise is integer arithmetic.
  *
@@ -46,6 +48,14 @@ static inline double pv_uniform(uint64_t key, uint64_t k) {
   return (double)(pv_draw(key, k) >> 11) * 0x1p-53;
 }
 
+/* numpy's norm of a short float64 vector: a chain of fused multiply-adds from 0 (OpenBLAS
+ * ddot on this CPU) */
+double pv_norm(const double* v, int n) {
+  double s = 0.0;
+  for (int i = 0; i < n; i++) s = fma(v[i], v[i], s);
+  return sqrt(s);
+}
+
 static const double* pv_cond(const pv_instance* inst, const double* var) {
   return var + 5 + 2 * inst->cfg.npins + 6 * inst->cfg.ncam;
 }
@@ -55,7 +65,7 @@ static const double* pv_cond(const pv_instance* inst, const double* var) {
 int pv_find_condition_ids(pv_instance* inst) {
   const mjModel* m = inst->m0;
   const pv_config* cfg = &inst->cfg;
-  char name[64];
+  char name[PV_NAME + 16];
   for (int i = 0; i < cfg->nlocal; i++) {
     snprintf(name, sizeof(name), "local%d", i);
     if ((inst->local_id[i] = mj_name2id(m, mjOBJ_LIGHT, name)) < 0) goto missing;
@@ -81,6 +91,19 @@ int pv_find_condition_ids(pv_instance* inst) {
       if ((inst->occ_geom[j][s] = mj_name2id(m, mjOBJ_GEOM, name)) < 0) goto missing;
     }
   }
+  for (int i = 0; i < cfg->eye_nlamp; i++) {
+    snprintf(name, sizeof(name), "%s%d", cfg->eye_lamp_prefix, i);
+    if ((inst->eye_lamp_id[i] = mj_name2id(m, mjOBJ_LIGHT, name)) < 0) goto missing;
+  }
+  for (int i = 0; i < cfg->eye_ndimmed; i++) {
+    snprintf(name, sizeof(name), "%s", cfg->eye_dimmed[i]);
+    if ((inst->eye_dimmed_id[i] = mj_name2id(m, mjOBJ_LIGHT, name)) < 0) goto missing;
+  }
+  for (int s = 0; s < PV_OCC_SLOTS && cfg->eye_occ; s++) {
+    snprintf(name, sizeof(name), "%s%d", cfg->eye_occ_prefix, s);
+    if ((inst->eye_occ_body[s] = mj_name2id(m, mjOBJ_BODY, name)) < 0) goto missing;
+    if ((inst->eye_occ_geom[s] = mj_name2id(m, mjOBJ_GEOM, name)) < 0) goto missing;
+  }
   return PV_OK;
 missing:
   pv_log(inst, PV_ERROR, "logError", "model has no '%s' (the conditions of pegvs.cfg)", name);
@@ -94,6 +117,18 @@ void pv_apply_conditions(pv_instance* inst, const double* var) {
   if (!cfg->conditions) return;
   mjModel* m = inst->m;
   const double* c = pv_cond(inst, var);
+  /* the eye view's dimmed lights as the variation left them (EyePlant._undimmed) */
+  for (int i = 0; i < cfg->eye_ndimmed; i++) {
+    const int id = inst->eye_dimmed_id[i];
+    for (int k = 0; k < 3; k++) {
+      inst->eye_undimmed[i][0][k] = m->light_diffuse[3 * id + k];
+      inst->eye_undimmed[i][1][k] = m->light_ambient[3 * id + k];
+    }
+  }
+  for (int k = 0; k < 3; k++) {
+    inst->eye_head_undimmed[0][k] = m->vis.headlight.diffuse[k];
+    inst->eye_head_undimmed[1][k] = m->vis.headlight.ambient[k];
+  }
   /* 6. the part's yaw and tilt */
   double yaw = c[PV_C_YAW], tx = c[PV_C_TILT_X], ty = c[PV_C_TILT_Y];
   double qy[4] = {cos(yaw / 2), 0.0, 0.0, sin(yaw / 2)};
@@ -148,19 +183,17 @@ typedef struct {
   double a0, a1, b0, b1;
 } pv_rect;
 
-/* conditions.py _occluder: the boxes of camera j's occluder at this capture. */
-static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int ext) {
+/* conditions.py _occluder: the boxes of the occluder of the camera drawn as j (its draws
+ * 8 j ..) at this capture, placed in frame fr for the camera pose (c_true, q) into the bodies
+ * and geoms body[s], geom[s]: each box's quaternion `quat`, or (NULL) q times the compiled
+ * body's.  Returns whether the occluder is in view (CaptureDraw.occluded). */
+static int pv_place_occluder(pv_instance* inst, const pv_occ_frame* fr, int j, uint64_t key,
+                             double s_r, int ext, const double* c_true, const double* q,
+                             const int* body, const int* geom, const double* quat) {
   const pv_config* cfg = &inst->cfg;
-  const pv_occ_frame* fr = &cfg->occ[j];
   mjModel* m = inst->m;
   double u[7];
   for (int i = 0; i < 7; i++) u[i] = pv_uniform(key, (uint64_t)(8 * j + i));
-  /* the true camera (conditions.py CameraPose): centre, and the turn q from the nominal one */
-  const int cam = inst->cam_id[j];
-  const double* c_true = &m->cam_pos[3 * cam];
-  double conj[4], q[4];
-  mju_negQuat(conj, &inst->m0->cam_quat[4 * cam]);
-  mju_mulQuat(q, &m->cam_quat[4 * cam], conj);
   int present[PV_OCC_SLOTS] = {0, 0, 0, 0};
   pv_rect rects[2];
   int nrect = 0;
@@ -203,7 +236,7 @@ static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int 
   for (int r = 0; r < nrect; r++) {
     const pv_rect* rc = &rects[r];
     double ac = 0.5 * (rc->a0 + rc->a1), bc = 0.5 * (rc->b0 + rc->b1);
-    int b = inst->occ_body[j][rc->slot], g = inst->occ_geom[j][rc->slot];
+    int b = body[rc->slot], g = geom[rc->slot];
     double rel[3], turned[3];
     for (int k = 0; k < 3; k++) {
       double first = p0[k] + ac * fr->u[k];
@@ -212,17 +245,85 @@ static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int 
     }
     mju_rotVecQuat(turned, rel, q);
     for (int k = 0; k < 3; k++) m->body_pos[3 * b + k] = c_true[k] + turned[k];
-    mju_mulQuat(&m->body_quat[4 * b], q, &inst->m0->body_quat[4 * b]);
+    if (quat) for (int k = 0; k < 4; k++) m->body_quat[4 * b + k] = quat[k];
+    else mju_mulQuat(&m->body_quat[4 * b], q, &inst->m0->body_quat[4 * b]);
     m->geom_size[3 * g + 0] = 0.5 * (rc->a1 - rc->a0);
     m->geom_size[3 * g + 1] = 0.5 * (rc->b1 - rc->b0);
     m->geom_size[3 * g + 2] = 0.5 * cfg->occ_thickness;
     present[rc->slot] = 1;
   }
-  inst->occ_in_view[j] = nrect > 0; /* conditions.py CaptureDraw.occluded */
   for (int s = 0; s < PV_OCC_SLOTS; s++) {
     if (present[s]) continue;
-    int b = inst->occ_body[j][s];
+    int b = body[s];
     for (int k = 0; k < 3; k++) m->body_pos[3 * b + k] = cfg->occ_away[k];
+  }
+  return nrect > 0;
+}
+
+/* Fixed camera j's occluder, placed for the true camera (conditions.py CameraPose: its
+ * centre, and the turn q from the nominal camera). */
+static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int ext) {
+  const mjModel* m = inst->m;
+  const int cam = inst->cam_id[j];
+  double conj[4], q[4];
+  mju_negQuat(conj, &inst->m0->cam_quat[4 * cam]);
+  mju_mulQuat(q, &m->cam_quat[4 * cam], conj);
+  inst->occ_in_view[j] = pv_place_occluder(inst, &inst->cfg.occ[j], j, key, s_r, ext,
+                                           &m->cam_pos[3 * cam], q, inst->occ_body[j],
+                                           inst->occ_geom[j], NULL);
+}
+
+/* eye_plant.py EyePlant._place_eye_conditions: the eye-in-hand view's lamps (stream
+ * eye_lamp_stream), the dimming of the eye_dimmed lights and of the headlight, and its
+ * occluder (conditions.draw_occluder: camera eye_occ_cam, the nominal pose of the frame). */
+static void pv_eye_conditions(pv_instance* inst, const double* c, uint64_t seed, int ext) {
+  const pv_config* cfg = &inst->cfg;
+  mjModel* m = inst->m;
+  const pv_occ_frame* f = &cfg->eye_occ_frame;
+  const double strength = c[PV_C_S_LIGHTS] * cfg->range_lights;
+  const uint64_t key = pv_key(seed, inst->capture_index, (int)cfg->eye_lamp_stream);
+  for (int i = 0; i < cfg->eye_nlamp; i++) {
+    double u[6];
+    for (int k = 0; k < 6; k++) u[k] = pv_uniform(key, (uint64_t)(8 * i + k));
+    double at[2] = {(u[0] - 0.5) * f->side, (u[1] - 0.5) * f->side};
+    double lo = cfg->eye_lamp_height[0], hi = cfg->eye_lamp_height[1];
+    double z = lo + (hi - lo) * u[4];
+    double lean = cfg->eye_lamp_lean * z;
+    double pos[3] = {f->h[0] + at[0], f->h[1] + at[1], f->h[2] + z};
+    double aim[3] = {(2.0 * u[2] - 1.0) * lean, (2.0 * u[3] - 1.0) * lean, -z};
+    double gain = cfg->eye_lamp_gain * strength * (ext ? 1.0 : u[5]);
+    double norm = pv_norm(aim, 3);
+    int id = inst->eye_lamp_id[i];
+    for (int k = 0; k < 3; k++) {
+      m->light_pos[3 * id + k] = pos[k];
+      m->light_dir[3 * id + k] = aim[k] / norm;
+      m->light_diffuse[3 * id + k] = (float)gain;
+      m->light_specular[3 * id + k] = (float)gain;
+    }
+    m->light_active[id] = gain > 0 ? 1 : 0;
+  }
+  if (cfg->eye_ndimmed > 0) {
+    double share = ext ? 1.0 : pv_uniform(key, (uint64_t)(8 * cfg->eye_nlamp));
+    const float dim = (float)(1.0 - cfg->eye_dim * c[PV_C_S_LIGHTS] * share);
+    for (int i = 0; i < cfg->eye_ndimmed; i++) {
+      int id = inst->eye_dimmed_id[i];
+      for (int k = 0; k < 3; k++) {
+        m->light_diffuse[3 * id + k] = inst->eye_undimmed[i][0][k] * dim;
+        m->light_ambient[3 * id + k] = inst->eye_undimmed[i][1][k] * dim;
+      }
+    }
+    for (int k = 0; k < 3; k++) {
+      m->vis.headlight.diffuse[k] = inst->eye_head_undimmed[0][k] * dim;
+      m->vis.headlight.ambient[k] = inst->eye_head_undimmed[1][k] * dim;
+    }
+  }
+  inst->eye_occ_in_view = 0;
+  if (cfg->eye_occ) {
+    const uint64_t okey = pv_key(seed, inst->capture_index, PV_STREAM_OCCLUDERS);
+    const double one[4] = {1.0, 0.0, 0.0, 0.0};
+    inst->eye_occ_in_view = pv_place_occluder(
+        inst, f, cfg->eye_occ_cam, okey, c[PV_C_S_OCCLUDERS] * cfg->range_occluders, ext, f->c,
+        one, inst->eye_occ_body, inst->eye_occ_geom, cfg->eye_quat);
   }
 }
 
@@ -230,7 +331,10 @@ static void pv_occluder(pv_instance* inst, int j, uint64_t key, double s_r, int 
  * function of that index and the applied variation. */
 static void pv_capture_writes(pv_instance* inst) {
   const pv_config* cfg = &inst->cfg;
-  if (!cfg->conditions || (cfg->nlocal == 0 && cfg->nocc == 0)) return;
+  if (!cfg->conditions ||
+      (cfg->nlocal == 0 && cfg->nocc == 0 && cfg->eye_nlamp == 0 && cfg->eye_ndimmed == 0 &&
+       !cfg->eye_occ))
+    return;
   const double* c = pv_cond(inst, inst->applied_var);
   const int ext = c[PV_C_EXTREME] > 0.5;
   const uint64_t seed = pv_capture_seed(inst);
@@ -262,6 +366,7 @@ static void pv_capture_writes(pv_instance* inst) {
     double range = c[PV_C_S_OCCLUDERS] * cfg->range_occluders;
     for (int j = 0; j < cfg->nocc; j++) pv_occluder(inst, j, key, range, ext);
   }
+  pv_eye_conditions(inst, c, seed, ext);
   mj_kinematics(m, inst->d);
   mj_camlight(m, inst->d);
 }

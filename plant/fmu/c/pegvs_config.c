@@ -277,6 +277,44 @@ int pv_config_load(pv_instance* inst, const char* path) {
       copy_name(cfg->eye_name, tok[1]);
       cfg->eye_width = (int)w;
       cfg->eye_height = (int)h;
+    } else if (strcmp(key, "eye_frame") == 0) {
+      /* eye_frame C3 H3 U3 V3 W3 SIDE Q4: where the eye-in-hand view's lamps and occluder go
+       * (eye_plant.py eye_occluder_frame) and the occluder bodies' quaternion */
+      NEED(21);
+      pv_occ_frame* fr = &cfg->eye_occ_frame;
+      double* dst[5] = {fr->c, fr->h, fr->u, fr->v, fr->w};
+      for (int v = 0; v < 5; v++)
+        for (int k = 0; k < 3; k++) DOUBLE(1 + 3 * v + k, dst[v][k]);
+      DOUBLE(16, fr->side);
+      for (int k = 0; k < 4; k++) DOUBLE(17 + k, cfg->eye_quat[k]);
+      cfg->eye_frame = 1;
+    } else if (strcmp(key, "eye_lamps") == 0) {
+      /* eye_lamps PREFIX N STREAM GAIN HEIGHT0 HEIGHT1 LEAN DIM: lights PREFIX0 .. */
+      NEED(9);
+      int64_t nl, stream;
+      if (!parse_int(tok[2], &nl) || nl < 1 || nl > PV_MAX_LOCAL) FAIL("bad eye lamp count");
+      if (!parse_int(tok[3], &stream) || stream < 0) FAIL("bad eye lamp stream %s", tok[3]);
+      copy_name(cfg->eye_lamp_prefix, tok[1]);
+      cfg->eye_nlamp = (int)nl;
+      cfg->eye_lamp_stream = (uint64_t)stream;
+      DOUBLE(4, cfg->eye_lamp_gain);
+      DOUBLE(5, cfg->eye_lamp_height[0]);
+      DOUBLE(6, cfg->eye_lamp_height[1]);
+      DOUBLE(7, cfg->eye_lamp_lean);
+      DOUBLE(8, cfg->eye_dim);
+    } else if (strcmp(key, "eye_dimmed") == 0) {
+      /* eye_dimmed NAME ..: the lights dimmed per capture with the headlight */
+      if (n - 1 > PV_MAX_LIGHTS) FAIL("too many dimmed lights");
+      cfg->eye_ndimmed = n - 1;
+      for (int k = 1; k < n; k++) copy_name(cfg->eye_dimmed[k - 1], tok[k]);
+    } else if (strcmp(key, "eye_occluders") == 0) {
+      /* eye_occluders PREFIX J: bodies and geoms PREFIX0 .. 3, drawn as camera J */
+      NEED(3);
+      int64_t j;
+      if (!parse_int(tok[2], &j) || j < 0 || j > 1000) FAIL("bad eye occluder camera %s", tok[2]);
+      copy_name(cfg->eye_occ_prefix, tok[1]);
+      cfg->eye_occ = 1;
+      cfg->eye_occ_cam = (int)j;
     } else if (strcmp(key, "crop") == 0) {
       /* crop RESOLUTION OVERSAMPLE */
       NEED(3);
@@ -308,6 +346,11 @@ int pv_config_load(pv_instance* inst, const char* path) {
   if (!cfg->conditions && (cfg->nlocal || cfg->shadow || cfg->nocc || cfg->nclutter))
     FAIL("condition elements given without 'conditions 1'");
   if (cfg->nocc != 0 && cfg->nocc != cfg->ncam) FAIL("one occluder frame per camera, or none");
+  if ((cfg->eye_nlamp || cfg->eye_ndimmed || cfg->eye_occ) &&
+      !(cfg->conditions && cfg->eye && cfg->eye_frame))
+    FAIL("the eye view's conditions need 'conditions 1', 'eye' and 'eye_frame'");
+  if (cfg->eye_occ && cfg->eye_occ_cam < cfg->ncam)
+    FAIL("the eye view's occluder camera index %d is a fixed camera's", cfg->eye_occ_cam);
   if (seed_rows != cfg->nseed) FAIL("seed table has %d rows, announced %d", seed_rows, cfg->nseed);
   if (cfg->ncam > 0 && cfg->crop_r <= 0) FAIL("cameras given without 'crop'");
   for (int k = 0; k < 3; k++) {

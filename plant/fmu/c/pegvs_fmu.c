@@ -204,13 +204,7 @@ int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg) {
  *   [5 + 2P + 3j ..] position error of camera j (world)
  *   [5 + 2P + 3C + 3j ..] rotation-vector error of camera j (camera frame)
  * numpy's norm of a short float64 vector is a chain of fused multiply-adds from 0
- * (OpenBLAS ddot on this CPU); pv_norm does the same. */
-
-static double pv_norm(const double* v, int n) {
-  double s = 0.0;
-  for (int i = 0; i < n; i++) s = fma(v[i], v[i], s);
-  return sqrt(s);
-}
+ * (OpenBLAS ddot on this CPU); pv_norm (pegvs_conditions.c) does the same. */
 
 static int pv_apply_variation(pv_instance* inst, const double* var) {
   const pv_config* cfg = &inst->cfg;

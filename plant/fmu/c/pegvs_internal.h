@@ -91,6 +91,19 @@ typedef struct {
   int eye;                    /* the eye-in-hand camera is an output */
   char eye_name[PV_NAME];
   int eye_width, eye_height;
+  /* the eye-in-hand view's conditions (plant/sim/eye_plant.py _place_eye_conditions) */
+  int eye_frame;              /* eye_occ_frame and eye_quat given */
+  pv_occ_frame eye_occ_frame; /* eye_occluder_frame: the eye camera at r0 */
+  double eye_quat[4];         /* the eye occluder bodies' quaternion (of that frame) */
+  int eye_nlamp;              /* lamps eye_lamp_prefix 0 .. */
+  char eye_lamp_prefix[PV_NAME];
+  uint64_t eye_lamp_stream;
+  double eye_lamp_gain, eye_lamp_height[2], eye_lamp_lean, eye_dim;
+  int eye_ndimmed;            /* the lights dimmed per capture (and the headlight) */
+  char eye_dimmed[PV_MAX_LIGHTS][PV_NAME];
+  int eye_occ;                /* occluder bodies and geoms eye_occ_prefix 0 .. 3 */
+  char eye_occ_prefix[PV_NAME];
+  int eye_occ_cam;            /* the occluder stream's camera index of the eye view */
 } pv_config;
 
 typedef enum { PV_MODE_INSTANTIATED, PV_MODE_INIT, PV_MODE_STEP, PV_MODE_TERMINATED,
@@ -126,6 +139,11 @@ struct pv_instance {
   int occ_body[PV_MAX_CAMERAS][PV_OCC_SLOTS], occ_geom[PV_MAX_CAMERAS][PV_OCC_SLOTS];
   int hinge_id[3], hinge_qpos[3];  /* the hinges' actuators and joints' qpos addresses */
   int eye_id;                 /* the eye-in-hand camera, -1: none */
+  int eye_lamp_id[PV_MAX_LOCAL], eye_dimmed_id[PV_MAX_LIGHTS];
+  float eye_undimmed[PV_MAX_LIGHTS][2][3];  /* diffuse, ambient after the variation */
+  float eye_head_undimmed[2][3];            /* the headlight's */
+  int eye_occ_body[PV_OCC_SLOTS], eye_occ_geom[PV_OCC_SLOTS];
+  int eye_occ_in_view;        /* the capture the model shows has the eye's occluder in view */
 
   /* variables */
   double target[3];
@@ -222,6 +240,8 @@ void pv_capture(pv_instance* inst);
 void pv_capture_show(pv_instance* inst, int64_t index);
 void pv_noise(const pv_instance* inst, int cam, uint8_t* rgb, int w, int h, uint8_t* scratch);
 
+/* pegvs_conditions.c: numpy's norm of a short float64 vector (a chain of fused multiply-adds) */
+double pv_norm(const double* v, int n);
 /* pegvs_fmu.c: run fn(inst, arg) with MuJoCo errors turned into PV_ERROR. */
 int pv_guarded(pv_instance* inst, int (*fn)(pv_instance*, void*), void* arg);
 /* pegvs_fmu.c: the lock of GL set-up, shared by every copy of this library in the process

@@ -621,12 +621,16 @@ static void pv_finish_crop(pv_instance* inst, int j) {
   pv_crop_of(inst, j, r->rgb, r->crop[j]);
 }
 
-/* Whether geom g is one of the occluders' boxes. */
+/* Whether geom g is one of the occluders' boxes: the fixed cameras' and, when it is in
+ * view, the eye-in-hand view's (eye_plant.py EyePlant._occluder_geoms). */
 static int pv_is_occluder_geom(const pv_instance* inst, int g) {
   for (int j = 0; j < inst->cfg.nocc; j++) {
     for (int s = 0; s < PV_OCC_SLOTS; s++) {
       if (inst->occ_geom[j][s] == g) return 1;
     }
+  }
+  for (int s = 0; s < PV_OCC_SLOTS && inst->cfg.eye_occ && inst->eye_occ_in_view; s++) {
+    if (inst->eye_occ_geom[s] == g) return 1;
   }
   return 0;
 }
@@ -679,10 +683,12 @@ static int pv_segment_covered(pv_instance* inst, int j, double* value) {
 }
 
 /* Camera j's covered fraction in the capture the model shows: 0 without an occluder in
- * its view (no render), else a segmentation render (the renderer made on need). */
+ * its view (no render; the eye-in-hand view's occluder may be in any camera's), else a
+ * segmentation render (the renderer made on need). */
 static int pv_measure_covered(pv_instance* inst, int j, double* value) {
   *value = 0.0;
-  if (j >= inst->cfg.nocc || !inst->occ_in_view[j]) return PV_OK;
+  const int eye = inst->cfg.eye_occ && inst->eye_occ_in_view;
+  if (!eye && (j >= inst->cfg.nocc || !inst->occ_in_view[j])) return PV_OK;
   if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
   return pv_segment_covered(inst, j, value);
 }

@@ -219,7 +219,7 @@ def test_export_cli_eye_in_hand(tmp_path: Path) -> None:
     assert validate_fmu(str(out)) == []
     for args, message in (
         (("--card", "PH"), "no [eye_in_hand] section"),
-        (("--card", "LED", "--conditions", "default"), "clean world only"),
+        (("--card", "LED", "--conditions", "default,bogus"), "unknown condition"),
     ):
         bad = tmp_path / "bad.fmu"
         res = _vsplant("export-fmu", *args, "--eye-in-hand", "--out", str(bad))
