@@ -70,6 +70,7 @@ world's full strength.  Fixed-function lighting clamps the lit colour before the
 modulates it, and these lights saturate the textured board 1.6 times over (LED): it
 darkens only below ~60 % of them, and a lamp's spot shows only there."""
 EYE_DIM = 0.8
+"""The deepest dimming of :data:`EYE_DIMMED` (a fraction of theirs) at full strength."""
 STREAM_EYE_LAMPS = 0x45594C
 """The per-capture stream of the eye lamps (:func:`plant.sim.conditions.capture_key`)."""
 HINGES = ("rx", "ry", "rz")
@@ -89,7 +90,8 @@ def turning_spec(
     card: Card, seed: int | None = None, features: frozenset[str] = frozenset()
 ) -> mujoco.MjSpec:
     """The eye-in-hand model with the TCP's three hinges and their actuators (not compiled);
-    with ``occluders``, also the eye-in-hand camera's occluder bodies (:data:`EYE_OCCLUDER`)."""
+    with ``lights``, also the eye view's lamps (:data:`EYE_LAMPS`), with ``occluders`` its
+    occluder bodies (:data:`EYE_OCCLUDER`)."""
     spec = eye_spec(card, seed, features)
     if "lights" in features:
         for i in range(EYE_LAMPS):
