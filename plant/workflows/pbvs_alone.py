@@ -310,7 +310,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--wide", type=int, default=0, help="also this many views of a wide draw")
     p.add_argument("--wide-scale", type=float, default=2.5, help="its sigma: this x the coarse")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument(
+        "--out", type=Path, required=True, help=".npy: the poses; .npz: with their draws"
+    )
     r = sub.add_parser("run", help="PBVS alone from starts of the 4-DOF draw")
     r.add_argument("--card", default="LED")
     r.add_argument("--registry", type=Path, help="the registry of the pose model")
@@ -354,11 +356,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         depth = card.eye_in_hand.height
         if args.cmd == "poses":
             poses = four_dof_poses(args.views, depth, args.seed)
+            fine = max(1, round(args.views * FINE_SHARE))
+            draw = np.repeat([0, 1], [args.views - fine, fine])
             if args.wide:
                 poses = np.concatenate(
                     [poses, wide_poses(args.wide, depth, args.wide_scale, args.seed)]
                 )
-            np.save(args.out, poses)
+                draw = np.concatenate([draw, np.full(args.wide, 2)])
+            if args.out.suffix == ".npz":  # the draws kept apart: the gate reads "fine"
+                names = np.array(["coarse", "fine", "wide"][: int(draw.max()) + 1])
+                with args.out.open("wb") as f:
+                    np.savez(f, poses=poses, draw=draw.astype(np.uint8), names=names)
+            else:
+                np.save(args.out, poses)
             print(f"wrote {args.out}", file=sys.stderr)
             return 0
         sigma = four_dof_sigma(depth)

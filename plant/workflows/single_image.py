@@ -80,16 +80,30 @@ def parse_plane(text: str) -> tuple[NDArray[np.float64], float]:
     return check_plane(values[:3], values[3])
 
 
-def load_poses(path: Path) -> NDArray[np.float64]:
-    """Given poses: an ``.npy`` of ``(c0tc, θu)`` rows ``[n, 6]`` (metres, radians)."""
+def load_poses(path: Path) -> tuple[NDArray[np.float64], NDArray[np.uint8], tuple[str, ...]]:
+    """Given poses, their draw of each and the draws' names: an ``.npy`` of ``(c0tc, θu)``
+    rows ``[n, 6]`` (metres, radians; one draw, ``given``), or an ``.npz`` with ``poses``
+    ``[n, 6]``, ``draw`` ``[n]`` (an index into ``names``) and ``names`` (e.g. ``coarse``,
+    ``fine``: the gate reads the held-out views of ``fine``)."""
     try:
         arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise SourceError(f"--poses {path}: not a readable .npy array: {exc}") from None
+        if isinstance(arr, np.lib.npyio.NpzFile):
+            with arr:
+                vectors, draw, names = arr["poses"], arr["draw"], arr["names"]
+        else:
+            vectors, draw, names = arr, np.zeros(len(arr), np.int64), np.array(["given"])
+    except (OSError, ValueError, KeyError) as exc:
+        raise SourceError(f"--poses {path}: not a readable .npy or .npz of poses: {exc}") from None
     try:
-        return poses_from_vectors(arr)
+        poses = poses_from_vectors(vectors)
     except PoseError as exc:
         raise SourceError(f"--poses {path}: {exc}") from None
+    draw = np.asarray(draw)
+    if draw.shape != (len(poses),) or draw.dtype.kind not in "iu":
+        raise SourceError(f"--poses {path}: draw must be {len(poses)} integer indices")
+    if len(draw) and not (draw.min() >= 0 and draw.max() < len(names) <= 255):
+        raise SourceError(f"--poses {path}: draw indices beyond the {len(names)} names")
+    return poses, draw.astype(np.uint8), tuple(str(n) for n in names)
 
 
 class SingleImageSource:
@@ -105,7 +119,12 @@ class SingleImageSource:
         parser.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
         parser.add_argument("--shard", type=int, default=1000, help="views per shard (1000)")
         parser.add_argument("--reference", type=Path, metavar="PNG", help="I0 of a real cell")
-        parser.add_argument("--poses", type=Path, metavar="NPY", help="[n, 6] poses instead")
+        parser.add_argument(
+            "--poses",
+            type=Path,
+            metavar="NPY|NPZ",
+            help="[n, 6] poses instead (.npz: poses, draw, names: the draws kept apart)",
+        )
         parser.add_argument("--plane", metavar="NX,NY,NZ,D", help="the plane in c0 instead")
         parser.add_argument(
             "--margin",
@@ -150,11 +169,12 @@ class SingleImageSource:
             )
         rng = np.random.default_rng(np.random.SeedSequence([args.seed, 0x51]))
         if args.poses is not None:
-            poses = load_poses(args.poses)
-            spread = np.std([pose_vector(T) for T in poses], axis=0) if len(poses) else np.zeros(6)
-            sigma = tuple(float(v) for v in spread)
-            draws: tuple[Draw, ...] = (Draw("given", len(poses), sigma),)  # type: ignore[arg-type]
-            draw_index = np.zeros(len(poses), np.uint8)
+            poses, draw_index, names = load_poses(args.poses)
+            vectors = np.array([pose_vector(T) for T in poses]).reshape(-1, 6)
+            draws: tuple[Draw, ...] = tuple(
+                Draw(name, int(np.sum(draw_index == k)), _spread(vectors[draw_index == k]))
+                for k, name in enumerate(names)
+            )
         else:
             try:
                 draws = paper_draws(args.views, eye.height)
@@ -256,6 +276,13 @@ class PlantViews:
                 raise SourceError(f"--render-views: {exc}") from None
             out.append(self._plant.eye_view())
         return np.stack(out)
+
+
+def _spread(vectors: NDArray[np.float64]) -> tuple[float, float, float, float, float, float]:
+    """The standard deviations of a draw's ``(c0tc, θu)`` rows (zeros for none)."""
+    sd = np.std(vectors, axis=0) if len(vectors) else np.zeros(6)
+    a, b, c, d, e, f = (float(v) for v in sd)
+    return (a, b, c, d, e, f)
 
 
 def _render_wide(card: Card, margin: float) -> Any:

@@ -89,3 +89,26 @@ def test_each_start_draws_its_own_captures_in_a_world_with_occluders() -> None:
     assert len(set(covered)) == 3  # the same start, three different sequences of occluders
     assert any(c > 0 for seq in covered for c in seq)
     assert all(o.converged for o in runs)  # the simulator's truth does not see them
+
+
+def test_poses_with_their_draws_build_a_dataset_whose_gate_reads_the_fine_draw(
+    tmp_path: Path,
+) -> None:
+    from vsdata._pose_store import PoseDataset
+    from vsdata.cli import main as vsdata
+
+    npz = tmp_path / "p.npz"
+    assert main(["poses", "--views", "33", "--wide", "4", "--out", str(npz)]) == 0
+    with np.load(npz) as z:
+        assert list(z["names"]) == ["coarse", "fine", "wide"]
+        assert np.bincount(z["draw"]).tolist() == [30, 3, 4] and z["poses"].shape == (37, 6)
+    out = tmp_path / "D"
+    argv = ["build", "--source", "single-image", "--card", "LED", "--poses", str(npz)]
+    assert vsdata([*argv, "--out", str(out), "--quiet"]) == 0
+    info = PoseDataset.open(out).info
+    assert [(d["name"], d["count"]) for d in info.draws] == [
+        ("coarse", 30),
+        ("fine", 3),
+        ("wide", 4),
+    ]
+    assert info.draws[1]["sigma"][0] < info.draws[0]["sigma"][0] < info.draws[2]["sigma"][0]
