@@ -65,13 +65,14 @@ class PoseModel:
 
 def load_pose_model(registry: Any, name: str, ref: str) -> PoseModel:
     """The model ``ref`` of ``registry`` (a :class:`models.registry.Registry`)."""
-    meta = registry.metadata(ref)
+    regressor = registry.load_pose(ref)
+    meta = regressor.metadata
     dof = int(meta.get("training", {}).get("dof", 6))
     scale = [float(v) for v in meta["model_config"]["y_scale"]]
     if dof == 4:
         scale[3] = scale[4] = TILT_SIGMA
     resolved = f"{meta['component']}/{meta['version']}"
-    return PoseModel(name, resolved, dof, tuple(scale), registry.load_pose(ref))
+    return PoseModel(name, resolved, dof, tuple(scale), regressor)
 
 
 def six_dof_sigma(depth: float) -> tuple[float, ...]:

@@ -101,8 +101,8 @@ def load_poses(path: Path) -> tuple[NDArray[np.float64], NDArray[np.uint8], tupl
     draw = np.asarray(draw)
     if draw.shape != (len(poses),) or draw.dtype.kind not in "iu":
         raise SourceError(f"--poses {path}: draw must be {len(poses)} integer indices")
-    if len(draw) and not (draw.min() >= 0 and draw.max() < len(names) <= 255):
-        raise SourceError(f"--poses {path}: draw indices beyond the {len(names)} names")
+    if len(names) > 255 or (len(draw) and not 0 <= draw.min() <= draw.max() < len(names)):
+        raise SourceError(f"--poses {path}: draw indices beyond the {len(names)} names (<= 255)")
     return poses, draw.astype(np.uint8), tuple(str(n) for n in names)
 
 

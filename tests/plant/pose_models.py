@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from models import Registry
 from models.pose import PoseTrainResult, train_pose
 
 LED_CARD = Path(__file__).resolve().parents[2] / "cards" / "LED.toml"
@@ -35,3 +36,11 @@ def small_pose_model(root: Path) -> tuple[Path, PoseTrainResult]:
            str(card), "--views", "200", "--out", str(data), "--quiet"]  # fmt: skip
     subprocess.run(cmd, check=True, env=env, capture_output=True)
     return card, train_pose(data, card=card, max_epochs=2, dof=4, progress=False)
+
+
+def small_pose_registry(root: Path) -> tuple[Path, Path]:
+    """:func:`small_pose_model` published as ``LED-pose/1`` in the registry ``root/zoo``:
+    the card and the registry."""
+    card, result = small_pose_model(root)
+    Registry(root / "zoo").publish(result)
+    return card, root / "zoo"

@@ -21,7 +21,7 @@ from rosbags.highlevel import AnyReader
 from models import Registry
 from plant.bags.pbvs import replay_pbvs, rotation_of_quaternion
 from plant.cli import main as vsplant
-from tests.plant.pose_models import small_pose_model
+from tests.plant.pose_models import small_pose_registry
 
 pytestmark = pytest.mark.slow
 
@@ -31,10 +31,7 @@ STEPS = 12
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A 64 px LED card and a registry holding a 2-epoch 4-DOF ``LED-pose/1``."""
-    root = tmp_path_factory.mktemp("pbvs-bag")
-    card, result = small_pose_model(root)
-    Registry(root / "zoo").publish(result)
-    return card, root / "zoo"
+    return small_pose_registry(tmp_path_factory.mktemp("pbvs-bag"))
 
 
 def _record(card: Path, zoo: Path, out: Path, fmt: str, capsys: Any) -> dict[str, Any]:

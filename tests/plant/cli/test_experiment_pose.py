@@ -10,18 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from models import Registry
 from plant.cli import main as vsplant
-from tests.plant.pose_models import small_pose_model
+from tests.plant.pose_models import small_pose_registry
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A 64 px LED card and a registry holding a 2-epoch 4-DOF ``LED-pose/1``."""
-    root = tmp_path_factory.mktemp("pose-exp")
-    card, result = small_pose_model(root)
-    Registry(root / "zoo").publish(result)
-    return card, root / "zoo"
+    return small_pose_registry(tmp_path_factory.mktemp("pose-exp"))
 
 
 def test_pbvs_alone_table_in_two_worlds(
