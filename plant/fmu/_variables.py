@@ -13,17 +13,23 @@ per-capture draws, and whether each clutter component is there.
 
 The turning eye-in-hand export (``export_fmu(..., eye_in_hand=True)``, ``vsplant export-fmu
 --eye-in-hand``: the model of :class:`plant.sim.eye_plant.EyePlant`) keeps every variable
-above, with its name and value reference, and adds, in the range 5000..5101 that no other
+above, with its name and value reference, and adds, in the range 5000..5102 that no other
 export uses (``pegvs_fmu.h``):
 
 * inputs ``tcp.target.rx``, ``tcp.target.ry``, ``tcp.target.rz`` (5000..5002): the hinge
   angle targets in radians, ``wRtcp = Rx(rx) Ry(ry) Rz(rz)`` (intrinsic x-y-z, the convention
   of :func:`plant.sim.eye_plant.euler_xyz` and ``EyePlant.set_pose_target``), each within
   ±:data:`ROTATION_LIMIT`;
+* parameters ``start.rx``, ``start.ry``, ``start.rz`` (5003..5005): the hinge angles the TCP
+  rests at at the start time (``EyePlant.reset(p, rotation)``), same convention and range,
+  default 0; the rotation targets follow them unless set, as ``target.*`` follows ``start.*``;
 * outputs ``tcp.rx``, ``tcp.ry``, ``tcp.rz`` (5010..5012): the measured hinge angles;
 * FMI 3.0 with cameras: ``camera.eye.image`` (5100), the eye-in-hand camera's image as a
-  UInt8 array ``[H, W, 3]`` at the card's ``[eye_in_hand] image_size``, and
-  ``camera.eye.image_bytes`` (5101), the same bytes as one Binary value.
+  UInt8 array ``[H, W, 3]`` at the card's ``[eye_in_hand] image_size``,
+  ``camera.eye.image_bytes`` (5101), the same bytes as one Binary value, and
+  ``camera.eye.covered`` (5102, evaluation only), the fraction of that whole image the
+  occluders cover at the current state's capture (``EyePlant.eye_occlusion``: a segmentation
+  render; 0, and no render, without the eye view's occluder in view).
 
 Its ``target.z`` and ``start.z`` reach up to :data:`EYE_WORKSPACE_MAX` (the eye-in-hand
 reference pose puts the TCP at the top of the default workspace).
@@ -57,9 +63,11 @@ VR_CROP0 = 1000
 VR_CROP_BINARY0 = 2000
 VR_COVERED0 = 3000
 VR_ROT_TARGET = (5000, 5001, 5002)
+VR_START_ROT = (5003, 5004, 5005)
 VR_TCP_ROT = (5010, 5011, 5012)
 VR_EYE = 5100
 VR_EYE_BINARY = 5101
+VR_EYE_COVERED = 5102
 
 WORKSPACE_MIN = (-0.05, -0.05, -0.02)
 WORKSPACE_MAX = (0.05, 0.05, 0.10)
@@ -473,7 +481,23 @@ def turning_variables(card: Card, fmi_version: int, cameras: bool = True) -> lis
                 "input",
                 "continuous",
                 f"TCP rotation target {axis}: the setpoint of hinge tcp_j{axis}, {convention};"
-                f" 0 at the start, within +-{np.degrees(ROTATION_LIMIT):g} deg",
+                f" start.{axis} at the start, within +-{np.degrees(ROTATION_LIMIT):g} deg",
+                start=0.0,
+                min=-ROTATION_LIMIT,
+                max=ROTATION_LIMIT,
+                unit="rad",
+            )
+        )
+    for k, axis in enumerate(HINGE_AXES):
+        out.append(
+            Var(
+                f"start.{axis}",
+                VR_START_ROT[k],
+                "Real",
+                "parameter",
+                "fixed",
+                f"TCP rotation {axis} at rest at the start time: the angle of hinge"
+                f" tcp_j{axis}, {convention}; the rotation target follows it unless set",
                 start=0.0,
                 min=-ROTATION_LIMIT,
                 max=ROTATION_LIMIT,
@@ -520,6 +544,23 @@ def turning_variables(card: Card, fmi_version: int, cameras: bool = True) -> lis
                 "output",
                 "discrete",
                 f"The same eye-in-hand image as {w * h * 3} raw bytes (one Binary value)",
+                fmi3_only=True,
+            )
+        )
+        out.append(
+            Var(
+                "camera.eye.covered",
+                VR_EYE_COVERED,
+                "Real",
+                "output",
+                "discrete",
+                "EVALUATION ONLY (simulator truth): the share of the whole eye-in-hand image"
+                " the occluders cover at the current state's capture"
+                " (plant.sim.eye_plant.EyePlant.eye_occlusion), measured by a segmentation"
+                " render; 0 without the eye view's occluder in view",
+                min=0.0,
+                max=1.0,
+                evaluation_only=True,
                 fmi3_only=True,
             )
         )

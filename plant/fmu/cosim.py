@@ -42,12 +42,14 @@ from plant.fmu._variables import (
     VR_EXPOSE,
     VR_EYE,
     VR_EYE_BINARY,
+    VR_EYE_COVERED,
     VR_FORCE,
     VR_INSERTED,
     VR_ROT_TARGET,
     VR_SEED,
     VR_SIM_TIME,
     VR_START,
+    VR_START_ROT,
     VR_TARGET,
     VR_TCP,
     VR_TCP_ROT,
@@ -139,7 +141,10 @@ class FmuPlant:
 
     ``seed`` selects the variation from the FMU's seed table; ``variation``
     (which wins) sets the ``variation.*`` parameters with ``seed = -1``;
-    ``start`` is where the TCP rests at time 0 (default the FMU's start).
+    ``start`` is where the TCP rests at time 0 (default the FMU's start) and, of a turning
+    eye-in-hand export, ``start_rotation`` (``wRtcp``) how it is turned there (the
+    ``start.rx/ry/rz`` parameters, as :meth:`plant.sim.eye_plant.EyePlant.reset`; default
+    unturned).
     """
 
     def __init__(
@@ -149,6 +154,7 @@ class FmuPlant:
         seed: int | None = None,
         variation: Variation | None = None,
         start: ArrayLike | None = None,
+        start_rotation: ArrayLike | None = None,
         instance_name: str = "pegvs",
         logging: bool = False,
     ) -> None:
@@ -178,11 +184,13 @@ class FmuPlant:
             # the turning eye-in-hand export (--eye-in-hand): hinges, and the eye's image
             self.has_hinges = "tcp.target.rx" in self.vr
             self.has_eye = "camera.eye.image_bytes" in self.vr
+            self.has_eye_covered = "camera.eye.covered" in self.vr
             self.timestep = float(self.md.defaultExperiment.stepSize)
             self._kin: _Kinematics | None = None
             self.model = SimpleNamespace(opt=SimpleNamespace(timestep=self.timestep))
+            angles = None if start_rotation is None else self._start_angles(start_rotation)
             self._instantiate(instance_name, logging)
-            self._initialize(seed, variation, start)
+            self._initialize(seed, variation, start, angles)
         except BaseException:
             self.close()
             raise
@@ -211,8 +219,24 @@ class FmuPlant:
         except Exception as exc:
             raise FmuError(f"cannot instantiate {self.path.name}: {exc}") from None
 
+    def _start_angles(self, rotation: ArrayLike) -> list[float]:
+        """The hinge angles of a start rotation ``wRtcp`` (:func:`plant.sim.eye_plant.euler_xyz`,
+        as ``EyePlant.reset`` takes them)."""
+        from plant.sim.eye_plant import euler_xyz
+        from vsdata.errors import PoseError
+
+        self._require_hinges()
+        try:
+            return [float(v) for v in euler_xyz(rotation)]
+        except PoseError as exc:
+            raise FmuError(f"start rotation: {exc}") from None
+
     def _initialize(
-        self, seed: int | None, variation: Variation | None, start: ArrayLike | None
+        self,
+        seed: int | None,
+        variation: Variation | None,
+        start: ArrayLike | None,
+        angles: list[float] | None,
     ) -> None:
         f = self._fmu
         try:
@@ -231,6 +255,8 @@ class FmuPlant:
                 set_int([VR_SEED], [int(seed)])
             if start is not None:
                 self._set_real(list(VR_START), [float(v) for v in np.asarray(start)])
+            if angles is not None:
+                self._set_real(list(VR_START_ROT), angles)
             if self.fmi_version == 2:
                 f.enterInitializationMode()
             f.exitInitializationMode()
@@ -344,6 +370,12 @@ class FmuPlant:
         self.set_rotation_target(q)
 
     @property
+    def start_angles(self) -> FloatArray:
+        """The hinge angles the TCP rested at at time 0 (radians; ``start.rx/ry/rz``)."""
+        self._require_hinges()
+        return np.asarray(self._get_real(list(VR_START_ROT)))
+
+    @property
     def rotation_target(self) -> FloatArray:
         """The hinge angle targets (radians)."""
         self._require_hinges()
@@ -418,11 +450,21 @@ class FmuPlant:
 
     @property
     def eye_occlusion(self) -> float:
-        """0 in a world without occluders; NaN in one with them: the turning export draws the
-        eye view's occluder but has no output of the fraction it covers (the Python
-        ``EyePlant.eye_occlusion`` measures it)."""
+        """The fraction of the eye-in-hand image the occluders cover at the current state's
+        capture (``camera.eye.covered``, measured inside the FMU by a segmentation render; 0
+        without the eye view's occluder in view), bit for bit
+        :attr:`plant.sim.eye_plant.EyePlant.eye_occlusion`.  Read on a new state it makes that
+        state a capture, as an image read does.  An FMU without that output (FMI 2.0,
+        ``--no-cameras``, or exported before it): 0 in a world without occluders, NaN in one
+        with them."""
         self._require_hinges()
-        return math.nan if "occluders" in self.world.features(self.card) else 0.0
+        if not self.has_eye_covered:
+            return math.nan if "occluders" in self.world.features(self.card) else 0.0
+        try:
+            (value,) = self._get_real([VR_EYE_COVERED])
+        except Exception as exc:
+            raise FmuError(f"reading the eye view's covered fraction failed: {exc}") from None
+        return float(value)
 
     def render_eye(self, via: str = "binary") -> NDArray[np.uint8]:
         """The eye-in-hand image ``uint8 [H, W, 3]`` of the current state, rendered inside the
@@ -723,12 +765,6 @@ def _servo_controller(
     return ServoThenSpiral(servo, lambda centre: SpiralSearch.from_card(card, centre, l))
 
 
-SETTLE_STEPS = 400
-"""MuJoCo steps :func:`run_pbvs_cosim` holds the start pose target before the servo begins:
-the FMU starts unturned (it has start position parameters, no start rotation), and its
-critically damped hinges (500 rad/s) are at rest far below a nanoradian after them."""
-
-
 @dataclass(frozen=True)
 class PbvsCosimResult:
     """What :func:`run_pbvs_cosim` did."""
@@ -777,8 +813,8 @@ def run_pbvs_cosim(
     (``--eye-in-hand``): the pose net ``regressor`` (None: the simulator's truth, the check
     of the loop) servos the camera from ``start`` (its ``c0Tc`` as x, y, z, θu) back to the
     desired pose ``net(I*)``.  ``r0`` and ``I*`` are the FMU's own at rest at its start
-    position, unturned; the run's instance starts at the start position and is turned to
-    the start rotation in :data:`SETTLE_STEPS` steps first."""
+    position, unturned; the run's instance starts at rest at the start pose (``start.*`` and
+    ``start.rx/ry/rz``), as ``EyePlant.reset(p, rotation)`` starts the Python plant."""
     from plant.cell.controllers.pbvs import PbvsLimits, PbvsSettings, PoseServo
     from plant.cell.pbvs_loop import NetEstimator, SimulatorTruthEstimator, camera_truth, run_pbvs
     from vsdata.pose import inverse, pose_from_vector
@@ -799,9 +835,7 @@ def run_pbvs_cosim(
         tcp = ref.tcp_pose_of_camera(wTc0 @ pose_from_vector(vector))
         card = ref.card
     cfg = settings or PbvsSettings(gain=5.0, period=0.1, max_steps=100)
-    with FmuPlant(fmu, seed=seed, start=tcp[:3, 3]) as plant:
-        plant.set_pose_target(tcp[:3, 3], tcp[:3, :3])
-        plant.step(SETTLE_STEPS)
+    with FmuPlant(fmu, seed=seed, start=tcp[:3, 3], start_rotation=tcp[:3, :3]) as plant:
         servo = PoseServo(desired, PbvsLimits.from_card(card), cfg, hand_eye=inverse(hand_eye))
         estimate = net or SimulatorTruthEstimator(plant, wTc0)
         outcome = run_pbvs(

@@ -39,16 +39,23 @@ What changes in its variable layout (:mod:`plant.fmu._variables`; the old variab
 their names and value references):
 
 * new inputs ``tcp.target.rx/ry/rz`` (value references 5000..5002, radians, within ±30°:
-  ``wRtcp = Rx(rx) Ry(ry) Rz(rz)``, intrinsic x-y-z, as ``EyePlant.set_pose_target``) and
-  outputs ``tcp.rx/ry/rz`` (5010..5012, the measured hinge angles), FMI 2.0 and 3.0;
+  ``wRtcp = Rx(rx) Ry(ry) Rz(rz)``, intrinsic x-y-z, as ``EyePlant.set_pose_target``),
+  parameters ``start.rx/ry/rz`` (5003..5005, the same convention and range, default 0: the
+  TCP rests turned at the start, as ``EyePlant.reset(p, rotation)``, and the rotation targets
+  follow them unless set) and outputs ``tcp.rx/ry/rz`` (5010..5012, the measured hinge
+  angles), FMI 2.0 and 3.0;
 * FMI 3.0 with cameras: ``camera.eye.image`` (5100, UInt8 ``[H, W, 3]`` at the card's
   ``[eye_in_hand] image_size``) and ``camera.eye.image_bytes`` (5101, the same bytes as a
   Binary), rendered on demand from the current state like the crops before any exposure
-  (``EyePlant.render_eye``: no noise; exposures concern the fixed cameras' crops only);
+  (``EyePlant.render_eye``: no noise; exposures concern the fixed cameras' crops only), and
+  ``camera.eye.covered`` (5102, evaluation only: ``EyePlant.eye_occlusion``, the share of
+  the whole eye image the occluders cover, by a segmentation render only when the eye view's
+  occluder is in view);
 * ``target.z``/``start.z`` reach up to 0.20 m (the start is the reference pose ``r0``,
   TCP 0.10 m above the board);
 * the FMU state (version 4, the default export's layout unchanged) holds the hinges'
-  angles, speeds and controls in its MuJoCo state and appends the three rotation targets.
+  angles, speeds and controls in its MuJoCo state and appends the three rotation targets
+  and the three start angles.
 
 Step-size rule (also in ``pegvs_fmu.h``): MuJoCo advances in whole steps;
 after a communication step ending at master time ``t`` the FMU has taken

@@ -271,8 +271,8 @@ static int pv_reset_physics(pv_instance* inst) {
     inst->d->qpos[inst->act_qpos[k]] = inst->start[k];
     inst->d->ctrl[inst->act_id[k]] = inst->target[k];
   }
-  for (int k = 0; k < inst->cfg.nhinge; k++) { /* at rest unturned (EyePlant.reset) */
-    inst->d->qpos[inst->hinge_qpos[k]] = 0.0;
+  for (int k = 0; k < inst->cfg.nhinge; k++) { /* at rest turned (EyePlant.reset) */
+    inst->d->qpos[inst->hinge_qpos[k]] = inst->start_rot[k];
     inst->d->ctrl[inst->hinge_id[k]] = inst->rot_target[k];
   }
   mj_forward(inst->m, inst->d);
@@ -509,7 +509,8 @@ static void pv_set_defaults(pv_instance* inst) {
   const pv_config* cfg = &inst->cfg;
   for (int k = 0; k < 3; k++) inst->target[k] = inst->start[k] = cfg->start_position[k];
   inst->target_set = 0;
-  for (int k = 0; k < 3; k++) inst->rot_target[k] = 0.0;
+  for (int k = 0; k < 3; k++) inst->rot_target[k] = inst->start_rot[k] = 0.0;
+  inst->rot_target_set = 0;
   inst->seed = cfg->seed_start;
   for (int i = 0; i < cfg->nparam; i++) inst->var[i] = cfg->param[i].start;
   inst->t_start = 0.0;
@@ -520,6 +521,8 @@ static void pv_set_defaults(pv_instance* inst) {
   memset(inst->covered, 0, sizeof(inst->covered));
   memset(inst->covered_gen, 0, sizeof(inst->covered_gen));
   memset(inst->exp_covered, 0, sizeof(inst->exp_covered));
+  inst->eye_covered = 0.0;
+  inst->eye_covered_gen = 0;
 }
 
 pv_instance* pv_new(const char* instance_name, const char* resource_dir, int want_render,
@@ -608,8 +611,9 @@ static int pv_exit_init_impl(pv_instance* inst, void* arg) {
   const double* row = pv_seed_row(inst, &status);
   if (status != PV_OK) return status;
   if (row) memcpy(inst->var, row, sizeof(double) * (size_t)inst->cfg.nparam);
-  /* a target never given follows the start: the TCP rests where it starts */
+  /* a target never given follows the start: the TCP rests where and as it starts */
   if (!inst->target_set) memcpy(inst->target, inst->start, sizeof(inst->target));
+  if (!inst->rot_target_set) memcpy(inst->rot_target, inst->start_rot, sizeof(inst->rot_target));
   if (memcmp(inst->var, inst->applied_var, sizeof(double) * (size_t)inst->cfg.nparam) != 0) {
     if (pv_apply_variation(inst, inst->var) != PV_OK) return PV_ERROR;
   }
@@ -691,6 +695,10 @@ int pv_get_real(pv_instance* inst, uint32_t vr, double* value) {
       if (!inst->cfg.nhinge) break;
       *value = inst->rot_target[vr - PV_VR_ROT_TARGET_X];
       return PV_OK;
+    case PV_VR_START_RX: case PV_VR_START_RY: case PV_VR_START_RZ:
+      if (!inst->cfg.nhinge) break;
+      *value = inst->start_rot[vr - PV_VR_START_RX];
+      return PV_OK;
     case PV_VR_TCP_RX: case PV_VR_TCP_RY: case PV_VR_TCP_RZ:
       if (!inst->cfg.nhinge) break;
       *value = d->qpos[inst->hinge_qpos[vr - PV_VR_TCP_RX]];
@@ -702,11 +710,45 @@ int pv_get_real(pv_instance* inst, uint32_t vr, double* value) {
     *value = inst->var[vr - PV_VR_VARIATION0];
     return PV_OK;
   }
-  if (vr >= PV_VR_COVERED0 && vr < (uint32_t)(PV_VR_COVERED0 + inst->cfg.ncam)) {
+  if ((vr >= PV_VR_COVERED0 && vr < (uint32_t)(PV_VR_COVERED0 + inst->cfg.ncam)) ||
+      (vr == PV_VR_EYE_COVERED && inst->cfg.eye)) {
     return pv_get_covered(inst, vr, value);
   }
   pv_log(inst, PV_ERROR, "logError", "no Real variable with value reference %u", vr);
   return PV_ERROR;
+}
+
+/* A rotation target tcp.target.r* or a start rotation start.r* (the turning export): finite,
+ * within the hinge range, a start only before initialization ends (as start.x ..). */
+static int pv_set_hinge(pv_instance* inst, uint32_t vr, double value) {
+  const pv_config* cfg = &inst->cfg;
+  const int is_start = vr >= PV_VR_START_RX;
+  const int k = (int)(vr - (is_start ? PV_VR_START_RX : PV_VR_ROT_TARGET_X));
+  static const char* axis[3] = {"rx", "ry", "rz"};
+  const char* what = is_start ? "start" : "tcp.target";
+  if (is_start && inst->mode != PV_MODE_INSTANTIATED && inst->mode != PV_MODE_INIT) {
+    pv_log(inst, PV_ERROR, "logError", "start.%s can only be set before initialization ends",
+           axis[k]);
+    return PV_ERROR;
+  }
+  if (!isfinite(value)) {
+    pv_log(inst, PV_ERROR, "logError", "%s.%s = %g rejected: not a finite number", what, axis[k],
+           value);
+    return PV_ERROR;
+  }
+  if (value < cfg->hinge_min[k] || value > cfg->hinge_max[k]) {
+    pv_log(inst, PV_ERROR, "logError",
+           "%s.%s = %.9g rad (%.6g deg) rejected: outside the hinge range [%.9g, %.9g] rad", what,
+           axis[k], value, value * 180.0 / M_PI, cfg->hinge_min[k], cfg->hinge_max[k]);
+    return PV_ERROR;
+  }
+  if (is_start) {
+    inst->start_rot[k] = value;
+  } else {
+    inst->rot_target[k] = value;
+    inst->rot_target_set = 1;
+  }
+  return PV_OK;
 }
 
 int pv_set_real(pv_instance* inst, uint32_t vr, double value) {
@@ -740,23 +782,8 @@ int pv_set_real(pv_instance* inst, uint32_t vr, double value) {
     }
     return PV_OK;
   }
-  if (cfg->nhinge && vr >= PV_VR_ROT_TARGET_X && vr <= PV_VR_ROT_TARGET_Z) {
-    int k = (int)(vr - PV_VR_ROT_TARGET_X);
-    static const char* axis[3] = {"rx", "ry", "rz"};
-    if (!isfinite(value)) {
-      pv_log(inst, PV_ERROR, "logError", "tcp.target.%s = %g rejected: not a finite number",
-             axis[k], value);
-      return PV_ERROR;
-    }
-    if (value < cfg->hinge_min[k] || value > cfg->hinge_max[k]) {
-      pv_log(inst, PV_ERROR, "logError",
-             "tcp.target.%s = %.9g rad (%.6g deg) rejected: outside the hinge range [%.9g, %.9g] "
-             "rad",
-             axis[k], value, value * 180.0 / M_PI, cfg->hinge_min[k], cfg->hinge_max[k]);
-      return PV_ERROR;
-    }
-    inst->rot_target[k] = value;
-    return PV_OK;
+  if (cfg->nhinge && vr >= PV_VR_ROT_TARGET_X && vr <= PV_VR_START_RZ) {
+    return pv_set_hinge(inst, vr, value);
   }
   if (pv_is_variation(inst, vr)) {
     const pv_param* p = &cfg->param[vr - PV_VR_VARIATION0];
@@ -860,7 +887,8 @@ int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* n
 }
 
 int pv_get_covered(pv_instance* inst, uint32_t vr, double* value) {
-  if (vr < PV_VR_COVERED0 || vr >= (uint32_t)(PV_VR_COVERED0 + inst->cfg.ncam)) {
+  const int eye = vr == PV_VR_EYE_COVERED && inst->cfg.eye;
+  if (!eye && (vr < PV_VR_COVERED0 || vr >= (uint32_t)(PV_VR_COVERED0 + inst->cfg.ncam))) {
     pv_log(inst, PV_ERROR, "logError", "no covered fraction with value reference %u", vr);
     return PV_ERROR;
   }
@@ -870,6 +898,7 @@ int pv_get_covered(pv_instance* inst, uint32_t vr, double* value) {
                             : "this FMU was exported without camera outputs");
     return PV_ERROR;
   }
+  if (eye) return pv_render_eye_covered(inst, value);
   return pv_render_covered(inst, (int)(vr - PV_VR_COVERED0), value);
 }
 
@@ -882,8 +911,9 @@ int pv_get_covered(pv_instance* inst, uint32_t vr, double* value) {
  *   i64 capture_index | i64 expose | i64 expose_seen | i64 exp_elapsed | i64 exp_next
  *   | i64 exp_capture | f64 exp_t0 | f64 capture_time (version 3)
  *   | f64 var[nparam] | f64 mjstate[nstate] | f64 sensordata[nsensordata]
- *   | f64 rot_target[3], the hinges' targets (the turning eye-in-hand export only: its
- *     pegvs.cfg has "hinges"; the hinges' angles, speeds and controls are in mjstate)
+ *   | f64 rot_target[3], the hinges' targets, then f64 start_rot[3], their start angles
+ *     (the turning eye-in-hand export only: its pegvs.cfg has "hinges"; the hinges' angles,
+ *     speeds and controls are in mjstate)
  *   | u32 sums of the open exposure, every camera's image in turn, then f64 covered[ncam],
  *     the open exposure's covered fractions (flags & PV_ST_EXPOSING; version 4)
  *   | u8 crops of the last finished exposure, every camera's in turn, then f64 covered[ncam],
@@ -934,8 +964,9 @@ typedef struct {
   double exp_t0, capture_time;
 } pv_state_header;
 
-/* Doubles after the sensor values: the hinges' targets of a turning export (else none). */
-static size_t pv_state_extra(const pv_instance* inst) { return inst->cfg.nhinge ? 3u : 0u; }
+/* Doubles after the sensor values: the hinges' targets and start angles of a turning export
+ * (else none). */
+static size_t pv_state_extra(const pv_instance* inst) { return inst->cfg.nhinge ? 6u : 0u; }
 
 static size_t pv_state_size_for(const pv_instance* inst, uint32_t flags) {
   size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
@@ -995,7 +1026,10 @@ int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
   mj_getState(inst->m, inst->d, p + h.nparam, PV_STATE_SIG);
   memcpy(p + h.nparam + h.nstate, inst->d->sensordata, sizeof(double) * h.nsensordata);
   double* extra = p + h.nparam + h.nstate + h.nsensordata;
-  if (pv_state_extra(inst)) memcpy(extra, inst->rot_target, sizeof(inst->rot_target));
+  if (pv_state_extra(inst)) {
+    memcpy(extra, inst->rot_target, sizeof(inst->rot_target));
+    memcpy(extra + 3, inst->start_rot, sizeof(inst->start_rot));
+  }
   uint8_t* sums = (uint8_t*)(extra + pv_state_extra(inst));
   uint8_t* crops = sums + ((flags & PV_ST_EXPOSING) ? pv_exposure_sums_size(inst) : 0);
   pv_exposure_save(inst, (flags & PV_ST_EXPOSING) ? sums : NULL,
@@ -1076,7 +1110,7 @@ typedef struct {
   const double* var;
   const double* mjstate;
   const double* sensordata;
-  const double* rot_target; /* NULL: not a turning export */
+  const double* hinges; /* rot_target[3], start_rot[3]; NULL: not a turning export */
   const uint8_t* sums;   /* NULL: no open exposure */
   const uint8_t* crops;  /* NULL: no exposure since the reset */
 } pv_set_state_args;
@@ -1103,7 +1137,10 @@ static int pv_state_set_impl(pv_instance* inst, void* arg) {
   inst->target_set = (int)h->target_set;
   memcpy(inst->target, h->target, sizeof(inst->target));
   memcpy(inst->start, h->start, sizeof(inst->start));
-  if (a->rot_target) memcpy(inst->rot_target, a->rot_target, sizeof(inst->rot_target));
+  if (a->hinges) {
+    memcpy(inst->rot_target, a->hinges, sizeof(inst->rot_target));
+    memcpy(inst->start_rot, a->hinges + 3, sizeof(inst->start_rot));
+  }
   inst->captures = h->captures;
   inst->expose = h->expose;
   inst->expose_seen = h->expose_seen;

@@ -48,9 +48,13 @@ enum {
    * wRtcp = Rx(rx) Ry(ry) Rz(rz) (intrinsic x-y-z, radians: plant/sim/eye_plant.py), and
    * the eye-in-hand camera.  An FMU without them answers these references with an error. */
   PV_VR_ROT_TARGET_X = 5000, PV_VR_ROT_TARGET_Y = 5001, PV_VR_ROT_TARGET_Z = 5002, /* inputs */
+  /* parameters: the hinges' angles at rest at the start time; the targets follow them */
+  PV_VR_START_RX = 5003, PV_VR_START_RY = 5004, PV_VR_START_RZ = 5005,
   PV_VR_TCP_RX = 5010, PV_VR_TCP_RY = 5011, PV_VR_TCP_RZ = 5012, /* measured hinge angles */
   PV_VR_EYE = 5100,            /* UInt8 array [H, W, 3] of the eye-in-hand camera (FMI 3.0) */
-  PV_VR_EYE_BINARY = 5101      /* the same bytes as one Binary value (FMI 3.0) */
+  PV_VR_EYE_BINARY = 5101,     /* the same bytes as one Binary value (FMI 3.0) */
+  PV_VR_EYE_COVERED = 5102     /* Float64: the share of the eye-in-hand image the occluders
+                                  cover at the current state's capture (FMI 3.0) */
 };
 
 /* Whether an image value reference is one of the Binary ones (else a UInt8 array's). */
@@ -98,7 +102,9 @@ int pv_get_bool(pv_instance* inst, uint32_t vr, int* value);
  * no sensor noise, no exposure: plant/sim/eye_plant.py EyePlant.render_eye). */
 int pv_get_crop(pv_instance* inst, uint32_t vr, const uint8_t** bytes, size_t* nbytes);
 /* The share of camera j's crop an occluder covers (vr PV_VR_COVERED0 + j), measured by a
- * segmentation render when stale and the capture has an occluder in that camera's view. */
+ * segmentation render when stale and the capture has an occluder in that camera's view; or,
+ * at PV_VR_EYE_COVERED, the share of the eye-in-hand image, measured when stale and the eye
+ * view's occluder is in view (plant/sim/eye_plant.py EyePlant.eye_occlusion). */
 int pv_get_covered(pv_instance* inst, uint32_t vr, double* value);
 int pv_num_cameras(const pv_instance* inst);
 int pv_num_variation(const pv_instance* inst);

@@ -149,7 +149,9 @@ struct pv_instance {
   double target[3];
   double start[3];            /* where the TCP rests at time 0 */
   int target_set;             /* target given since instantiation/reset */
-  double rot_target[3];       /* the hinges' targets (radians; 0 at the start) */
+  double rot_target[3];       /* the hinges' targets (radians) */
+  double start_rot[3];        /* the hinges' angles at rest at time 0 (radians) */
+  int rot_target_set;         /* a rotation target given since instantiation/reset */
   int64_t seed;
   double var[PV_MAX_VARIATION];
   double applied_var[PV_MAX_VARIATION];  /* what the model currently has */
@@ -185,6 +187,9 @@ struct pv_instance {
                                             exposure was triggered, of the last finished one */
   uint64_t covered_gen[PV_MAX_CAMERAS];  /* generation covered[j] was measured at, 0 = never */
   double exp_covered[PV_MAX_CAMERAS];    /* the open exposure's, measured when it began */
+  /* the eye-in-hand image's (EyePlant.eye_occlusion), of the current state's capture */
+  double eye_covered;
+  uint64_t eye_covered_gen;              /* generation it was measured at, 0 = never */
 
   pv_mode mode;
   uint64_t warned_bits;     /* MuJoCo warnings already logged once */
@@ -208,6 +213,8 @@ int pv_render_crop(pv_instance* inst, int cam, const uint8_t** bytes, size_t* n)
 int pv_render_eye(pv_instance* inst, const uint8_t** bytes, size_t* n);
 /* camera cam's covered fraction (inst->covered), measured when stale (guarded) */
 int pv_render_covered(pv_instance* inst, int cam, double* value);
+/* the eye-in-hand image's covered fraction (inst->eye_covered), measured when stale (guarded) */
+int pv_render_eye_covered(pv_instance* inst, double* value);
 /* an exposure: its capture and the renderer (begin), one sub-frame of every camera added
  * to the sums (subframe), the rounded means through noise and crop into the outputs
  * (finish); called inside a guarded step */

@@ -635,25 +635,23 @@ static int pv_is_occluder_geom(const pv_instance* inst, int g) {
   return 0;
 }
 
-/* The share of camera j's crop the occluders cover in the current state, as
- * plant/sim/physics.py Plant._measure_occlusion measures it: a segmentation render
- * (mjRND_SEGMENT + mjRND_IDCOLOR: every geom flat in the colour of its scene index + 1,
- * decoded as mujoco.Renderer does), 255 where an occluder's geom is seen and 0 elsewhere
- * on all three channels, that mask cropped like the image, the mean of its first channel
- * over 255.  The sum of the crop's bytes is exact, so the mean divides like numpy's. */
-static int pv_segment_covered(pv_instance* inst, int j, double* value) {
+/* Model camera cam_id's w x h segmentation render of the current state (mjRND_SEGMENT +
+ * mjRND_IDCOLOR: every geom flat in the colour of its scene index + 1, decoded as
+ * mujoco.Renderer does) into r->rgb as the occluders' mask: 255 where an occluder's geom is
+ * seen and 0 elsewhere on all three channels, bottom-up rows (render.py SceneRenderer.segment,
+ * then np.isin of the occluder geoms). */
+static int pv_segment_mask(pv_instance* inst, int cam_id, int w, int h) {
   pv_render* r = inst->render;
-  const pv_camera_cfg* c = &inst->cfg.cam[j];
   if (!pv_make_current(r)) {
     pv_log(inst, PV_ERROR, "logError", "cannot make the OpenGL context current");
     return PV_ERROR;
   }
   r->cam.type = mjCAMERA_FIXED;
-  r->cam.fixedcamid = r->cam_id[j];
+  r->cam.fixedcamid = cam_id;
   mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
   r->scn.flags[mjRND_SEGMENT] = 1;
   r->scn.flags[mjRND_IDCOLOR] = 1;
-  mjrRect rect = {0, 0, c->width, c->height};
+  mjrRect rect = {0, 0, w, h};
   mjr_render(rect, &r->scn, &r->con);
   r->scn.flags[mjRND_SEGMENT] = 0;
   r->scn.flags[mjRND_IDCOLOR] = 0;
@@ -667,13 +665,24 @@ static int pv_segment_covered(pv_instance* inst, int j, double* value) {
       r->seg_occ[g->segid + 1] = (uint8_t)pv_is_occluder_geom(inst, g->objid);
     }
   }
-  const size_t npix = (size_t)c->width * (size_t)c->height;
+  const size_t npix = (size_t)w * (size_t)h;
   uint8_t* p = r->rgb;
-  for (size_t i = 0; i < npix; i++, p += 3) { /* the mask in place, still bottom-up */
+  for (size_t i = 0; i < npix; i++, p += 3) { /* the mask in place */
     uint32_t seg = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16);
     uint8_t v = seg <= (uint32_t)n && r->seg_occ[seg] ? 255 : 0;
     p[0] = p[1] = p[2] = v;
   }
+  return PV_OK;
+}
+
+/* The share of camera j's crop the occluders cover in the current state, as
+ * plant/sim/physics.py Plant._measure_occlusion measures it: the occluders' mask of its
+ * image cropped like the image, the mean of its first channel over 255.  The sum of the
+ * crop's bytes is exact, so the mean divides like numpy's. */
+static int pv_segment_covered(pv_instance* inst, int j, double* value) {
+  pv_render* r = inst->render;
+  const pv_camera_cfg* c = &inst->cfg.cam[j];
+  if (pv_segment_mask(inst, r->cam_id[j], c->width, c->height) != PV_OK) return PV_ERROR;
   pv_crop_of(inst, j, r->rgb, r->seg_crop);
   const size_t ncrop = (size_t)inst->cfg.crop_r * (size_t)inst->cfg.crop_r;
   uint64_t sum = 0;
@@ -895,5 +904,37 @@ int pv_render_eye(pv_instance* inst, const uint8_t** bytes, size_t* n) {
   }
   *bytes = r->eye;
   *n = (size_t)inst->cfg.eye_width * (size_t)inst->cfg.eye_height * 3;
+  return PV_OK;
+}
+
+/* EyePlant.eye_occlusion: the share of the whole eye-in-hand image (not the pose net's
+ * resolution view) the occluders cover at the current state's capture, the mean of the
+ * occluders' mask (pixels seen / pixels, exact as numpy's mean of booleans); 0 without the
+ * eye view's occluder in view, with no render (an occluder of a fixed camera alone counts
+ * nothing, as in Python). */
+static int pv_eye_covered_impl(pv_instance* inst, void* arg) {
+  (void)arg;
+  pv_capture(inst);
+  inst->eye_covered = 0.0;
+  if (inst->cfg.eye_occ && inst->eye_occ_in_view) {
+    if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
+    const int w = inst->cfg.eye_width, h = inst->cfg.eye_height;
+    if (pv_segment_mask(inst, inst->eye_id, w, h) != PV_OK) return PV_ERROR;
+    const size_t npix = (size_t)w * (size_t)h;
+    size_t seen = 0;
+    for (size_t i = 0; i < npix; i++) seen += inst->render->rgb[3 * i] != 0;
+    inst->eye_covered = (double)seen / (double)npix;
+  }
+  inst->eye_covered_gen = inst->generation;
+  return PV_OK;
+}
+
+int pv_render_eye_covered(pv_instance* inst, double* value) {
+  if (inst->eye_covered_gen != inst->generation) {
+    int status = pv_guarded(inst, pv_eye_covered_impl, NULL);
+    pv_render_after_guard(inst);
+    if (status != PV_OK) return status;
+  }
+  *value = inst->eye_covered;
   return PV_OK;
 }

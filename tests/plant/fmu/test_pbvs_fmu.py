@@ -1,17 +1,16 @@
 """PBVS through the FMU (issue 12 §5): :func:`plant.cell.pbvs_loop.run_pbvs` drives the
-turning eye-in-hand FMU (``--eye-in-hand``, world ``none``) through :class:`FmuPlant` as it
-drives the Python :class:`EyePlant`, and the two runs agree.
+turning eye-in-hand FMU (``--eye-in-hand``, worlds ``none`` and ``occluders``) through
+:class:`FmuPlant` as it drives the Python :class:`EyePlant`, and the two runs agree.
 
-The start: the FMU has start position parameters but no start rotation, so both plants
-begin at rest at the start position with the TCP unturned and are then driven to the start
-rotation by one pose target held for :data:`SETTLE` MuJoCo steps (critically damped at
-500 rad/s: at rest to far below a nanoradian), the same steps in both; the servo runs from
-there.  Two estimators: the simulator's truth (:class:`SimulatorTruthEstimator`, of each
-plant's own ``eye_camera``), and a real pose net (2 epochs on 200 rendered views at 64 px,
-4-DOF, as the experiment's test trains one) on each plant's own eye-in-hand view.  Both
-runs agree bit for bit: the FMU's physics and eye image are the Python plant's, and
-:class:`FmuPlant` computes the TCP pose and the camera's truth with MuJoCo's kinematics of
-the exported model from the FMU's outputs."""
+The start: both plants begin at rest at the start pose, the Python one by
+``EyePlant.reset(p, rotation)``, the FMU by its start parameters ``start.*`` and
+``start.rx/ry/rz``; the servo runs from there.  Two estimators: the simulator's truth
+(:class:`SimulatorTruthEstimator`, of each plant's own ``eye_camera``), and a real pose net
+(2 epochs on 200 rendered views at 64 px, 4-DOF, as the experiment's test trains one) on each
+plant's own eye-in-hand view.  Both runs agree bit for bit, the eye view's covered fraction
+at every capture included: the FMU's physics, eye image and ``camera.eye.covered`` are the
+Python plant's, and :class:`FmuPlant` computes the TCP pose and the camera's truth with
+MuJoCo's kinematics of the exported model from the FMU's outputs."""
 
 from __future__ import annotations
 
@@ -25,7 +24,6 @@ import pytest
 
 from plant.cell.controllers.pbvs import PbvsLimits, PbvsSettings, PoseServo
 from plant.cell.pbvs_loop import (
-    EyeInHandPlant,
     NetEstimator,
     PbvsOutcome,
     SimulatorTruthEstimator,
@@ -43,7 +41,6 @@ from vsdata.pose import inverse, pose_from_vector
 pytestmark = pytest.mark.slow
 
 SEED = 3
-SETTLE = 400  # MuJoCo steps holding the start pose target before the servo begins
 SETTINGS = PbvsSettings(gain=5.0, period=0.1, max_steps=40)  # λT = 0.5
 NET_SETTINGS = PbvsSettings(
     gain=5.0, period=0.1, max_steps=25, stop_translation=2e-5, stop_rotation=math.radians(0.01)
@@ -52,11 +49,17 @@ NET_SETTINGS = PbvsSettings(
 stop keeps it servoing for many iterations, which is what the comparison needs."""
 
 
-def _python_plant(card: Card, start: np.ndarray | None = None) -> EyePlant:
-    """The Python plant of the FMU's seed, at rest at ``start``'s position (default ``r0``)."""
-    plant = EyePlant(card, sample_variation(card, SEED))
-    plant.reset(None if start is None else start[:3, 3])
+def _python_plant(card: Card, start: np.ndarray | None = None, world: str = "none") -> EyePlant:
+    """The Python plant of the FMU's seed, at rest at the pose ``start`` (default ``r0``)."""
+    plant = EyePlant(card, sample_variation(card, SEED, world))
+    if start is not None:
+        plant.reset(start[:3, 3], start[:3, :3])
     return plant
+
+
+def _fmu_plant(fmu: Path, start: np.ndarray) -> FmuPlant:
+    """The FMU of the seed at rest at the pose ``start`` (its start parameters)."""
+    return FmuPlant(fmu, seed=SEED, start=start[:3, 3], start_rotation=start[:3, :3])
 
 
 def _reference(card: Card, error: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -70,11 +73,6 @@ def _reference(card: Card, error: tuple[float, ...]) -> tuple[np.ndarray, np.nda
         plant.close()
 
 
-def _turn_to(plant: EyeInHandPlant, start: np.ndarray) -> None:
-    plant.set_pose_target(start[:3, 3], start[:3, :3])
-    plant.step(SETTLE)
-
-
 def _servo(
     plant: EyePlant | FmuPlant, desired: np.ndarray, settings: PbvsSettings = SETTINGS
 ) -> PoseServo:
@@ -83,9 +81,9 @@ def _servo(
 
 
 def _run(
-    plant: EyePlant | FmuPlant, wTc0: np.ndarray, start: np.ndarray, desired: np.ndarray, net: Any
+    plant: EyePlant | FmuPlant, wTc0: np.ndarray, desired: np.ndarray, net: Any
 ) -> tuple[PbvsOutcome, np.ndarray, float]:
-    _turn_to(plant, start)
+    """PBVS from where ``plant`` rests: its outcome, final TCP pose and wall time."""
     estimate = SimulatorTruthEstimator(plant, wTc0) if net is None else net
     servo = _servo(plant, desired, SETTINGS if net is None else NET_SETTINGS)
     began = time.perf_counter()
@@ -98,6 +96,7 @@ def _compare(a: PbvsOutcome, b: PbvsOutcome, atol: float) -> float:
     assert (a.status, a.reason, a.iterations) == (b.status, b.reason, b.iterations)
     assert [k.step.status for k in a.ticks] == [k.step.status for k in b.ticks]
     assert [k.t for k in a.ticks] == [k.t for k in b.ticks]
+    assert [k.covered for k in a.ticks] == [k.covered for k in b.ticks]  # the eye view's
     est = max(
         float(np.abs(x.estimate - y.estimate).max()) for x, y in zip(a.ticks, b.ticks, strict=True)
     )
@@ -118,13 +117,23 @@ def eye(card: Card, fmu_dir: Path) -> Path:
     )
 
 
+@pytest.fixture(scope="module")
+def eye_occluders(card: Card, fmu_dir: Path) -> Path:
+    return export_fmu(
+        card, 3, fmu_dir / "LED3-eye-pbvs-occ.fmu", n_seeds=8, world="occluders", eye_in_hand=True
+    )
+
+
 def test_fmu_plant_has_the_python_plants_kinematics(card: Card, eye: Path) -> None:
-    """Pose, hand-eye, camera truth and view of the FMU's turned TCP, bit for bit."""
-    plant = EyePlant(card, sample_variation(card, SEED))
+    """Pose, hand-eye, camera truth and view of the FMU's TCP at rest turned (its start
+    parameters, ``EyePlant.reset``), bit for bit; the rotation targets follow the start."""
+    start = pose_from_vector((0.002, -0.001, 0.1, 0.05, -0.03, 0.2))
+    plant = _python_plant(card, start)
     try:
-        with FmuPlant(eye, seed=SEED) as fmu:
-            for p in (plant, fmu):
-                _turn_to(p, pose_from_vector((0.002, -0.001, 0.1, 0.05, -0.03, 0.2)))
+        with _fmu_plant(eye, start) as fmu:
+            np.testing.assert_array_equal(fmu.tcp_angles, plant.data.qpos[3:6])
+            np.testing.assert_array_equal(fmu.start_angles, fmu.tcp_angles)
+            np.testing.assert_array_equal(fmu.rotation_target, fmu.tcp_angles)
             np.testing.assert_array_equal(fmu.hand_eye, plant.hand_eye)
             np.testing.assert_array_equal(fmu.tcp_pose, plant.tcp_pose)
             np.testing.assert_array_equal(fmu.camera_pose(), plant.camera_pose())
@@ -150,17 +159,40 @@ def test_fmu_plant_has_the_python_plants_kinematics(card: Card, eye: Path) -> No
 def test_pbvs_with_the_truth_runs_alike_in_python_and_through_the_fmu(
     card: Card, eye: Path, error: tuple[float, ...]
 ) -> None:
+    """Through :class:`FmuPlant` and through :func:`run_pbvs_cosim` (its own reference
+    instance, then one at rest at the start pose): the Python plant's run bit for bit."""
+    from plant.fmu.cosim import run_pbvs_cosim
+
     wTc0, start = _reference(card, error)
     plant = _python_plant(card, start)
     try:
-        ref, tcp_ref, _ = _run(plant, wTc0, start, np.eye(4), None)
+        ref, tcp_ref, _ = _run(plant, wTc0, np.eye(4), None)
     finally:
         plant.close()
-    with FmuPlant(eye, seed=SEED, start=start[:3, 3]) as fmu:
-        got, tcp_got, _ = _run(fmu, wTc0, start, np.eye(4), None)
+    with _fmu_plant(eye, start) as fmu:
+        got, tcp_got, _ = _run(fmu, wTc0, np.eye(4), None)
     assert ref.converged and ref.iterations > 3
     assert _compare(ref, got, atol=0.0) == 0.0
     np.testing.assert_array_equal(tcp_got, tcp_ref)
+    via = run_pbvs_cosim(eye, None, error, seed=SEED, settings=SETTINGS, inference_time=0.005)
+    assert _compare(ref, via.outcome, atol=0.0) == 0.0
+
+
+def test_pbvs_sees_the_eye_views_occluder_alike_in_python_and_through_the_fmu(
+    card: Card, eye_occluders: Path
+) -> None:
+    """In a world with occluders: the eye view's covered fraction at every capture
+    (``camera.eye.covered``, some captures occluded) and the run, bit for bit."""
+    wTc0, start = _reference(card, (0.004, -0.003, 0.004, 0.0, 0.0, math.radians(8.0)))
+    plant = _python_plant(card, start, "occluders")
+    try:
+        ref, _, _ = _run(plant, wTc0, np.eye(4), None)
+    finally:
+        plant.close()
+    with _fmu_plant(eye_occluders, start) as fmu:
+        got, _, _ = _run(fmu, wTc0, np.eye(4), None)
+    assert ref.iterations > 3 and any(k.covered > 0 for k in ref.ticks)
+    assert _compare(ref, got, atol=0.0) == 0.0
 
 
 @pytest.fixture(scope="module")
@@ -185,14 +217,14 @@ def test_pbvs_with_a_pose_net_runs_alike_in_python_and_through_the_fmu(
     plant = _python_plant(card)
     try:
         desired = net(plant.eye_view())  # net(I*) at r0
-        plant.reset(start[:3, 3])
-        ref, tcp_ref, wall_ref = _run(plant, wTc0, start, desired, net)
+        plant.reset(start[:3, 3], start[:3, :3])
+        ref, tcp_ref, wall_ref = _run(plant, wTc0, desired, net)
     finally:
         plant.close()
     with FmuPlant(fmu_path, seed=SEED) as fmu:
         np.testing.assert_array_equal(net(fmu.eye_view()), desired)  # the FMU rests at r0
-    with FmuPlant(fmu_path, seed=SEED, start=start[:3, 3]) as fmu:
-        got, tcp_got, wall_got = _run(fmu, wTc0, start, desired, net)
+    with _fmu_plant(fmu_path, start) as fmu:
+        got, tcp_got, wall_got = _run(fmu, wTc0, desired, net)
     assert ref.iterations > 3
     # the net's estimates follow the view and the servo turned and moved the camera
     assert np.ptp([k.estimate[:3, 3] for k in ref.ticks], axis=0).max() > 1e-6

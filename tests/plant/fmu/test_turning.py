@@ -1,12 +1,13 @@
 """The turning eye-in-hand export (``--eye-in-hand``): the model of the Python ``EyePlant``,
-its rotation inputs and outputs, its eye-in-hand image, its state; the default export
-without any of it."""
+its rotation inputs, start rotation and outputs, its eye-in-hand image, its state; the
+default export without any of it."""
 
 from __future__ import annotations
 
 import io
 import json
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -22,7 +23,15 @@ from fmpy.validation import validate_fmu
 from plant.errors import FmuBuildError, FmuError
 from plant.fmu import export_fmu
 from plant.fmu._turning import compile_files, model_differences, turning_mjcf
-from plant.fmu._variables import ROTATION_LIMIT, VR_EYE, VR_EYE_BINARY, VR_ROT_TARGET, VR_TCP_ROT
+from plant.fmu._variables import (
+    ROTATION_LIMIT,
+    VR_EYE,
+    VR_EYE_BINARY,
+    VR_EYE_COVERED,
+    VR_ROT_TARGET,
+    VR_START_ROT,
+    VR_TCP_ROT,
+)
 from plant.fmu.cosim import FmuPlant
 from plant.sim.eye_in_hand import card_seed
 from plant.sim.eye_plant import EyePlant, rotation_xyz, turning_spec
@@ -89,6 +98,10 @@ def test_validates_and_declares_the_turning_variables(
         assert float(target.min) == -ROTATION_LIMIT and float(target.max) == ROTATION_LIMIT
         assert "Rx(rx) Ry(ry) Rz(rz)" in target.description and target.unit == "rad"
         assert measured.valueReference == VR_TCP_ROT[k] and measured.causality == "output"
+        start = v[f"start.{axis}"]
+        assert start.valueReference == VR_START_ROT[k] and start.causality == "parameter"
+        assert start.variability == "fixed" and float(start.start) == 0.0
+        assert float(start.min) == -ROTATION_LIMIT and float(start.max) == ROTATION_LIMIT
     # the old variables keep their names and value references
     assert v["target.x"].valueReference == 1 and v["tcp.z"].valueReference == 13
     assert v["seed"].valueReference == 100 and float(v["target.z"].max) == 0.2
@@ -103,6 +116,9 @@ def test_validates_and_declares_the_turning_variables(
         assert [int(d.start) for d in image.dimensions] == [h, w, 3]
         assert v["camera.eye.image_bytes"].type == "Binary"
         assert v["camera.eye.image_bytes"].valueReference == VR_EYE_BINARY
+        covered = v["camera.eye.covered"]
+        assert covered.type == "Float64" and covered.valueReference == VR_EYE_COVERED
+        assert covered.causality == "output" and "EVALUATION ONLY" in covered.description
         assert "camera.cam0.crop" in v  # the fixed cameras' crops are still there
     else:
         assert not any(name.startswith("camera.") for name in v)
@@ -112,7 +128,9 @@ def test_the_default_export_has_no_rotational_variables(card: Card, fmu2: Path, 
     for fmu in (fmu2, fmu3):
         md = read_model_description(str(fmu))
         names = {x.name for x in md.modelVariables}
-        assert not {n for n in names if n.startswith(("tcp.target", "tcp.r", "camera.eye"))}
+        assert not {
+            n for n in names if n.startswith(("tcp.target", "tcp.r", "start.r", "camera.eye"))
+        }
         assert all(x.valueReference < 5000 for x in md.modelVariables)
         with zipfile.ZipFile(fmu) as zf:
             assert "resources/pcb.png" not in zf.namelist()
@@ -143,6 +161,73 @@ def test_turns_as_the_python_eye_plant(version: int, card: Card, eye2: Path, eye
     np.testing.assert_array_equal(np.array(got), np.array(ref))
     # it turned: within 1e-4 rad of the first target after 200 ms
     assert np.abs(got[1][4:] - np.radians(MOVES[1][1])).max() < 1e-4
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_starts_at_rest_turned_as_the_python_eye_plant(
+    version: int, card: Card, eye2: Path, eye3: Path
+) -> None:
+    """``start.rx/ry/rz`` as ``EyePlant.reset(p, rotation)``: the hinges at rest at those
+    angles, their targets there, and the same trajectory from there bit for bit."""
+    p = np.array([0.001, -0.002, 0.105])
+    rotation = rotation_xyz(np.radians([6.0, -4.0, 12.0]))
+    plant = EyePlant(card, sample_variation(card, SEED))
+    try:
+        plant.reset(p, rotation)
+        with FmuPlant(
+            eye2 if version == 2 else eye3, seed=SEED, start=p, start_rotation=rotation
+        ) as fmu:
+            np.testing.assert_array_equal(fmu.tcp_angles, plant.data.qpos[3:6])
+            np.testing.assert_array_equal(fmu.start_angles, plant.data.qpos[3:6])
+            np.testing.assert_array_equal(fmu.rotation_target, plant.data.ctrl[3:6])
+            np.testing.assert_array_equal(fmu.tcp_rotation, plant.tcp_rotation)
+            for q in (plant, fmu):
+                q.step(50)  # at rest: nothing moves
+            assert np.abs(fmu.tcp_angles - fmu.start_angles).max() < 1e-12
+            np.testing.assert_array_equal(
+                np.array(_drive(fmu, MOVES)), np.array(_drive(plant, MOVES))
+            )
+    finally:
+        plant.close()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_bad_start_rotations_are_refused_at_initialisation(
+    version: int, eye2: Path, eye3: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Beyond the hinge range, NaN, or after initialisation: a logged error, as a bad start
+    position is."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    fmu = eye2 if version == 2 else eye3
+    limit = math.degrees(ROTATION_LIMIT)
+    with pytest.raises(FmuError, match="initialising"):
+        FmuPlant(fmu, start_rotation=rotation_xyz(np.radians([0.0, limit + 1.0, 0.0])))
+    assert re.search(
+        rf"start\.ry = [0-9.]+ rad \({limit + 1.0:g} deg\) rejected: outside the hinge range",
+        capfd.readouterr().out,
+    )
+    md = read_model_description(str(fmu))
+    unpacked = extract(str(fmu), str(tmp_path / "raw"))
+    common = {"unzipDirectory": unpacked, "modelIdentifier": "pegvs_plant"}
+    raw = (
+        FMU2Slave(guid=md.guid, **common)
+        if version == 2
+        else FMU3Slave(guid=md.instantiationToken, **common)
+    )
+    raw.instantiate()
+    set_real = raw.setReal if version == 2 else raw.setFloat64
+    with pytest.raises(Exception, match="status 3"):
+        set_real([VR_START_ROT[0]], [math.nan])
+    assert "start.rx = nan rejected: not a finite number" in capfd.readouterr().out
+    raw.freeInstance()
+    with FmuPlant(fmu) as ok:  # after initialisation a start is no longer a parameter to set
+        with pytest.raises(Exception, match="status 3"):
+            ok._set_real([VR_START_ROT[2]], [0.1])
+        assert "start.rz can only be set before initialization ends" in capfd.readouterr().out
+        np.testing.assert_array_equal(ok.start_angles, [0.0, 0.0, 0.0])
 
 
 def test_the_eye_image_is_the_python_eye_plants(card: Card, eye3: Path) -> None:
@@ -185,7 +270,8 @@ def test_out_of_range_rotation_targets_are_errors(eye2: Path) -> None:
 
 
 def test_the_state_holds_the_hinges(eye3: Path) -> None:
-    with FmuPlant(eye3, seed=SEED) as a:
+    turned = np.radians([-3.0, 1.0, 5.0])
+    with FmuPlant(eye3, seed=SEED, start_rotation=rotation_xyz(turned)) as a:
         a.set_pose_target(np.array([0.0, 0.0, 0.1]), rotation_xyz(np.radians([4.0, 2.0, -6.0])))
         a.step(30)  # turning
         state = a.get_state()
@@ -198,6 +284,7 @@ def test_the_state_holds_the_hinges(eye3: Path) -> None:
     with FmuPlant(eye3, seed=0) as b:  # a fresh instance takes the rotation targets too
         b.set_state(state)
         np.testing.assert_allclose(b.rotation_target, np.radians([4.0, 2.0, -6.0]), atol=1e-15)
+        np.testing.assert_allclose(b.start_angles, turned, atol=1e-15)
         b.step(MOVES[2][2])  # no new target: it goes on to the saved one
         assert np.abs(b.tcp_angles - np.radians([4.0, 2.0, -6.0])).max() < 1e-4
 

@@ -1,8 +1,9 @@
 """The turning eye-in-hand export in worlds with conditions: the eye view's lamps, the
 dimming and its occluder drawn per capture in the C core as ``EyePlant`` draws them, so that
-``camera.eye.image`` equals ``EyePlant.render_eye()`` bit for bit at every capture; the
-fixed cameras' crops and covered fractions (which count the eye occluder) as the Python
-plant's; the default export without any of it."""
+``camera.eye.image`` equals ``EyePlant.render_eye()`` and ``camera.eye.covered`` equals
+``EyePlant.eye_occlusion`` bit for bit at every capture; the fixed cameras' crops and
+covered fractions (which count the eye occluder) as the Python plant's; the default export
+without any of it."""
 
 from __future__ import annotations
 
@@ -91,17 +92,17 @@ def test_the_configuration_carries_the_eye_views_constants(
 def test_the_eye_image_is_eye_plants_under_the_conditions(
     card: Card, eye_fmus: dict[str, Path], world: str
 ) -> None:
-    """Every capture: the eye image bit for bit, the same capture index, the fixed cameras'
-    covered fractions (the eye occluder counted) and their crops within what two GL contexts
-    differ by."""
+    """Every capture: the eye image and the eye view's covered fraction bit for bit (read
+    first at some captures: that read makes the state the capture too), the same capture
+    index, the fixed cameras' covered fractions (the eye occluder counted) and their crops
+    within what two GL contexts differ by."""
     variation = sample_variation(card, SEED, world)
     plant = EyePlant(card, variation)
     clean = EyePlant(card, sample_variation(card, SEED, "none"))
     occluders = "occluders" in plant.features
-    diffs, eye_in_view = [], []
+    diffs, eye_covered = [], []
     try:
         with FmuPlant(eye_fmus[world], seed=SEED) as fmu:
-            assert fmu.eye_occlusion != fmu.eye_occlusion if occluders else True  # NaN
             for k, move in enumerate([None, *MOVES]):  # r0, then the moves
                 crops_first = False
                 if move is not None:
@@ -111,6 +112,8 @@ def test_the_eye_image_is_eye_plants_under_the_conditions(
                         p.step(n)
                 if crops_first:
                     ref_crops, got_crops = plant.crops(), fmu.crops()
+                elif k % 2 == 0:
+                    eye_covered.append((fmu.eye_occlusion, plant.eye_occlusion))
                 got, want = fmu.render_eye(), plant.render_eye()
                 if not crops_first:
                     ref_crops, got_crops = plant.crops(), fmu.crops()
@@ -124,14 +127,16 @@ def test_the_eye_image_is_eye_plants_under_the_conditions(
                 np.testing.assert_allclose(covered, want_covered, rtol=0, atol=1e-3)
                 assert ((covered > 0) == (want_covered > 0)).all()
                 np.testing.assert_array_equal(fmu.render_eye(via="array"), got)  # a re-read
-                eye_in_view.append(plant.eye_occlusion > 0.0)
+                eye_covered.append((fmu.eye_occlusion, plant.eye_occlusion))
+                assert plant.capture.index == k
                 if k == 0 and "lights" in plant.features:  # the lamps and the dimming show
                     assert not np.array_equal(want, clean.render_eye())
     finally:
         plant.close()
         clean.close()
     assert diffs == [0] * len(diffs), f"max abs eye image differences {diffs}"
-    assert any(eye_in_view) == occluders, eye_in_view
+    assert [got for got, _ in eye_covered] == [want for _, want in eye_covered], eye_covered
+    assert any(want > 0.0 for _, want in eye_covered) == occluders, eye_covered
 
 
 def test_a_restored_state_is_its_capture_again(card: Card, eye_fmus: dict[str, Path]) -> None:
