@@ -113,6 +113,13 @@ def _pristine(
     return key, xml, model, cams
 
 
+def approach_position(card: Card) -> FloatArray:
+    """The TCP at the card's approach height above the nominal hole (world, metres): where
+    the fixed-camera plant starts."""
+    out: FloatArray = NOMINAL_HOLE - card.robot.approach_height * L_DIRECTION
+    return out
+
+
 class Plant:
     """The simulated insertion cell for one component and one insertion's variation."""
 
@@ -188,9 +195,8 @@ class Plant:
 
     @property
     def start_position(self) -> FloatArray:
-        """Where :meth:`reset` puts the TCP: the approach height above the nominal hole."""
-        out: FloatArray = NOMINAL_HOLE - self.card.robot.approach_height * L_DIRECTION
-        return out
+        """Where :meth:`reset` puts the TCP: :func:`approach_position`."""
+        return approach_position(self.card)
 
     def reset(self, start: ArrayLike | None = None) -> None:
         """Back to rest at ``start`` (default :attr:`start_position`), time 0."""

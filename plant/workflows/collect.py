@@ -34,6 +34,13 @@ self-supervised data holds them).  The dataset records the world (``info.json``'
 of each crop an occluder covered (the extra ``occlusion``, float32 ``[N, cams]``, zeros
 without occluders).
 
+``eye_in_hand=True`` (``--eye-in-hand``) collects in the cell of the coarse stage
+(:class:`plant.sim.eye_plant.EyePlant`: the eye-in-hand camera on the flange, the TCP that
+turns, and in a world with ``lights`` its three lamps and the cell's lights dimmed per
+capture), with the TCP started where the fixed-camera plant starts it.  Those lamps and
+the dimming reach the fixed cameras' crops too, so an in-plane model that serves after
+the coarse stage is trained on data of that cell (``info.json``'s ``extra.eye_in_hand``).
+
 Everything is drawn from seeds derived from ``--seed`` and the insertion
 index, so a build is deterministic and each insertion is reproducible alone
 (:func:`collect_insertion`).  Each insertion is written atomically; a build that
@@ -62,9 +69,10 @@ from plant.cell.controllers.grid import plane_basis
 from plant.cell.loop import DEFAULT_CONTROL_PERIOD, Outcome, run_controller
 from plant.errors import ConditionsError, PlantError
 from plant.sim.conditions import DEFAULT_WORLD, World, add_conditions_argument, parse_world
-from plant.sim.physics import Plant
+from plant.sim.eye_plant import EyePlant
+from plant.sim.physics import Plant, approach_position
 from plant.sim.render import close_shared_renderers
-from plant.sim.variation import sample_variation
+from plant.sim.variation import Variation, sample_variation
 from plant.workflows.centring import Centring, centre_success
 from plant.workflows.settle import settle_at
 from vsdata import DatasetWriter, split_by_insertion
@@ -305,6 +313,16 @@ class CollectionHooks:
         """The insertion is over: its record, or why there is none."""
 
 
+def collection_plant(card: Card, variation: Variation, seed: int, eye_in_hand: bool) -> Plant:
+    """The plant an insertion is collected in: the fixed-camera cell, or with ``eye_in_hand``
+    the coarse stage's (:class:`EyePlant`) with its TCP at the fixed-camera plant's start."""
+    if not eye_in_hand:
+        return Plant(card, variation, seed=seed)
+    plant = EyePlant(card, variation, seed=seed)
+    plant.reset(approach_position(card))
+    return plant
+
+
 def collect_insertion(
     card: Card,
     seed: int,
@@ -314,8 +332,10 @@ def collect_insertion(
     *,
     hooks: CollectionHooks | None = None,
     world: World | str = DEFAULT_WORLD,
+    eye_in_hand: bool = False,
 ) -> InsertionRecord | FailedInsertion:
-    """Collect insertion ``index`` of a build seeded ``seed`` (deterministic) in ``world``.
+    """Collect insertion ``index`` of a build seeded ``seed`` (deterministic) in ``world``,
+    in the eye-in-hand cell with ``eye_in_hand`` (:func:`collection_plant`).
 
     Returns the record, or why there is none: a failed spiral search, or a
     :class:`PlantError` of the simulation (e.g. a sample that did not settle).
@@ -327,7 +347,7 @@ def collect_insertion(
     hooks = CollectionHooks() if hooks is None else hooks
     s = insertion_seed(seed, index)
     variation = sample_variation(card, s, world)
-    real = Plant(card, variation, seed=s)
+    real = collection_plant(card, variation, s, eye_in_hand)
     plant = hooks.wrap_plant(real)
     source: dict[str, Any] = {
         "kind": "sim",
@@ -421,9 +441,11 @@ def collect(
     progress: bool = True,
     append: bool = False,
     world: World | str = DEFAULT_WORLD,
+    eye_in_hand: bool = False,
 ) -> dict[str, Any]:
     """Build a dataset of ``insertions`` spiral-search insertions of ``card`` at ``out``,
-    in ``world`` (default ``default``: the card's conditions).
+    in ``world`` (default ``default``: the card's conditions), in the eye-in-hand cell with
+    ``eye_in_hand`` (:func:`collection_plant`).
 
     A failed search is logged in the summary and another insertion is drawn in
     its place (at most :data:`MAX_TRIES_FACTOR` times the asked number).  The
@@ -450,7 +472,10 @@ def collect(
         w = parse_world(world)
     except ConditionsError as exc:
         raise SourceError(f"--conditions: {exc}") from None
-    writer = open_writer(out, card, w, seed, append, samples=samples, insertions=insertions)
+    writer = open_writer(
+        out, card, w, seed, append, samples=samples, insertions=insertions,
+        eye_in_hand=eye_in_hand,
+    )  # fmt: skip
     existing = set(writer.insertion_ids)
     written: list[str] = []
     failed: list[dict[str, Any]] = []
@@ -473,8 +498,9 @@ def collect(
                     continue
                 done_before = bar.count
                 result = collect_insertion(
-                    card, seed, index, samples, on_sample=lambda: bar.update(1), world=w
-                )
+                    card, seed, index, samples, on_sample=lambda: bar.update(1), world=w,
+                    eye_in_hand=eye_in_hand,
+                )  # fmt: skip
                 if isinstance(result, InsertionRecord):
                     result.write(writer)
                     written.append(result.insertion_id)
@@ -505,6 +531,7 @@ def collect(
         centring_time,
         began,
         splits,
+        eye_in_hand,
     )
 
 
@@ -536,6 +563,7 @@ def build_summary(
     centring_time: float,
     began: float,
     splits: dict[str, list[str]],
+    eye_in_hand: bool = False,
 ) -> dict[str, Any]:
     """The JSON-ready summary of a sim build (single-process or on Ray)."""
     wall = time.perf_counter() - began
@@ -551,6 +579,7 @@ def build_summary(
         "resolution": card.cameras.resolution,
         "cameras": card.cameras.count,
         "world": world.name,
+        "eye_in_hand": eye_in_hand,
         "failed_searches": failed,
         "attempts": attempts,
         "mean_attempts": float(np.mean(attempts)) if attempts else None,
@@ -571,18 +600,19 @@ def open_writer(
     *,
     samples: int | None = None,
     insertions: int | None = None,
+    eye_in_hand: bool = False,
 ) -> DatasetWriter:
     """The writer of a sim build at ``out``: a new dataset (its ``info.json`` says the card's
     collection settings, the build seed and the world), or with ``append`` the existing one.
 
     An existing dataset is continued only if it is this build's: sim data of the same card
-    file (its fingerprint), resolution, world and seed, with ``samples`` per insertion and at
+    file (its fingerprint), resolution, world, cell and seed, with ``samples`` per insertion and at
     most ``insertions`` of them; anything else is :class:`SourceError`, raised before the
     dataset is opened for writing (nothing of it changes).  ``append`` on a directory that
     is missing or empty starts a new dataset.
     """
     if append and out.is_dir() and any(out.iterdir()):
-        _check_append(out, card, world, seed, samples, insertions)
+        _check_append(out, card, world, seed, samples, insertions, eye_in_hand)
         return DatasetWriter.open(out)
     info_plant = Plant(card, seed=0)
     info = info_plant.dataset_info(
@@ -595,6 +625,7 @@ def open_writer(
             "search_tolerance": card.collection.search_tolerance,
             "search_radius": card.collection.search_radius,
             "world": world.to_dict(),
+            "eye_in_hand": eye_in_hand,
         },
     )
     info_plant.close()
@@ -602,7 +633,13 @@ def open_writer(
 
 
 def _check_append(
-    out: Path, card: Card, world: World, seed: int, samples: int | None, insertions: int | None
+    out: Path,
+    card: Card,
+    world: World,
+    seed: int,
+    samples: int | None,
+    insertions: int | None,
+    eye_in_hand: bool,
 ) -> None:
     """Refuse to continue a dataset at ``out`` that another build made (read only)."""
     from vsdata import Dataset
@@ -618,6 +655,13 @@ def _check_append(
     if (had.strengths, had.extreme) != (world.strengths, world.extreme):
         raise SourceError(
             f"{out}: collected in world {had.name!r}, this build is in {world.name!r}"
+        )
+    had_eye = bool(extra.get("eye_in_hand", False))
+    if had_eye != eye_in_hand:
+        cells = {True: "the eye-in-hand cell", False: "the fixed-camera cell"}
+        raise SourceError(
+            f"{out}: collected in {cells[had_eye]}, this build collects in {cells[eye_in_hand]}"
+            " (--eye-in-hand)"
         )
     if info.resolution != card.cameras.resolution:
         raise SourceError(
@@ -672,7 +716,7 @@ class SimSource:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         """``--card`` (required), ``--insertions``, ``--samples``, ``--seed``, ``--resolution``,
-        ``--val``, ``--test``, ``--conditions``."""
+        ``--val``, ``--test``, ``--conditions``, ``--append``, ``--eye-in-hand``."""
         parser.add_argument("--card", required=True, metavar="CARD", help="card name or .toml")
         add_conditions_argument(parser)
         parser.add_argument(
@@ -706,6 +750,13 @@ class SimSource:
             " --resolution, --samples, --seed and --conditions (else exit 2, nothing changed);"
             " its insertions are kept and the result equals one uninterrupted build",
         )
+        parser.add_argument(
+            "--eye-in-hand",
+            action="store_true",
+            help="collect in the coarse stage's cell: the card's eye-in-hand camera on the"
+            " flange and, in a world with lights, its lamps and the cell's lights dimmed per"
+            " capture, which the fixed cameras see too (one process; not with --ray)",
+        )
         from plant.fleet.collect import MAX_RESPAWNS
         from vsdata.fleet import add_ray_arguments
 
@@ -731,7 +782,12 @@ class SimSource:
             world = parse_world(args.conditions)
         except ConditionsError as exc:
             raise SourceError(f"--conditions: {exc}") from None
-        if getattr(args, "ray", None) is not None or getattr(args, "workers", None) is not None:
+        fleet = getattr(args, "ray", None) is not None or getattr(args, "workers", None) is not None
+        if args.eye_in_hand and fleet:
+            raise SourceError("--eye-in-hand collects in one process: drop --ray and --workers")
+        if args.eye_in_hand and card.eye_in_hand is None:
+            raise SourceError(f"--eye-in-hand: card {card.name!r} has no [eye_in_hand] section")
+        if fleet:
             from plant.fleet.collect import build_from_args
 
             return build_from_args(
@@ -758,4 +814,5 @@ class SimSource:
             progress=progress,
             world=world,
             append=args.append,
+            eye_in_hand=args.eye_in_hand,
         )

@@ -284,6 +284,10 @@ def test_a_resume_of_another_build_is_one_line_exit_2_and_changes_nothing(
         "--resolution": ([*same, "--resolution", "32"], "crops of 64 px, this build makes 32"),
         "--conditions": ([*same, "--conditions", "default"], "collected in world 'none'"),
         "another card": ([*same, "--card", "C1"], "sim data of LED, not sim data of C1"),
+        "another cell": (
+            [*same, "--eye-in-hand"],
+            "collected in the fixed-camera cell, this build collects in the eye-in-hand cell",
+        ),
         "an edited card": (
             [*same, "--card", str(changed_card)],
             "built from another version of card LED",
@@ -343,6 +347,8 @@ def test_a_build_that_gives_up_on_failed_searches_keeps_what_it_wrote(tmp_path: 
         (["--card", "LED", "--conditions", "glare"], "unknown condition 'glare'"),
         (["--card", "LED", "--conditions", "lights:2"], "must lie in [0, 1]"),
         (["--card", "LED", "--conditions", "noise:x"], "must be a number"),
+        (["--card", "LED", "--eye-in-hand", "--workers", "2"], "--eye-in-hand collects in one"),
+        (["--card", "PH", "--eye-in-hand"], "card 'PH' has no [eye_in_hand] section"),
     ],
 )
 def test_bad_arguments_fail_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
@@ -414,3 +420,25 @@ def test_the_default_build_collects_in_the_cards_conditions(tmp_path: Path) -> N
             assert occ.max() <= 1.3 * card.conditions.occluders
             if world == "all":
                 assert occ.min() > 0.5 * card.conditions.occluders
+
+
+@pytest.mark.slow
+def test_the_eye_in_hand_cell_collects_what_its_fixed_cameras_see(tmp_path: Path) -> None:
+    """``--eye-in-hand`` collects in the coarse stage's cell: the same insertion, labels and
+    offsets as the fixed-camera cell, but the crops lit as its eye lamps and dimming light
+    them (world ``lights``), and the dataset says which cell it is."""
+    args = ["--card", "LED", "--insertions", "1", "--samples", "4", "--seed", "5"]
+    args += ["--conditions", "lights", "--val", "0", "--test", "0"]
+    datasets = {}
+    for cell, extra in (("fixed", []), ("eye", ["--eye-in-hand"])):
+        proc = _build(tmp_path / cell, *args, *extra)
+        assert proc.returncode == 0, proc.stderr
+        datasets[cell] = Dataset.open(tmp_path / cell)
+        assert datasets[cell].verify() == []
+    assert datasets["fixed"].info.extra["eye_in_hand"] is False
+    assert datasets["eye"].info.extra["eye_in_hand"] is True
+    (iid,) = datasets["eye"].insertion_ids
+    fixed, eye = datasets["fixed"].insertion(iid), datasets["eye"].insertion(iid)
+    np.testing.assert_allclose(eye.offsets, fixed.offsets, atol=1e-5)
+    diff = np.abs(eye.crops.astype(np.int16) - fixed.crops.astype(np.int16))
+    assert diff.mean() > 1.0  # the dimming and the lamps reach the fixed cameras
