@@ -116,6 +116,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="where the trainings run (default: the card's [training] device, else auto)",
     )
     add_conditions_argument(p)
+    p.add_argument(
+        "--eye-in-hand",
+        action="store_true",
+        help="collect in the coarse stage's cell (the card's eye-in-hand camera and, with"
+        " lights, its lamps and dimming, which the fixed cameras see): the in-plane model of"
+        " the chain (one card; not with --ray)",
+    )
     from vsdata.fleet import add_ray_arguments
 
     add_ray_arguments(p, workers="card loops at once with --ray (default 2)")
@@ -127,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the loop; exit 0 when servoing is on at the end, 1 when it never passed the gate."""
     if (args.card is None) == (args.cards is None):
         raise ExperimentError("give one of --card CARD or --cards A,B,...")
+    if args.eye_in_hand and (args.cards is not None or args.ray is not None):
+        raise ExperimentError("--eye-in-hand configures one card in one process: use --card")
     if args.cards is not None or args.ray is not None:
         from plant.fleet.configure import run_cards
 
@@ -135,6 +144,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_workers(args)  # --workers needs --ray
     card = load_card(args.card)
+    if args.eye_in_hand and card.eye_in_hand is None:
+        raise ExperimentError(f"--eye-in-hand: card {card.name!r} has no [eye_in_hand] section")
     settings = _settings(args)
     report = configure(
         card, args.registry, args.data, settings, log=lambda m: print(m, file=sys.stderr)
@@ -170,6 +181,7 @@ def _settings(args: argparse.Namespace) -> ConfigureSettings:
         drift_kind=args.drift_kind,
         train_args=tuple(args.train_arg) + (("--device", args.device) if args.device else ()),
         world=world.name,
+        eye_in_hand=args.eye_in_hand,
     )
     return settings
 

@@ -47,7 +47,12 @@ from plant.cell.servo_model import ServoModel, load_servo
 from plant.errors import ExperimentError, PlantError, ServoModelError, TrainerOutputError
 from plant.sim.physics import Plant
 from plant.sim.variation import Variation, sample_variation
-from plant.workflows.collect import label_position, sample_at_success, search_estimate
+from plant.workflows.collect import (
+    collection_plant,
+    label_position,
+    sample_at_success,
+    search_estimate,
+)
 from vsdata import DatasetWriter
 from vsdata.cards import Card
 from vsdata.labels import in_plane_distance
@@ -90,6 +95,7 @@ class ConfigureSettings:
     drift_kind: str = "camera"  # "camera": camera 0 knocked by 3 mm; "lighting": gain x 0.3
     train_args: tuple[str, ...] = ()  # extra arguments of `vszoo train`
     world: str = "default"  # the cell's conditions (plant.sim.conditions): none, default, all
+    eye_in_hand: bool = False  # the coarse stage's cell (plant.workflows.collect.collection_plant)
 
 
 @dataclass
@@ -506,15 +512,16 @@ def configure(
             drifted = i >= drift_from
             if drifted:
                 variation = drifted_variation(variation, settings.drift_kind)
-            plant = Plant(card, variation, seed=seed)
+            plant = collection_plant(card, variation, seed, settings.eye_in_hand)
             try:
                 record = _one_insertion(card, plant, servo, _trust_radius(card, settings))
                 cell_time += record["time"]["total"]
                 if servo is None and record["success"] and not full:
                     try:
                         writer, centring_time = _collect(
-                            card, plant, data, writer, record, seed, samples, i
-                        )
+                            card, plant, data, writer, record, seed, samples, i,
+                            settings.eye_in_hand,
+                        )  # fmt: skip
                     except PlantError as exc:  # nothing written for this insertion
                         event(i, "collect-failed", f"no samples from this insertion: {exc}")
                     else:
@@ -716,6 +723,7 @@ def _collect(
     seed: int,
     samples: int,
     index: int,
+    eye_in_hand: bool = False,
 ) -> tuple[DatasetWriter, float]:
     """Label and sample a collecting insertion into ``data``; returns the writer and the
     simulated time the centring probes took (the cell's time, like the search's)."""
@@ -724,8 +732,8 @@ def _collect(
     occlusion = np.zeros((samples, card.cameras.count), dtype=np.float32)
     crops, offsets = sample_at_success(plant, card, success, rng, samples, occlusion=occlusion)
     if writer is None:
-        world = {"world": plant.world.to_dict()}
-        writer = DatasetWriter.create(data, plant.dataset_info(source="configure", extra=world))
+        extra = {"world": plant.world.to_dict(), "eye_in_hand": eye_in_hand}
+        writer = DatasetWriter.create(data, plant.dataset_info(source="configure", extra=extra))
     source: dict[str, Any] = {"kind": "configure", "seed": seed, "search": {"time": record["time"]}}
     source["world"] = plant.world.name
     if centring is not None:

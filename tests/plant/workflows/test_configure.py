@@ -361,3 +361,31 @@ def test_the_default_cap_leaves_room_for_the_cards_own_collection() -> None:
     assert default_max_insertions(dsub, ConfigureSettings()) == 60  # + 10 servoed
     assert default_max_insertions(dsub, ConfigureSettings(servo_insertions=1)) == 51
     assert default_max_insertions(led, ConfigureSettings()) == 40  # never below 40
+
+
+@pytest.mark.slow
+def test_eye_in_hand_configures_in_the_coarse_stages_cell(tmp_path: Path) -> None:
+    """``--eye-in-hand``: the loop collects in EyePlant (the dataset says so); with
+    ``--cards`` or a card without ``[eye_in_hand]`` it is one line, exit 2, nothing written."""
+    from vsdata import Dataset
+
+    card = _card(tmp_path, "strict", 0.8, 1e-6)
+    code, report, stderr = _configure(
+        tmp_path, card, "--max-insertions", "3", "--eye-in-hand", "--conditions", "none"
+    )
+    assert code == 1, stderr  # the strict gate: collected and trained, never deployed
+    assert report["deployed"] is None and not any(r["servo"] for r in report["insertions"])
+    dataset = Dataset.open(tmp_path / "data")
+    assert dataset.info.extra["eye_in_hand"] is True and len(dataset.insertion_ids) == 3
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    for args, message in (
+        (["--cards", "LED,C1"], "--eye-in-hand configures one card in one process"),
+        (["--card", "PH"], "card 'PH' has no [eye_in_hand] section"),
+    ):
+        out = tmp_path / "refused"
+        where = ["--registry", str(out / "reg"), "--data", str(out / "data")]
+        cmd = [sys.executable, "-m", "plant.cli", "configure", *args, *where, "--eye-in-hand"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+        assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+        assert not out.exists()
