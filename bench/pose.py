@@ -15,10 +15,11 @@ draw's test views.  Prints the figures and writes ``bench/pose.json`` with the m
 load average.  ``--train-only DIR`` trains on an existing pose dataset and replaces only
 the ``training`` entry of the JSON.  ``--margin M`` builds as ``vsdata build --margin M``
 does (the views warped from a render of ``r0`` ``M`` times as wide; the warp timing then
-warps from it too), ``--dof 4`` gates the training on x, y, z and rz.
+warps from it too), ``--dof 4`` gates the training on x, y, z and rz, ``--lr`` sets its
+learning rate (default the card's).
 
     nice -n 19 python bench/pose.py [--views 11000] [--keep DIR] [--train-seconds 600]
-        [--margin 2] [--dof 4]
+        [--margin 2] [--dof 4] [--lr 0.003]
     nice -n 19 python bench/pose.py --train-only data/LED-pose
 """
 
@@ -40,13 +41,17 @@ TARGET_S = 120.0
 TRAIN_TARGET_S = 600.0
 
 
-def _train(data: Path, seconds: float, dof: int) -> dict[str, object]:
-    """Train the pose regressor on ``data`` for at most ``seconds``; its figures."""
+def _train(data: Path, seconds: float, dof: int, lr: float | None) -> dict[str, object]:
+    """Train the pose regressor on ``data`` for at most ``seconds`` (the card's learning
+    rate, or ``lr``); its figures."""
     from models.pose import train_pose
 
     load_before = list(os.getloadavg())
     start = time.perf_counter()
-    result = train_pose(data, max_seconds=seconds, max_epochs=1000, progress=False, dof=dof)
+    extra = {} if lr is None else {"learning_rate": lr}
+    result = train_pose(
+        data, max_seconds=seconds, max_epochs=1000, progress=False, dof=dof, **extra
+    )
     wall = time.perf_counter() - start
     m = result.metrics
     to_gate = m.get("seconds_to_gate")
@@ -63,6 +68,7 @@ def _train(data: Path, seconds: float, dof: int) -> dict[str, object]:
         "stop_reason": m["stop_reason"],
         "train_images_per_s": round(float(m["train_images_per_second"]), 1),
         "threads": m.get("threads"),
+        "learning_rate": result.config.learning_rate,
         "beta_mm_per_deg": result.beta,
         "gate_translation_mm": m["gate_translation_mm"],
         "gate_rotation_deg": m["gate_rotation_deg"],
@@ -106,11 +112,12 @@ def main() -> int:
     parser.add_argument("--train-only", type=Path, metavar="DIR", help="an existing dataset")
     parser.add_argument("--margin", type=float, default=1.0, help="vsdata build --margin")
     parser.add_argument("--dof", type=int, choices=(4, 6), default=6, help="the gate's DOF")
+    parser.add_argument("--lr", type=float, help="learning rate (default: the card's)")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.train_only is not None:
         previous = json.loads(args.out.read_text()) if args.out.is_file() else {}
-        previous["training"] = _train(args.train_only, args.train_seconds, args.dof)
+        previous["training"] = _train(args.train_only, args.train_seconds, args.dof, args.lr)
         for key, value in previous["training"].items():
             if key != "history":
                 print(f"{key:>22}: {value}")
@@ -146,7 +153,9 @@ def main() -> int:
         )
         size = sum(p.stat().st_size for p in (root / "plain").rglob("*") if p.is_file())
         training = (
-            _train(root / "plain", args.train_seconds, args.dof) if args.train_seconds > 0 else None
+            _train(root / "plain", args.train_seconds, args.dof, args.lr)
+            if args.train_seconds > 0
+            else None
         )
     finally:
         if args.keep is None:
