@@ -747,7 +747,8 @@ class SimSource:
             action="store_true",
             help="continue the dataset at --out (a build that was interrupted or gave up, or"
             " one grown to more --insertions): it must be this card's, with the same"
-            " --resolution, --samples, --seed and --conditions (else exit 2, nothing changed);"
+            " --resolution, --samples, --seed, --conditions and --eye-in-hand (else exit 2,"
+            " nothing changed);"
             " its insertions are kept and the result equals one uninterrupted build",
         )
         parser.add_argument(
