@@ -91,6 +91,21 @@ def _run(
     return out, plant.tcp_pose, time.perf_counter() - began
 
 
+def _truth_runs(
+    card: Card, fmu: Path, start: np.ndarray, wTc0: np.ndarray, world: str = "none"
+) -> tuple[tuple[PbvsOutcome, np.ndarray], tuple[PbvsOutcome, np.ndarray]]:
+    """PBVS with the simulator's truth from ``start`` in the Python plant of ``world`` and
+    through ``fmu``: each run's outcome and final TCP pose."""
+    plant = _python_plant(card, start, world)
+    try:
+        ref, tcp_ref, _ = _run(plant, wTc0, np.eye(4), None)
+    finally:
+        plant.close()
+    with _fmu_plant(fmu, start) as plant_fmu:
+        got, tcp_got, _ = _run(plant_fmu, wTc0, np.eye(4), None)
+    return (ref, tcp_ref), (got, tcp_got)
+
+
 def _compare(a: PbvsOutcome, b: PbvsOutcome, atol: float) -> float:
     """Check two runs agree; the largest difference of their estimates."""
     assert (a.status, a.reason, a.iterations) == (b.status, b.reason, b.iterations)
@@ -164,13 +179,7 @@ def test_pbvs_with_the_truth_runs_alike_in_python_and_through_the_fmu(
     from plant.fmu.cosim import run_pbvs_cosim
 
     wTc0, start = _reference(card, error)
-    plant = _python_plant(card, start)
-    try:
-        ref, tcp_ref, _ = _run(plant, wTc0, np.eye(4), None)
-    finally:
-        plant.close()
-    with _fmu_plant(eye, start) as fmu:
-        got, tcp_got, _ = _run(fmu, wTc0, np.eye(4), None)
+    (ref, tcp_ref), (got, tcp_got) = _truth_runs(card, eye, start, wTc0)
     assert ref.converged and ref.iterations > 3
     assert _compare(ref, got, atol=0.0) == 0.0
     np.testing.assert_array_equal(tcp_got, tcp_ref)
@@ -184,13 +193,7 @@ def test_pbvs_sees_the_eye_views_occluder_alike_in_python_and_through_the_fmu(
     """In a world with occluders: the eye view's covered fraction at every capture
     (``camera.eye.covered``, some captures occluded) and the run, bit for bit."""
     wTc0, start = _reference(card, (0.004, -0.003, 0.004, 0.0, 0.0, math.radians(8.0)))
-    plant = _python_plant(card, start, "occluders")
-    try:
-        ref, _, _ = _run(plant, wTc0, np.eye(4), None)
-    finally:
-        plant.close()
-    with _fmu_plant(eye_occluders, start) as fmu:
-        got, _, _ = _run(fmu, wTc0, np.eye(4), None)
+    (ref, _), (got, _) = _truth_runs(card, eye_occluders, start, wTc0, "occluders")
     assert ref.iterations > 3 and any(k.covered > 0 for k in ref.ticks)
     assert _compare(ref, got, atol=0.0) == 0.0
 
