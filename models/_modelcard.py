@@ -84,6 +84,18 @@ def _figures(m: dict[str, Any], d: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _provenance(meta: dict[str, Any]) -> list[str]:
+    """A paragraph naming the version this one was copied from, if it was (``vszoo copy``)."""
+    origin = meta.get("copied_from")
+    if not origin:
+        return []
+    return [
+        f"Copied from {origin['ref']} of the registry {origin['registry']} (manifest sha256"
+        f" {origin['manifest_sha256']}), created there {origin.get('created')}.",
+        "",
+    ]
+
+
 def render_model_card(meta: dict[str, Any]) -> str:
     """The Markdown model card of a version's metadata record."""
     m = meta["metrics"]
@@ -116,6 +128,7 @@ def render_model_card(meta: dict[str, Any]) -> str:
     lines += [
         f"# {meta['component']}/{meta['version']} — in-plane error regressor ({meta['arch']})",
         "",
+        *_provenance(meta),
         "## Intended use",
         "",
         f"Visual servoing of the {meta['component']} insertion (Haugaard et al., Algorithm 1): "
@@ -296,6 +309,7 @@ def render_pose_model_card(meta: dict[str, Any]) -> str:
     lines += [
         f"# {meta['component']}/{meta['version']} — pose regressor ({meta['arch']})",
         "",
+        *_provenance(meta),
         "## Intended use",
         "",
         f"The coarse 6-DOF stage of the {meta['card']['name']} insertion (Bateux et al.): given "

@@ -170,6 +170,20 @@ def build_parser() -> argparse.ArgumentParser:
     _registry_arg(pr)
     pr.add_argument("--json", action="store_true", help="JSON on stdout")
 
+    cp = sub.add_parser(
+        "copy",
+        help="copy a version from another registry (checked by sha256) as the next version here",
+        description="Copy the version REF names in the registry --from into --registry as its"
+        " component's next version: every file is checked against the source's manifest"
+        " first, the weights and deployed form are copied byte for byte, and the metadata"
+        " records the source. 'deployed' is set through promote (the gate) only.",
+    )
+    cp.add_argument("ref", help="the version in the source: LED/3, LED@perturbed, ...")
+    cp.add_argument("--from", required=True, dest="source", metavar="DIR", help="source registry")
+    cp.add_argument("--alias", default=None, help="alias to point at the copy (default: none)")
+    _registry_arg(cp)
+    cp.add_argument("--json", action="store_true", help="JSON on stdout")
+
     ve = sub.add_parser("verify", help="check every stored file's sha256 and the index")
     _registry_arg(ve)
     ve.add_argument("--json", action="store_true", help="JSON on stdout")
@@ -589,6 +603,18 @@ def _cmd_promote(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_copy(args: argparse.Namespace) -> int:
+    from models.registry import Registry
+
+    row = Registry(args.registry).copy_from(Registry(args.source), args.ref, alias=args.alias)
+    if args.json:
+        print_json(dataclasses.asdict(row))
+    else:
+        alias = f" (alias {args.alias})" if args.alias else ""
+        print(f"{row.ref}{alias} <- {args.ref} of {args.source}")
+    return 0
+
+
 def _cmd_verify(args: argparse.Namespace) -> int:
     from models.registry import Registry
 
@@ -685,6 +711,7 @@ COMMANDS = {
     "list": _cmd_list,
     "show": _cmd_show,
     "promote": _cmd_promote,
+    "copy": _cmd_copy,
     "verify": _cmd_verify,
     "export": _cmd_export,
     "eval": _cmd_eval,

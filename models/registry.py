@@ -763,9 +763,11 @@ class Registry:
         meta_base: dict[str, Any],
         row: dict[str, Any],
         alias: str | None,
+        event: dict[str, Any] | None = None,
     ) -> VersionRow:
         """Stage ``files``, then under the lock number the version, write its metadata, model
-        card and manifest, move it into place and record ``row`` in the index."""
+        card and manifest, move it into place and record ``row`` in the index (and ``event``,
+        default a ``publish``, in the log)."""
         staging_root = self.root / STAGING
         try:
             staging_root.mkdir(parents=True, exist_ok=True)
@@ -832,8 +834,52 @@ class Registry:
                     "forced": False,
                 }
             self._write_index(index)
-            self._log({"event": "publish", "ref": f"{component}/{version}", "alias": alias})
+            self._log(
+                {
+                    **(event or {"event": "publish"}),
+                    "ref": f"{component}/{version}",
+                    "alias": alias,
+                }
+            )
         return next(r for r in self.list_versions() if r.ref == f"{component}/{version}")
+
+    def copy_from(
+        self, source: Registry, ref: str | ModelRef, *, alias: str | None = None
+    ) -> VersionRow:
+        """Store the version ``ref`` names in ``source`` as this registry's next version of its
+        component; point ``alias`` at it (None: none).
+
+        What a cell does with a model trained elsewhere.  Every file is checked against the
+        source's manifest and index first; the weights, deployed form, metrics and training
+        record are copied byte for byte, and the metadata records where the copy came from
+        (registry, ref, manifest sha256).  The ``deployed`` alias goes through
+        :meth:`promote` here as everywhere.
+        """
+        if alias is not None:
+            self.check_alias(alias)
+            if alias == DEPLOYED:
+                raise GateError("copy cannot set 'deployed'; use promote (it applies the gate)")
+        source._require()
+        if source.root.resolve() == self.root.resolve():
+            raise RegistryError(f"{self.root}: a version cannot be copied into its own registry")
+        index = source._read_index()
+        component, version = source._resolve(index, ref)
+        record = index["components"][component]["versions"][str(version)]
+        files = source._read_files(component, version, record)
+        meta = json.loads(files.pop(METADATA))
+        for generated in (MODEL_CARD, MANIFEST):
+            files.pop(generated, None)
+        origin = {
+            "registry": str(source.root.resolve()),
+            "ref": f"{component}/{version}",
+            "manifest_sha256": record["manifest_sha256"],
+            "created": meta.pop("created", None),
+        }
+        meta.pop("version", None)
+        meta["copied_from"] = origin
+        row = {k: v for k, v in record.items() if k not in ("manifest_sha256", "created")}
+        event = {"event": "copy", "source": f"{origin['registry']}:{origin['ref']}"}
+        return self._store(component, files, meta, row, alias, event)
 
     def _next_version(self, component: str, entry: dict[str, Any]) -> int:
         """One past every version in the index and on disk (skips an interrupted publish too)."""

@@ -35,7 +35,7 @@ def one_error_line(proc: subprocess.CompletedProcess[str], text: str) -> None:
 def test_help_and_no_command() -> None:
     proc = vszoo("--help")
     assert proc.returncode == 0
-    for command in ("train", "list", "show", "promote", "verify", "export", "archs"):
+    for command in ("train", "list", "show", "promote", "copy", "verify", "export", "archs"):
         assert command in proc.stdout
     assert vszoo().returncode == 2
     assert "--registry" in vszoo("train", "--help").stdout
@@ -157,6 +157,23 @@ def test_list_show_promote_verify(zoo: Path) -> None:
         )
     finally:
         weights.write_bytes(data)
+
+
+def test_copy_between_registries(zoo: Path, tmp_path: Path) -> None:
+    cell = tmp_path / "cell"
+    proc = vszoo("copy", "LED/1", "--from", str(zoo), "--alias", "plain", "--registry", str(cell))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"LED/1 (alias plain) <- LED/1 of {zoo}"
+    proc = vszoo("copy", "LED/1", "--from", str(zoo), "--registry", str(cell), "--json")
+    assert proc.returncode == 0 and json.loads(proc.stdout)["ref"] == "LED/2"
+    one_error_line(
+        vszoo("copy", "LED/1", "--from", str(cell), "--registry", str(cell)), "its own registry"
+    )
+    one_error_line(
+        vszoo("copy", "LED/1", "--from", str(tmp_path / "none"), "--registry", str(cell)),
+        "no registry at",
+    )
+    one_error_line(vszoo("copy", "LED/1", "--registry", str(cell)), "--from")
 
 
 def test_export_writes_files(zoo: Path, tmp_path: Path) -> None:

@@ -256,6 +256,58 @@ def test_tampered_or_truncated_artifacts_are_refused(
     registry.load("LED/2")  # the other version is untouched and loads
 
 
+def test_a_version_copied_from_another_registry(
+    registry: Registry, tmp_path: Path, synth_root: Path
+) -> None:
+    cell = Registry(tmp_path / "cell")
+    row = cell.copy_from(registry, "LED/2", alias="perturbed")
+    assert (row.ref, row.aliases) == ("LED/1", ("perturbed",))
+    source_row = next(r for r in registry.list_versions() if r.ref == "LED/2")
+    assert (row.val_rmse_mm, row.test_rmse_mm, row.passes_gate) == (
+        source_row.val_rmse_mm,
+        source_row.test_rmse_mm,
+        source_row.passes_gate,
+    )
+    for name in ("weights.pt", "model.onnx", "metrics.json", "training.json", "dataset.json"):
+        assert (cell.root / "LED/1" / name).read_bytes() == (
+            registry.root / "LED/2" / name
+        ).read_bytes()
+    meta = cell.metadata("LED@perturbed")
+    origin = meta["copied_from"]
+    source_index = json.loads((registry.root / "index.json").read_text())
+    assert origin["ref"] == "LED/2" and origin["registry"] == str(registry.root.resolve())
+    assert (
+        origin["manifest_sha256"]
+        == (source_index["components"]["LED"]["versions"]["2"]["manifest_sha256"])
+    )
+    assert meta["version"] == 1 and meta["metrics"] == registry.metadata("LED/2")["metrics"]
+    assert "Copied from LED/2" in (cell.root / "LED/1/MODEL_CARD.md").read_text()
+    assert cell.verify() == []
+    assert cell.events()[-1]["event"] == "copy" and cell.events()[-1]["ref"] == "LED/1"
+    crops = np.asarray(Dataset.open(synth_root).insertion("ins000").crops[:4])
+    np.testing.assert_array_equal(cell.load("LED@perturbed")(crops), registry.load("LED/2")(crops))
+    assert cell.copy_from(registry, "LED/1").ref == "LED/2"  # the next version, no alias
+    assert cell.aliases("LED").keys() == {"perturbed"}
+
+
+def test_a_copy_is_refused_whole(registry: Registry, tmp_path: Path) -> None:
+    cell = Registry(tmp_path / "cell")
+    with pytest.raises(GateError, match="use promote"):
+        cell.copy_from(registry, "LED/1", alias="deployed")
+    with pytest.raises(RegistryError, match="its own registry"):
+        registry.copy_from(Registry(registry.root), "LED/1")
+    with pytest.raises(ModelRefError, match="no version 7"):
+        cell.copy_from(registry, "LED/7")
+    with pytest.raises(RegistryError, match="no registry at"):
+        cell.copy_from(Registry(tmp_path / "none"), "LED/1")
+    weights = registry.root / "LED" / "1" / "weights.pt"
+    weights.chmod(0o644)
+    weights.write_bytes(weights.read_bytes()[:-1] + b"x")
+    with pytest.raises(IntegrityError, match=r"weights\.pt fails its sha256 check"):
+        cell.copy_from(registry, "LED/1", alias="plain")
+    assert not cell.root.exists()  # every check came before the first write
+
+
 def test_unlisted_file_is_reported(registry: Registry) -> None:
     assert registry.verify() == []
     (registry.root / "LED" / "2" / "extra.bin").write_bytes(b"x")
