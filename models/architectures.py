@@ -40,12 +40,18 @@ class Architecture:
     pretrained_format: str | None  # "torchvision" when an ImageNet checkpoint can be loaded
 
 
-def _compact(widths: list[int] | tuple[int, ...] = DEFAULT_WIDTHS, grid: int = 1) -> nn.Module:
+def _compact(
+    widths: list[int] | tuple[int, ...] = DEFAULT_WIDTHS, grid: int = 1, keypoints: int = 0
+) -> nn.Module:
     if not widths or not all(isinstance(w, int) and w > 0 for w in widths):
         raise ArchitectureError(f"compact: widths must be positive integers, got {widths!r}")
     if isinstance(grid, bool) or not isinstance(grid, int) or not 1 <= grid <= 8:
         raise ArchitectureError(f"compact: grid must be an integer in [1, 8], got {grid!r}")
-    return CompactCNN(tuple(widths), grid)
+    if isinstance(keypoints, bool) or not isinstance(keypoints, int) or not 0 <= keypoints <= 256:
+        raise ArchitectureError(
+            f"compact: keypoints must be an integer in [0, 256], got {keypoints!r}"
+        )
+    return CompactCNN(tuple(widths), grid, keypoints)
 
 
 ARCHITECTURES: dict[str, Architecture] = {
@@ -53,7 +59,7 @@ ARCHITECTURES: dict[str, Architecture] = {
         "compact",
         "5 stride-2 conv3x3+BN+ReLU, global average pool (about 0.26 M parameters); CPU default",
         _compact,
-        {"widths": list(DEFAULT_WIDTHS), "grid": 1},
+        {"widths": list(DEFAULT_WIDTHS), "grid": 1, "keypoints": 0},
         None,
     ),
     "resnet18": Architecture(

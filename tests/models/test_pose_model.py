@@ -92,13 +92,16 @@ def _tree(root: Path) -> dict[str, tuple[int, int]]:
 
 # --- the head, the loss, the figures, the gate rule -------------------------------------------
 @pytest.mark.parametrize(
-    ("arch", "options"), [("compact", {}), ("compact", {"grid": 4}), ("resnet18", {})]
+    ("arch", "options"),
+    [("compact", {}), ("compact", {"grid": 4}), ("compact", {"keypoints": 8}), ("resnet18", {})],
 )
 def test_six_output_head_on_the_zoos_backbones(arch: str, options: dict) -> None:
     scale = (0.01, 0.01, 0.01, 0.17, 0.17, 0.35)
     net, config = build_model(arch, options, y_scale=scale, outputs=6)
-    if options:  # a 4 x 4 map of the last conv's 160 channels, flattened
+    if options.get("grid"):  # a 4 x 4 map of the last conv's 160 channels, flattened
         assert net.backbone.out_features == 160 * 16 and net.head[0].in_features == 160 * 16
+    if options.get("keypoints"):  # the pooled 160 channels and (x, y) of 8 keypoints
+        assert net.head[0].in_features == 160 + 2 * 8
     net.eval()
     assert net.head[-1].out_features == 6
     images = torch.rand(3, 3, RES, RES)
@@ -121,9 +124,27 @@ def test_six_output_head_on_the_zoos_backbones(arch: str, options: dict) -> None
     assert plain.eval()(images).shape == (3,) and "outputs" not in plain_config
     with pytest.raises(ArchitectureError, match="grid must be an integer"):
         build_model("compact", {"grid": 0})
+    with pytest.raises(ArchitectureError, match="keypoints must be an integer"):
+        build_model("compact", {"keypoints": -1})
     with pytest.raises(ArchitectureError, match="6 outputs need as many label scales"):
         build_model(arch, y_scale=0.5, outputs=6)
     assert model_config(arch, y_scale=scale, outputs=6)["y_scale"] == list(scale)
+
+
+def test_soft_argmax_keypoints_follow_a_shift_of_the_view() -> None:
+    """Each keypoint is the softmax-weighted mean position of its map: a peak at a cell gives
+    that cell's coordinates in [-1, 1], and moving the peak moves the keypoint with it."""
+    from models._compact import SpatialSoftArgmax
+
+    head = SpatialSoftArgmax()
+    maps = torch.full((1, 2, 8, 8), -30.0)
+    maps[0, 0, 2, 5] = 30.0  # row y = 2, column x = 5
+    maps[0, 1, 7, 0] = 30.0
+    out = head(maps)[0]
+    torch.testing.assert_close(out, torch.tensor([5 / 3.5 - 1, -1.0, 2 / 3.5 - 1, 1.0]))
+    between = torch.full((1, 1, 8, 8), -30.0)
+    between[0, 0, 4, 3] = between[0, 0, 4, 4] = 30.0  # two equal peaks: their midpoint, 0
+    torch.testing.assert_close(head(between)[0], torch.tensor([0.0, 4 / 3.5 - 1]))
 
 
 def test_loss_against_a_hand_computation() -> None:
