@@ -16,7 +16,8 @@ load average.  ``--train-only DIR`` trains on an existing pose dataset and repla
 the ``training`` entry of the JSON.  ``--margin M`` builds as ``vsdata build --margin M``
 does (the views warped from a render of ``r0`` ``M`` times as wide; the warp timing then
 warps from it too), ``--dof 4`` gates the training on x, y, z and rz, ``--lr`` sets its
-learning rate (default the card's).
+learning rate (default the card's: its ``[eye_in_hand] learning_rate``, and its
+``keypoints`` for the compact backbone).
 
     nice -n 19 python bench/pose.py [--views 11000] [--keep DIR] [--train-seconds 600]
         [--margin 2] [--dof 4] [--lr 0.003]
@@ -60,6 +61,7 @@ def _train(data: Path, seconds: float, dof: int, lr: float | None) -> dict[str, 
     return {
         "data": str(data),
         "arch": result.config.arch,
+        "arch_options": result.model_config["options"],
         "budget_s": seconds,
         "wall_s": round(wall, 1),
         "train_s": round(float(m["train_seconds"]), 1),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 from typing import Any
@@ -27,6 +28,18 @@ def _registry_arg(p: argparse.ArgumentParser) -> None:
         default=None,
         help="registry directory (default: $PEGVS_REGISTRY, else ~/.local/share/pegvs/registry)",
     )
+
+
+def _arch_option(text: str) -> tuple[str, Any]:
+    """``NAME=VALUE`` with VALUE read as JSON (a bare word stays a string)."""
+    name, sep, raw = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return name.strip(), value
 
 
 def _positive_int(text: str) -> int:
@@ -61,6 +74,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--arch", default=None, help="architecture (default: the card's; see vszoo archs)"
+    )
+    t.add_argument(
+        "--arch-option",
+        action="append",
+        default=[],
+        type=_arch_option,
+        metavar="NAME=VALUE",
+        help="an option of the architecture, VALUE in JSON (repeatable), e.g. keypoints=32,"
+        " grid=2, widths=[32,48,64] (see vszoo archs; default: the card's)",
     )
     _registry_arg(t)
     t.add_argument("--epochs", type=_positive_int, default=None, help="max epochs (default: card)")
@@ -326,6 +348,7 @@ def _train_and_publish(args: argparse.Namespace, replicas: Any) -> int:
 
     overrides: dict[str, Any] = {
         "arch": args.arch,
+        "arch_options": dict(args.arch_option) or None,
         "max_epochs": args.epochs,
         "learning_rate": args.lr,
         "batch_size": args.batch_size,
@@ -387,6 +410,7 @@ def _train_pose(args: argparse.Namespace, replicas: Any) -> int:
         raise ModelsError("--ddp does not apply to a pose dataset yet")
     overrides: dict[str, Any] = {
         "arch": args.arch,
+        "arch_options": dict(args.arch_option) or None,
         "max_epochs": args.epochs,
         "learning_rate": args.lr,
         "batch_size": args.batch_size,

@@ -322,6 +322,20 @@ class PoseTrainResult:
         }
 
 
+def _card_pose_defaults(card: Card, overrides: dict[str, Any]) -> None:
+    """The card's ``[eye_in_hand]`` training keys where ``overrides`` leaves them open: its
+    ``learning_rate``, and its ``keypoints`` as the compact backbone's option (another
+    architecture, or ``arch_options`` given, takes none)."""
+    eye = card.eye_in_hand
+    if eye is None:
+        return
+    if overrides.get("learning_rate") is None and eye.learning_rate is not None:
+        overrides["learning_rate"] = eye.learning_rate
+    arch = overrides.get("arch") or card.training.arch
+    if eye.keypoints and arch == "compact" and not overrides.get("arch_options"):
+        overrides["arch_options"] = {"keypoints": eye.keypoints}
+
+
 def _gate_metrics(figures: dict[str, float], prefix: str) -> dict[str, float]:
     return {f"{prefix}_{k}": figures[k] for k in figures if k != "views"}
 
@@ -341,10 +355,11 @@ def train_pose(
 
     ``card`` defaults to the dataset's component and must have ``[eye_in_hand]``;
     ``config`` defaults to the card's ``[training]`` with ``overrides`` (``arch=``,
-    ``max_epochs=``, ``max_seconds=``, ``pretrained=``, ``perturb=``, ...), its
-    augmentation reduced to the colour gains (a shift or mirror of the view changes
-    its pose).  The dataset's stored split decides: ``train`` fits, ``val`` stops early,
-    the fine draw's ``test`` views give the gate's figures.
+    ``arch_options=``, ``max_epochs=``, ``max_seconds=``, ``pretrained=``, ``perturb=``,
+    ...) and the ``[eye_in_hand]`` keys ``learning_rate`` and ``keypoints`` where the
+    overrides leave them open, its augmentation reduced to the colour gains (a shift or
+    mirror of the view changes its pose).  The dataset's stored split decides: ``train``
+    fits, ``val`` stops early, the fine draw's ``test`` views give the gate's figures.
     """
     if not (isinstance(beta, int | float) and math.isfinite(beta) and beta >= 0):
         raise TrainingError(f"beta must be a finite number >= 0 (mm per degree), got {beta!r}")
@@ -358,6 +373,7 @@ def train_pose(
     resolved = _resolve_card(card, info)  # type: ignore[arg-type]
     gate = card_gate(resolved)
     if config is None:
+        _card_pose_defaults(resolved, overrides)
         overrides.setdefault("leaky_contrast", False)
         if "augment" not in overrides or overrides["augment"] is None:
             overrides["augment"] = AugmentConfig(colour_gain=resolved.training.augment.colour_gain)

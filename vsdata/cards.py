@@ -242,6 +242,9 @@ class EyeInHand:
     # the pose regressor's deploy gate on the fine draw's held-out views
     gate_translation: float = 0.3e-3  # lateral RMSE, metres
     gate_rotation: float = math.radians(0.3)  # rotation RMSE, radians
+    # the pose regressor's training, where it differs from [training] (models.pose):
+    keypoints: int = 0  # soft-argmax keypoints of the compact backbone (0: none)
+    learning_rate: float | None = None  # None: [training] learning_rate
 
 
 @dataclass(frozen=True)
@@ -597,6 +600,8 @@ _EYE: dict[str, Parser] = {
     "height": _LENGTH,
     "gate_translation": _LENGTH,
     "gate_rotation": _quantity(_units.ANGLE),
+    "keypoints": _integer(0),
+    "learning_rate": _number(1e-8, 1.0),
 }
 _EYE_REQUIRED = ("offset", "yaw", "fovy", "image_size", "resolution", "height")
 EYE_FOVY = (math.radians(20.0), math.radians(120.0))

@@ -207,6 +207,10 @@ def test_bad_references_and_arguments(zoo: Path, tmp_path: Path) -> None:
         vszoo("train", "--data", str(tmp_path / "none"), *reg), "cannot open the dataset"
     )
     one_error_line(vszoo("train", *reg), "--data")
+    one_error_line(
+        vszoo("train", "--data", str(tmp_path), "--arch-option", "keypoints", *reg),
+        "expected NAME=VALUE",
+    )
     one_error_line(vszoo("frobnicate"), "invalid choice")
 
 

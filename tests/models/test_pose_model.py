@@ -297,7 +297,8 @@ def test_cli_trains_a_pose_dataset_and_gates_it(
 ) -> None:
     zoo = tmp_path / "zoo"
     code = vszoo(["train", "--data", str(pose_data), "--card", str(cards["strict"]),
-                  "--registry", str(zoo), "--epochs", "1", "--quiet", "--deploy"])  # fmt: skip
+                  "--registry", str(zoo), "--epochs", "1", "--quiet", "--deploy",
+                  "--arch-option", "keypoints=4"])  # fmt: skip
     captured = capsys.readouterr()
     # 1 epoch of 160 views is far from 0.3 mm / 0.3 deg: published, not deployed, exit 1
     assert code == 1, captured.err
@@ -306,6 +307,22 @@ def test_cli_trains_a_pose_dataset_and_gates_it(
     rows = Registry(zoo).list_versions()
     assert [(r.ref, r.task, r.passes_gate) for r in rows] == [("LED-pose/1", "pose", False)]
     assert "deployed" not in Registry(zoo).aliases("LED-pose")
+    assert Registry(zoo).metadata("LED-pose/1")["model_config"]["options"]["keypoints"] == 4
+
+
+def test_the_cards_pose_training_keys(
+    loose_model: PoseTrainResult, pose_data: Path, cards: dict[str, Path]
+) -> None:
+    """``[eye_in_hand] keypoints`` and ``learning_rate`` train the pose model where nothing
+    else is given; an explicit architecture option or rate replaces them."""
+    assert loose_model.model_config["options"]["keypoints"] == 32
+    assert loose_model.config.learning_rate == pytest.approx(3e-3)
+    assert loose_model.model.head[0].in_features == 160 + 2 * 32
+    other = train_pose(pose_data, card=cards["loose"], max_epochs=1, progress=False,
+                       arch_options={"grid": 2}, learning_rate=1e-3)  # fmt: skip
+    assert other.model_config["options"] == {"widths": [32, 48, 64, 96, 160], "grid": 2,
+                                             "keypoints": 0}  # fmt: skip
+    assert other.config.learning_rate == pytest.approx(1e-3)
 
 
 # --- the other task: one line, exit 2, nothing written ----------------------------------------
@@ -341,7 +358,9 @@ def test_a_model_of_the_other_task_is_refused(
         (["eval", "LED/1", "--data", str(pose_data), "--registry", r], "is an in-plane regressor"),
         (["train", "--data", str(pose_data), "--registry", r, "--refresh"], "do not apply"),
         (["train", "--data", str(synth_root), "--registry", r, "--beta", "3"], "pose dataset only"),
-    ]
+        (["train", "--data", str(pose_data), "--registry", r, "--arch-option", "zoom=2"],
+         "unknown option 'zoom'"),
+    ]  # fmt: skip
     for argv, message in cases:
         assert vszoo(argv) == 2, argv
         err = capsys.readouterr().err
