@@ -611,10 +611,7 @@ class Registry:
         model before anything is written.  Returns the version's row (as
         :meth:`list_versions` gives it).
         """
-        if alias is not None:
-            self.check_alias(alias)
-            if alias == DEPLOYED:
-                raise GateError("publish cannot set 'deployed'; use promote (it applies the gate)")
+        self._check_new_alias(alias, "publish")
         if getattr(result, "task", IN_PLANE) == POSE:
             return self._publish_pose(cast("PoseTrainResult", result), alias)
         result = cast("TrainResult", result)
@@ -855,10 +852,7 @@ class Registry:
         (registry, ref, manifest sha256).  The ``deployed`` alias goes through
         :meth:`promote` here as everywhere.
         """
-        if alias is not None:
-            self.check_alias(alias)
-            if alias == DEPLOYED:
-                raise GateError("copy cannot set 'deployed'; use promote (it applies the gate)")
+        self._check_new_alias(alias, "copy")
         source._require()
         if source.root.resolve() == self.root.resolve():
             raise RegistryError(f"{self.root}: a version cannot be copied into its own registry")
@@ -890,6 +884,14 @@ class Registry:
         return max(taken, default=0) + 1
 
     # --- aliases and the gate --------------------------------------------------------------
+    def _check_new_alias(self, alias: str | None, verb: str) -> None:
+        """An alias a new version may get as it is stored: well-formed, not ``deployed``."""
+        if alias is None:
+            return
+        self.check_alias(alias)
+        if alias == DEPLOYED:
+            raise GateError(f"{verb} cannot set 'deployed'; use promote (it applies the gate)")
+
     @staticmethod
     def check_alias(alias: str) -> None:
         """Refuse a malformed alias name, or ``latest`` (virtual)."""
