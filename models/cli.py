@@ -91,6 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--batch-size", type=_positive_int, default=None, help="batch size (default: card)"
     )
     t.add_argument("--patience", type=_positive_int, default=None, help="early-stopping patience")
+    t.add_argument(
+        "--warmup-epochs",
+        type=_positive_float,
+        default=None,
+        metavar="E",
+        help="ramp the learning rate linearly from 0 over E epochs (default: none; a pose"
+        " dataset: the card's [eye_in_hand] warmup_epochs)",
+    )
     t.add_argument("--seed", type=int, default=None, help="random seed (default: card)")
     t.add_argument("--max-seconds", type=_positive_float, default=None, help="wall-clock budget")
     t.add_argument(
@@ -353,6 +361,7 @@ def _train_and_publish(args: argparse.Namespace, replicas: Any) -> int:
         "learning_rate": args.lr,
         "batch_size": args.batch_size,
         "patience": args.patience,
+        "warmup_epochs": args.warmup_epochs,
         "seed": args.seed,
         "max_seconds": args.max_seconds,
         "pretrained": args.pretrained,
@@ -415,6 +424,7 @@ def _train_pose(args: argparse.Namespace, replicas: Any) -> int:
         "learning_rate": args.lr,
         "batch_size": args.batch_size,
         "patience": args.patience,
+        "warmup_epochs": args.warmup_epochs,
         "seed": args.seed,
         "max_seconds": args.max_seconds,
         "pretrained": args.pretrained,

@@ -324,13 +324,15 @@ class PoseTrainResult:
 
 def _card_pose_defaults(card: Card, overrides: dict[str, Any]) -> None:
     """The card's ``[eye_in_hand]`` training keys where ``overrides`` leaves them open: its
-    ``learning_rate``, and its ``keypoints`` as the compact backbone's option (another
-    architecture, or ``arch_options`` given, takes none)."""
+    ``learning_rate`` and ``warmup_epochs``, and its ``keypoints`` as the compact backbone's
+    option (another architecture, or ``arch_options`` given, takes none)."""
     eye = card.eye_in_hand
     if eye is None:
         return
     if overrides.get("learning_rate") is None and eye.learning_rate is not None:
         overrides["learning_rate"] = eye.learning_rate
+    if overrides.get("warmup_epochs") is None and eye.warmup_epochs:
+        overrides["warmup_epochs"] = eye.warmup_epochs
     arch = overrides.get("arch") or card.training.arch
     if eye.keypoints and arch == "compact" and not overrides.get("arch_options"):
         overrides["arch_options"] = {"keypoints": eye.keypoints}
@@ -356,10 +358,11 @@ def train_pose(
     ``card`` defaults to the dataset's component and must have ``[eye_in_hand]``;
     ``config`` defaults to the card's ``[training]`` with ``overrides`` (``arch=``,
     ``arch_options=``, ``max_epochs=``, ``max_seconds=``, ``pretrained=``, ``perturb=``,
-    ...) and the ``[eye_in_hand]`` keys ``learning_rate`` and ``keypoints`` where the
-    overrides leave them open, its augmentation reduced to the colour gains (a shift or
-    mirror of the view changes its pose).  The dataset's stored split decides: ``train``
-    fits, ``val`` stops early, the fine draw's ``test`` views give the gate's figures.
+    ...) and the ``[eye_in_hand]`` keys ``learning_rate``, ``warmup_epochs`` and
+    ``keypoints`` where the overrides leave them open, its augmentation reduced to the
+    colour gains (a shift or mirror of the view changes its pose).  The dataset's stored
+    split decides: ``train`` fits, ``val`` stops early, the fine draw's ``test`` views
+    give the gate's figures.
     """
     if not (isinstance(beta, int | float) and math.isfinite(beta) and beta >= 0):
         raise TrainingError(f"beta must be a finite number >= 0 (mm per degree), got {beta!r}")

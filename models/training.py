@@ -82,6 +82,7 @@ class TrainConfig:
     optimizer: str = "adamw"
     weight_decay: float = 1e-4
     schedule: str = "cosine"  # over max_epochs, or over max_seconds if that binds first
+    warmup_epochs: float = 0.0  # a linear ramp of the learning rate from 0 over these epochs
     batch_size: int = 64
     max_epochs: int = 60
     patience: int = 12
@@ -124,6 +125,8 @@ class TrainConfig:
                 f"val_fraction + test_fraction must stay below 1, got"
                 f" {self.val_fraction!r} + {self.test_fraction!r}"
             )
+        if not (isinstance(self.warmup_epochs, int | float) and self.warmup_epochs >= 0):
+            problems.append(f"warmup_epochs must be >= 0, got {self.warmup_epochs!r}")
         if self.max_seconds is not None and not (self.max_seconds > 0):
             problems.append(f"max_seconds must be positive, got {self.max_seconds!r}")
         if self.perturb is not None and not isinstance(self.perturb, PerturbSettings):
@@ -413,6 +416,7 @@ class _Run:
         train_seconds, images_seen, stop_reason = 0.0, 0, "max_epochs"
         steps_per_epoch = max(1, math.ceil(len(self.labels) / cfg.batch_size))
         total_steps, step = cfg.max_epochs * steps_per_epoch, 0
+        warmup_steps = cfg.warmup_epochs * steps_per_epoch
         gate_seconds: float | None = None
         with Progress(cfg.max_epochs, self.label, unit="epoch", enabled=self.progress) as bar:
             for epoch in range(cfg.max_epochs):
@@ -436,15 +440,16 @@ class _Run:
                     y = self.labels[idx]
                     if self.augmenter is not None:
                         x, y = self.augmenter(x, y)
-                    if cfg.schedule == "cosine":
-                        frac = step / total_steps
-                        if cfg.max_seconds:
-                            elapsed = (time.monotonic() - start) / cfg.max_seconds
-                            frac = max(frac, self.replicas.rank0_float(elapsed))
+                    if cfg.schedule == "cosine" or step < warmup_steps:
+                        lr = cfg.learning_rate * min(1.0, (step + 1) / max(warmup_steps, 1))
+                        if cfg.schedule == "cosine":
+                            frac = step / total_steps
+                            if cfg.max_seconds:
+                                elapsed = (time.monotonic() - start) / cfg.max_seconds
+                                frac = max(frac, self.replicas.rank0_float(elapsed))
+                            lr *= 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
                         for group in optimizer.param_groups:
-                            group["lr"] = (
-                                cfg.learning_rate * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
-                            )
+                            group["lr"] = lr
                     x = x.contiguous(memory_format=torch.channels_last).to(self.device)
                     loss = task.loss(forward(x), y.to(self.device), net)
                     optimizer.zero_grad(set_to_none=True)
@@ -462,6 +467,7 @@ class _Run:
                     "epoch": epoch + 1,
                     task.train_key: running / max(count, 1),
                     **val.record,
+                    "learning_rate": optimizer.param_groups[0]["lr"],  # at the epoch's end
                     "seconds": time.monotonic() - start,
                     "train_insertions": task.groups(self.train_set),
                 }

@@ -245,6 +245,7 @@ class EyeInHand:
     # the pose regressor's training, where it differs from [training] (models.pose):
     keypoints: int = 0  # soft-argmax keypoints of the compact backbone (0: none)
     learning_rate: float | None = None  # None: [training] learning_rate
+    warmup_epochs: float = 0.0  # the learning rate's linear ramp from 0
 
 
 @dataclass(frozen=True)
@@ -602,6 +603,7 @@ _EYE: dict[str, Parser] = {
     "gate_rotation": _quantity(_units.ANGLE),
     "keypoints": _integer(0),
     "learning_rate": _number(1e-8, 1.0),
+    "warmup_epochs": _number(0.0, 1000.0),
 }
 _EYE_REQUIRED = ("offset", "yaw", "fovy", "image_size", "resolution", "height")
 EYE_FOVY = (math.radians(20.0), math.radians(120.0))

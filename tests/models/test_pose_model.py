@@ -298,7 +298,7 @@ def test_cli_trains_a_pose_dataset_and_gates_it(
     zoo = tmp_path / "zoo"
     code = vszoo(["train", "--data", str(pose_data), "--card", str(cards["strict"]),
                   "--registry", str(zoo), "--epochs", "1", "--quiet", "--deploy",
-                  "--arch-option", "keypoints=4"])  # fmt: skip
+                  "--arch-option", "keypoints=4", "--warmup-epochs", "0.5"])  # fmt: skip
     captured = capsys.readouterr()
     # 1 epoch of 160 views is far from 0.3 mm / 0.3 deg: published, not deployed, exit 1
     assert code == 1, captured.err
@@ -307,7 +307,9 @@ def test_cli_trains_a_pose_dataset_and_gates_it(
     rows = Registry(zoo).list_versions()
     assert [(r.ref, r.task, r.passes_gate) for r in rows] == [("LED-pose/1", "pose", False)]
     assert "deployed" not in Registry(zoo).aliases("LED-pose")
-    assert Registry(zoo).metadata("LED-pose/1")["model_config"]["options"]["keypoints"] == 4
+    meta = Registry(zoo).metadata("LED-pose/1")
+    assert meta["model_config"]["options"]["keypoints"] == 4
+    assert meta["training"]["warmup_epochs"] == 0.5
 
 
 def test_the_cards_pose_training_keys(
@@ -317,12 +319,15 @@ def test_the_cards_pose_training_keys(
     else is given; an explicit architecture option or rate replaces them."""
     assert loose_model.model_config["options"]["keypoints"] == 32
     assert loose_model.config.learning_rate == pytest.approx(3e-3)
+    assert loose_model.config.warmup_epochs == 1
     assert loose_model.model.head[0].in_features == 160 + 2 * 32
     other = train_pose(pose_data, card=cards["loose"], max_epochs=1, progress=False,
-                       arch_options={"grid": 2}, learning_rate=1e-3)  # fmt: skip
+                       arch_options={"grid": 2}, learning_rate=1e-3,
+                       warmup_epochs=0.5)  # fmt: skip
     assert other.model_config["options"] == {"widths": [32, 48, 64, 96, 160], "grid": 2,
                                              "keypoints": 0}  # fmt: skip
     assert other.config.learning_rate == pytest.approx(1e-3)
+    assert other.config.warmup_epochs == 0.5 and other.history[0]["learning_rate"] < 1e-3
 
 
 # --- the other task: one line, exit 2, nothing written ----------------------------------------

@@ -126,6 +126,21 @@ def test_best_checkpoint_is_kept_and_early_stopping_stops(synth_root: Path) -> N
     assert result.metrics["val_mse_y"] == pytest.approx(losses[best], rel=1e-5)
 
 
+def test_the_learning_rate_warms_up_then_follows_its_schedule(synth_root: Path) -> None:
+    """``warmup_epochs`` ramps the rate linearly from 0; the history records it per epoch."""
+    kw = {**FAST, "max_epochs": 4, "learning_rate": 2e-3}
+    warm = train(synth_root, card="LED", schedule="constant", warmup_epochs=2, **kw)
+    rates = [h["learning_rate"] for h in warm.history]
+    assert rates == pytest.approx([1e-3, 2e-3, 2e-3, 2e-3])  # each epoch's last step
+    cosine = train(synth_root, card="LED", **kw)
+    assert [h["learning_rate"] for h in cosine.history] == sorted(
+        (h["learning_rate"] for h in cosine.history), reverse=True
+    )
+    assert cosine.history[0]["learning_rate"] < 2e-3 and cosine.config.warmup_epochs == 0
+    with pytest.raises(TrainingError, match="warmup_epochs must be >= 0"):
+        TrainConfig(warmup_epochs=-1)
+
+
 def test_seeded_runs_repeat(synth_root: Path) -> None:
     a = train(synth_root, card="LED", **FAST)
     b = train(synth_root, card="LED", **FAST)

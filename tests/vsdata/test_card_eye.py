@@ -24,7 +24,7 @@ def test_led_has_an_eye_in_hand_camera_and_the_others_load_without() -> None:
     assert eye is not None
     assert eye.fovy == pytest.approx(math.radians(60)) and eye.height == pytest.approx(0.2)
     assert eye.offset == pytest.approx((0.0, 0.08, 0.1)) and eye.resolution == 128
-    assert (eye.keypoints, eye.learning_rate) == (32, pytest.approx(3e-3))  # the pose training
+    assert (eye.keypoints, eye.learning_rate, eye.warmup_epochs) == (32, pytest.approx(3e-3), 1)
     assert load_card("PH").eye_in_hand is None
     assert load_card("PH").robot.max_angular_speed == pytest.approx(math.radians(30))
 
@@ -58,6 +58,7 @@ def test_robot_angular_limits(tmp_path: Path) -> None:
         ("keypoints = 32", "keypoints = -1", "eye_in_hand.keypoints"),
         ("keypoints = 32", "keypoints = 3.5", "eye_in_hand.keypoints"),
         ("learning_rate = 3e-3", "learning_rate = 2.0", "eye_in_hand.learning_rate"),
+        ("warmup_epochs = 1", "warmup_epochs = -1", "eye_in_hand.warmup_epochs"),
     ],
 )
 def test_bad_eye_in_hand(tmp_path: Path, old: str, new: str, field: str) -> None:
