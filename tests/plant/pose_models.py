@@ -35,7 +35,11 @@ def small_pose_model(root: Path) -> tuple[Path, PoseTrainResult]:
     cmd = [sys.executable, "-m", "vsdata.cli", "build", "--source", "single-image", "--card",
            str(card), "--views", "200", "--out", str(data), "--quiet"]  # fmt: skip
     subprocess.run(cmd, check=True, env=env, capture_output=True)
-    return card, train_pose(data, card=card, max_epochs=2, dof=4, progress=False)
+    # the pooled backbone at the card's [training] rate, not the card's pose defaults
+    # (keypoints, a warmup): 2 epochs of those leave a net whose PBVS aborts at once
+    return card, train_pose(data, card=card, max_epochs=2, dof=4, progress=False,
+                            arch_options={"keypoints": 0}, learning_rate=1e-3,
+                            warmup_epochs=0)  # fmt: skip
 
 
 def small_pose_registry(root: Path) -> tuple[Path, Path]:
