@@ -16,8 +16,8 @@ load average.  ``--train-only DIR`` trains on an existing pose dataset and repla
 the ``training`` entry of the JSON.  ``--margin M`` builds as ``vsdata build --margin M``
 does (the views warped from a render of ``r0`` ``M`` times as wide; the warp timing then
 warps from it too), ``--dof 4`` gates the training on x, y, z and rz, ``--lr`` sets its
-learning rate (default the card's: its ``[eye_in_hand] learning_rate``, and its
-``keypoints`` for the compact backbone).
+learning rate (default the card's: its ``[eye_in_hand] learning_rate``, with its
+``warmup_epochs`` and its ``keypoints`` for the compact backbone).
 
     nice -n 19 python bench/pose.py [--views 11000] [--keep DIR] [--train-seconds 600]
         [--margin 2] [--dof 4] [--lr 0.003]

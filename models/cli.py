@@ -53,12 +53,21 @@ def _positive_int(text: str) -> int:
 
 
 def _positive_float(text: str) -> float:
+    return _float_from(text, 0.0, "a positive number", strict=True)
+
+
+def _nonnegative_float(text: str) -> float:
+    return _float_from(text, 0.0, "a number >= 0", strict=False)
+
+
+def _float_from(text: str, bound: float, what: str, *, strict: bool) -> float:
+    """A float above ``bound`` (``strict``) or from it on."""
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not (value > bound if strict else value >= bound):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
     return value
 
 
@@ -93,11 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--patience", type=_positive_int, default=None, help="early-stopping patience")
     t.add_argument(
         "--warmup-epochs",
-        type=_positive_float,
+        type=_nonnegative_float,
         default=None,
         metavar="E",
-        help="ramp the learning rate linearly from 0 over E epochs (default: none; a pose"
-        " dataset: the card's [eye_in_hand] warmup_epochs)",
+        help="ramp the learning rate linearly from 0 over E epochs, 0: none (default: none; a"
+        " pose dataset: the card's [eye_in_hand] warmup_epochs)",
     )
     t.add_argument("--seed", type=int, default=None, help="random seed (default: card)")
     t.add_argument("--max-seconds", type=_positive_float, default=None, help="wall-clock budget")

@@ -211,6 +211,14 @@ def test_bad_references_and_arguments(zoo: Path, tmp_path: Path) -> None:
         vszoo("train", "--data", str(tmp_path), "--arch-option", "keypoints", *reg),
         "expected NAME=VALUE",
     )
+    one_error_line(
+        vszoo("train", "--data", str(tmp_path), "--warmup-epochs", "-1", *reg),
+        "expected a number >= 0",
+    )
+    one_error_line(  # 0 turns a card's warmup off: it parses, and the dataset is what fails
+        vszoo("train", "--data", str(tmp_path / "none"), "--warmup-epochs", "0", *reg),
+        "cannot open the dataset",
+    )
     one_error_line(vszoo("frobnicate"), "invalid choice")
 
 
