@@ -220,6 +220,45 @@ def plane_homography(
     return out
 
 
+def pose_from_plane_homography(
+    H: ArrayLike, K0: ArrayLike, n: ArrayLike, d: float, Kc: ArrayLike | None = None
+) -> FloatArray:
+    """``c0Tc`` from the homography ``H`` that the plane ``nᵀ X0 = d`` of ``c0`` induces
+    (the inverse of :func:`plane_homography`; any scale of ``H``).
+
+    With the plane known the decomposition is unique: ``M = K_c⁻¹ H K0 = λ Rᵀ (I − t nᵀ/d)``
+    maps every direction ``a ⊥ n`` to ``λ Rᵀ a``, so ``Rᵀ`` is the rotation (orthogonal
+    Procrustes) taking two such directions and ``n`` to ``M a/λ``, ``M b/λ`` and their
+    cross product, ``λ`` the mean length ``|M a|``; then ``M n/λ = Rᵀ (n − t/d)`` gives
+    ``t = d (n − R M n/λ)``.  A measured ``H`` is fitted in the least-squares sense.
+
+    PoseError when ``H`` is not finite or degenerate, or maps the plane behind the camera.
+    """
+    h = _finite("H", H, (3, 3))
+    k0 = _finite("K0", K0, (3, 3))
+    kc = k0 if Kc is None else _finite("Kc", Kc, (3, 3))
+    normal, dist = check_plane(n, d)
+    M = np.linalg.inv(kc) @ h @ k0
+    a = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    Ma, Mb = M @ a, M @ b
+    scale = 0.5 * (float(np.linalg.norm(Ma)) + float(np.linalg.norm(Mb)))
+    if not (math.isfinite(scale) and scale > 1e-12):
+        raise PoseError("H: degenerate (it maps the plane to a line or a point)")
+    # the sign of H's scale: the plane's point on c0's optical axis lies ahead of c too
+    if float(M[2, 2]) < 0:
+        scale = -scale
+    u, v = Ma / scale, Mb / scale
+    src = np.stack([a, b, normal], axis=1)
+    dst = np.stack([u, v, np.cross(u, v)], axis=1)
+    U, _, Vt = np.linalg.svd(dst @ src.T)
+    Rt = U @ np.diag([1.0, 1.0, float(np.linalg.det(U @ Vt))]) @ Vt
+    R = Rt.T
+    t = dist * (normal - R @ (M @ normal) / scale)
+    return homogeneous(R, t)
+
+
 def intrinsics(width: int, height: int, fovy: float) -> FloatArray:
     """``K`` of a camera whose vertical field of view ``fovy`` (radians) spans ``height``
     pixels, principal point at the centre, integer pixel coordinates at pixel centres
@@ -253,6 +292,7 @@ __all__ = [
     "inverse",
     "plane_homography",
     "plane_in",
+    "pose_from_plane_homography",
     "pose_from_vector",
     "pose_vector",
     "rescale_intrinsics",

@@ -177,10 +177,9 @@ class PbvsLog:
 class RecordingEyePlant:
     """An :class:`EyePlant` that logs what the cell's eye-in-hand camera and robot would.
 
-    Every attribute is the real plant's; ``step``, ``set_pose_target``, ``eye_view`` and
-    ``camera_pose`` (of the measured TCP) are forwarded unchanged and logged: the view is
-    the plant's own ``eye_view`` of the full capture that is logged, the robot's pose is
-    logged as it is read."""
+    Every attribute is the real plant's; ``step``, ``set_pose_target``, ``render_eye`` and
+    ``camera_pose`` (of the measured TCP) are forwarded unchanged and logged: the full
+    capture is logged as it is rendered, the robot's pose as it is read."""
 
     def __init__(self, plant: EyePlant, log: PbvsLog) -> None:
         self._plant = plant
@@ -206,12 +205,12 @@ class RecordingEyePlant:
         self._plant.set_pose_target(p, rotation)
         self._log.target(self._plant.time, p, rotation)
 
-    def eye_view(self) -> NDArray[np.uint8]:
-        """The plant's view of a capture; the full capture and the TCP pose are logged."""
+    def render_eye(self) -> NDArray[np.uint8]:
+        """The plant's capture; it and the TCP pose are logged."""
         image = self._plant.render_eye()
         self._pose_now(rate_limited=False)
         self.captures.append(self._log.image(self._plant.time, self._plant.eye_camera(), image))
-        return self._plant.eye_view(image)
+        return image
 
     def camera_pose(self, tcp_pose: ArrayLike | None = None) -> FloatArray:
         """Forwarded; of the measured TCP (no argument), that pose is logged."""

@@ -9,9 +9,11 @@ controller :class:`plant.cell.controllers.pbvs.PoseServo`.  Stop and go, one ser
 per iteration, on the simulated clock of :class:`plant.cell.clock.SimClock`:
 
 1. *capture*: the TCP held at its setpoint for the card's exposure time, then the
-   eye-in-hand camera rendered (as :func:`plant.cell.loop.run_controller` holds a capture);
-2. *inference*: the estimator maps the view to ``c0Tc``; the robot holds for the
-   estimator's time (measured, or ``inference_time``);
+   eye-in-hand camera rendered at its full size (as :func:`plant.cell.loop.run_controller`
+   holds a capture);
+2. *inference*: the estimator maps the capture to ``c0Tc`` (the net on its ``r x r`` view
+   of it, a refiner on the capture itself, :mod:`plant.cell.refine`); the robot holds for
+   the estimator's time (measured, or ``inference_time``);
 3. the servo's tick from the estimate and the robot's kinematic pose of the camera
    (``c0Tc`` of the measured TCP pose and the hand-eye transform);
 4. *motion*: the screw ``(v, ω)`` (current camera frame) applied for the servo's period
@@ -33,12 +35,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plant.cell.clock import SimClock, TimeBreakdown
 from plant.cell.controllers.pbvs import ABORTED, CONVERGED, PbvsStep, PoseServo
 from plant.cell.loop import DEFAULT_CONTROL_PERIOD
+from plant.cell.refine import PhotometricRefiner, Refinement
 from plant.cell.rotation import PoseTracker
 from plant.errors import ControllerError
 from vsdata.camera import Camera
@@ -86,20 +90,25 @@ class EyeInHandPlant(Protocol):
 
     def tcp_pose_of_camera(self, wTc: ArrayLike) -> FloatArray: ...
 
+    def render_eye(self) -> NDArray[np.uint8]: ...
+
     def eye_view(self) -> NDArray[np.uint8]: ...
 
     def eye_camera(self) -> Camera: ...
 
 
 class PoseEstimator(Protocol):
-    """Maps the eye-in-hand view (``uint8 [r, r, 3]``) to ``c0Tc`` (4x4)."""
+    """Maps the eye-in-hand capture (``uint8 [H, W, 3]`` at the card's image size) to
+    ``c0Tc`` (4x4)."""
 
-    def __call__(self, view: NDArray[np.uint8]) -> FloatArray: ...
+    def __call__(self, image: NDArray[np.uint8]) -> FloatArray: ...
 
 
 class NetEstimator:
     """The pose net: :meth:`models.pose.PoseRegressor.predict` of the view as ``c0Tc``.
 
+    A capture larger than the net's ``r x r`` views is area-averaged to them first, as
+    :meth:`plant.sim.eye_plant.EyePlant.eye_view` and the one-image dataset do.
     ``dof=4`` keeps x, y, z and rz of the estimate and drops its tilt (``θu_x = θu_y =
     0``): a model trained on a 4-DOF draw has seen no tilt, and its tilt outputs are noise
     the servo would otherwise turn the camera by."""
@@ -110,7 +119,11 @@ class NetEstimator:
         self.regressor = regressor
         self.dof = dof
 
-    def __call__(self, view: NDArray[np.uint8]) -> FloatArray:
+    def __call__(self, image: NDArray[np.uint8]) -> FloatArray:
+        r = int(self.regressor.resolution)
+        view = image
+        if image.ndim == 3 and image.shape[:2] != (r, r):
+            view = np.asarray(cv2.resize(image, (r, r), interpolation=cv2.INTER_AREA), np.uint8)
         vector = np.asarray(self.regressor.predict(view), dtype=np.float64).reshape(6)
         if self.dof == 4:
             vector[3:5] = 0.0
@@ -126,7 +139,7 @@ class SimulatorTruthEstimator:
         self.plant = plant
         self.c0Tw = inverse(check_pose(reference, "reference wTc0"))
 
-    def __call__(self, view: NDArray[np.uint8]) -> FloatArray:
+    def __call__(self, image: NDArray[np.uint8]) -> FloatArray:
         out: FloatArray = self.c0Tw @ camera_truth(self.plant)
         return out
 
@@ -140,14 +153,15 @@ def camera_truth(plant: EyeInHandPlant) -> FloatArray:
 @dataclass(frozen=True)
 class PbvsTick:
     """One iteration: the simulated time at the capture, the servo's answer, the
-    estimate ``c0Tc`` it was given, the true ``c0Tc`` at the capture and the fraction of
-    the eye-in-hand image an occluder covered."""
+    estimate ``c0Tc`` it was given, the true ``c0Tc`` at the capture, the fraction of
+    the eye-in-hand image an occluder covered and, with a refiner, its refinement."""
 
     t: float
     step: PbvsStep
     true_c0Tc: FloatArray
     estimate: FloatArray
     covered: float = 0.0
+    refinement: Refinement | None = None
 
 
 @dataclass(frozen=True)
@@ -193,6 +207,7 @@ class PbvsOutcome:
             "eye_covered_max": max((k.covered for k in self.ticks), default=0.0),
             "occluded_captures": sum(k.covered > 0 for k in self.ticks),
             "rejected": sum((k.step.reason or "").startswith("rejected") for k in self.ticks),
+            "refined": sum(k.refinement is not None and k.refinement.accepted for k in self.ticks),
         }
 
 
@@ -238,10 +253,10 @@ def run_pbvs(
         plant.step(n_exposure)
         clock.charge("capture", n_exposure * dt)
         t_capture = plant.time
-        view = plant.eye_view()
+        image = plant.render_eye()
         truth = c0Tw @ camera_truth(plant)
         began = time.perf_counter()
-        est = estimate(view)
+        est = estimate(image)
         spent = time.perf_counter() - began if inference_time is None else inference_time
         n_infer = _steps(spent, dt)
         plant.step(n_infer)
@@ -249,7 +264,10 @@ def run_pbvs(
         measured = c0Tw @ plant.camera_pose()
         step = servo.step(est, measured)
         covered = float(getattr(plant, "eye_occlusion", 0.0))
-        ticks.append(PbvsTick(t_capture, step, truth, np.asarray(est, dtype=np.float64), covered))
+        refined = estimate.last if isinstance(estimate, PhotometricRefiner) else None
+        ticks.append(
+            PbvsTick(t_capture, step, truth, np.asarray(est, dtype=np.float64), covered, refined)
+        )
         if step.done:
             status, reason = step.status, step.reason
             break

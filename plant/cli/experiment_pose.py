@@ -54,6 +54,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         " kinematics (default 1: the last estimate alone)",
     )
     p.add_argument(
+        "--refine",
+        action="store_true",
+        help="refine every estimate of the pose net by aligning the full capture to I* by the"
+        " board plane's homography (ECC; plant.cell.refine); PBVS alone only",
+    )
+    p.add_argument(
         "--max-rotation",
         type=float,
         default=5.0,
@@ -112,6 +118,7 @@ def run_pose(args: argparse.Namespace) -> int:
             inference,
             None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True)),
             args.fuse,
+            args.refine,
         )
         report["wall_s"] = round(time.perf_counter() - began, 1)
         pbvs_table.write_report(report, where)
@@ -139,6 +146,9 @@ def _chain(
     from plant.workflows import pose_chain
     from plant.workflows.pbvs_alone import AloneSettings
     from plant.workflows.pose_chain_report import table_markdown, write_report
+
+    if args.refine:
+        raise ExperimentError("--refine: PBVS alone only, not with --chain")
 
     levels = pose_chain.levels_mm(args.chain, "--chain")
     ref = _refs(args.pose_models, card)[0][1]

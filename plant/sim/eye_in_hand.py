@@ -162,6 +162,13 @@ class Reference:
     d: float
 
 
+def board_plane(camera: Camera) -> tuple[FloatArray, float]:
+    """The nominal board top (world ``z = 0``) in the frame of ``camera`` as ``nᵀX = d``:
+    ``n`` towards the board, ``d`` the camera's height above it."""
+    n: FloatArray = camera.rotation.T @ np.array([0.0, 0.0, -1.0])
+    return n, float(camera.position[2])
+
+
 class EyeRenderer:
     """Renders the eye-in-hand camera of one card: the model compiled and the GL context
     made once."""
@@ -184,8 +191,7 @@ class EyeRenderer:
         w, h = self.eye.image_size
         image = self._renderer.render(self.model, self.data, CAMERA)
         camera = camera_from_mujoco(self.model, self.data, CAMERA, w, h)
-        n = camera.rotation.T @ np.array([0.0, 0.0, -1.0])  # towards the board top, in c0
-        d = float(camera.position[2])  # the board top is z = 0
+        n, d = board_plane(camera)
         return Reference(image.copy(), camera, n, d)
 
     def render_at(self, c0Tc: FloatArray) -> NDArray[np.uint8]:

@@ -48,8 +48,10 @@ from plant.cell.pbvs_loop import (
     camera_truth,
     run_pbvs,
 )
+from plant.cell.refine import PhotometricRefiner
 from plant.errors import ExperimentError, PlantError
 from plant.sim.conditions import NONE, World, parse_world
+from plant.sim.eye_in_hand import board_plane
 from plant.sim.eye_plant import EyePlant
 from plant.sim.variation import sample_variation
 from plant.workflows.experiment.stats import wilson
@@ -144,6 +146,7 @@ class AloneSettings:
     workspace_angle: float = math.radians(90.0)
     inference_time: float | None = None  # None: the measured time
     fuse: int = 1  # captures fused through the kinematics (PbvsSettings.fuse)
+    refine: bool = False  # the net's estimates refined photometrically (plant.cell.refine)
 
     def servo_settings(self, sigma: Sequence[float]) -> PbvsSettings:
         """:class:`PbvsSettings` with the training draw's sigma (tilt floored at
@@ -175,14 +178,20 @@ def run_starts(
     conditions (default ``none``); what changes per capture (the eye view's lamps, dimming
     and occluders, :class:`plant.sim.eye_plant.EyePlant`) changes during the servo, start
     ``i``'s captures drawn from seed ``START_CAPTURES + i`` (the board that of seed 0 in
-    every start), and ``net(I*)`` is taken in the clean world."""
+    every start), and ``net(I*)`` is taken in the clean world.  With ``settings.refine``
+    every estimate of the net is refined by aligning the capture to ``I*``
+    (:class:`plant.cell.refine.PhotometricRefiner`, the nominal board's plane)."""
     cfg = settings or AloneSettings()
     clean = EyePlant(card, world=NONE)
     board = None if world is None or world == NONE else sample_variation(card, 0, world)
     try:
         wTc0 = camera_truth(clean)
-        net = None if regressor is None else NetEstimator(regressor, dof)
-        desired = (net or SimulatorTruthEstimator(clean, wTc0))(clean.eye_view())  # net(I*)
+        net: PoseEstimator | None = None if regressor is None else NetEstimator(regressor, dof)
+        reference = clean.render_eye()  # I*
+        desired = (net or SimulatorTruthEstimator(clean, wTc0))(reference)  # net(I*)
+        if net is not None and cfg.refine:
+            camera = clean.eye_camera()
+            net = PhotometricRefiner(net, reference, desired, camera.K, board_plane(camera))
         servo = PoseServo(
             desired,
             PbvsLimits.from_card(card),

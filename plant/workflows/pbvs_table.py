@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from plant.cell.refine import RefineSettings
 from plant.errors import ExperimentError
 from plant.sim.conditions import World
 from plant.workflows.pbvs_alone import (
@@ -100,8 +101,10 @@ def run_table(
     inference_time: float | None = None,
     progress: Callable[[str], None] | None = None,
     fuse: int = 1,
+    refine: bool = False,
 ) -> dict[str, Any]:
-    """Every model in every world from the same starts; the report (rows and settings)."""
+    """Every model in every world from the same starts; the report (rows and settings).
+    ``refine``: the net's estimates refined photometrically (:mod:`plant.cell.refine`)."""
     if card.eye_in_hand is None:
         raise ExperimentError(f"card {card.name!r} has no [eye_in_hand] section")
     if starts < 1 or large < 0:
@@ -116,7 +119,10 @@ def run_table(
                 points = starts_for(card, model.dof, kind, n, seed)
                 radius = LARGE_WORKSPACE if kind == "large" else AloneSettings.workspace_radius
                 settings = AloneSettings(
-                    workspace_radius=radius, inference_time=inference_time, fuse=fuse
+                    workspace_radius=radius,
+                    inference_time=inference_time,
+                    fuse=fuse,
+                    refine=refine,
                 )
                 outcomes = run_starts(
                     card, points, model.sigma, model.regressor, settings, model.dof, world
@@ -147,7 +153,8 @@ def run_table(
         "large_starts": large,
         "seed": seed,
         "settings": {
-            **AloneSettings(inference_time=inference_time, fuse=fuse).__dict__,
+            **AloneSettings(inference_time=inference_time, fuse=fuse, refine=refine).__dict__,
+            **({"refine_settings": RefineSettings().to_dict()} if refine else {}),
             "large_workspace_radius": LARGE_WORKSPACE,
         },
         "rows": rows,

@@ -27,6 +27,7 @@ from vsdata.pose import (
     intrinsics,
     inverse,
     plane_homography,
+    pose_from_plane_homography,
     pose_from_vector,
     pose_vector,
     rescale_intrinsics,
@@ -104,6 +105,25 @@ def test_homography_agrees_with_projecting_plane_points() -> None:
     pts = np.column_stack([rng.uniform(-0.05, 0.05, (50, 2)), np.zeros(50)])
     for p in pts:
         np.testing.assert_allclose(_apply(H, cam0.project(p)), cam.project(p), atol=1e-7)
+
+
+@pytest.mark.parametrize("scale", [1.0, 37.5, -0.02])
+def test_the_plane_homography_decomposes_back_to_its_pose(scale: float) -> None:
+    """With the plane known, H (at any scale) gives back c0Tc: tilted planes, big turns."""
+    rng = np.random.default_rng(3)
+    n0 = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    for _ in range(20):
+        v = np.concatenate([rng.normal(0, 0.02, 3), rng.normal(0, 0.3, 3)])
+        c0Tc = pose_from_vector(v)
+        H = plane_homography(K, c0Tc, n0, 0.2) * scale
+        np.testing.assert_allclose(pose_from_plane_homography(H, K, n0, 0.2), c0Tc, atol=1e-9)
+
+
+def test_a_degenerate_homography_is_refused() -> None:
+    with pytest.raises(PoseError, match="degenerate"):
+        pose_from_plane_homography(np.zeros((3, 3)), K, N, D)
+    with pytest.raises(PoseError, match="NaN"):
+        pose_from_plane_homography(np.full((3, 3), np.nan), K, N, D)
 
 
 def test_rescaled_intrinsics_keep_pixel_centres() -> None:

@@ -120,6 +120,8 @@ def test_a_different_model_is_not_reproduced(
     model = Registry(zoo).load_pose("LED-pose/1")
 
     class Nudged:
+        resolution = model.resolution
+
         def predict(self, view: np.ndarray) -> np.ndarray:
             return np.asarray(model.predict(view), dtype=np.float64) + 1e-7
 

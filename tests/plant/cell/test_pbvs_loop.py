@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -142,3 +143,7 @@ def test_net_estimator_gives_the_pose_and_drops_the_tilt_of_a_4dof_model() -> No
     )
     with pytest.raises(ControllerError, match="dof must be 4 or 6"):
         NetEstimator(regressor, dof=5)
+    # a full capture is area-averaged to the net's views first, as EyePlant.eye_view does
+    capture = np.random.default_rng(1).integers(0, 256, (96, 96, 3), dtype=np.uint8)
+    small = cv2.resize(capture, (32, 32), interpolation=cv2.INTER_AREA)
+    assert np.array_equal(NetEstimator(regressor)(capture), NetEstimator(regressor)(small))

@@ -50,6 +50,23 @@ def test_pbvs_alone_table_in_two_worlds(
     assert table.count("| LED-pose/1 (LED-pose/1) | 4 |") == 4
 
 
+def test_refined_pbvs_records_its_settings_and_each_runs_refinements(
+    setup: tuple[Path, Path], tmp_path: Path
+) -> None:
+    card, zoo = setup
+    out = tmp_path / "refined"
+    argv = ["experiment", "--coarse", "pose", "--cards", str(card), "--pose-registry", str(zoo),
+            "--pose-models", "LED-pose/1", "--conditions", "none", "--trials", "2",
+            "--large-trials", "0", "--inference-ms", "1", "--refine", "--out", str(out),
+            "--quiet"]  # fmt: skip
+    assert vsplant(argv) == 0
+    report = json.loads((out / "results.json").read_text())
+    assert report["settings"]["refine"] is True
+    assert report["settings"]["refine_settings"]["levels"] == [4, 2, 1]
+    runs = report["rows"][0]["runs"]
+    assert all(0 <= r["refined"] <= r["iterations"] for r in runs)
+
+
 def test_bad_input_is_one_line_and_writes_nothing(
     setup: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -63,6 +80,7 @@ def test_bad_input_is_one_line_and_writes_nothing(
         (["--cards", str(card), *model[:3], "LED-pose/9"], "LED-pose has no version 9"),
         (["--cards", str(card), *model, "--conditions", "rain"], "rain"),
         (["--cards", str(card), *model, "--chain", "x"], "--chain: expected mm values"),
+        (["--cards", str(card), *model, "--chain", "5", "--refine"], "--refine: PBVS alone"),
         (
             ["--cards", str(card), *model, "--chain", "5", "--registry", str(tmp_path / "no")],
             "LED@deployed",
