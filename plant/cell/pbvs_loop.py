@@ -247,6 +247,8 @@ def run_pbvs(
     ticks: list[PbvsTick] = []
     t_begin = plant.time
     servo.reset()
+    if isinstance(estimate, PhotometricRefiner):
+        estimate.reset()
     status, reason = TIMED_OUT, None
     while plant.time - t_begin < max_time:
         plant.set_pose_target(tracker.position, tracker.rotation)

@@ -21,17 +21,20 @@ local lamps and dimmed lights add over that.
 It is the photometric final stage of direct visual servoing (Collewet & Marchand's DVS,
 which Bateux et al. compare their CNN against), used where DVS is weak no longer: the net
 brings the camera into its basin.  Safety: the refined pose is taken only where ECC
-converged with a correlation of at least ``min_correlation`` and moved no corner of the
-image more than ``max_shift`` pixels from where the net's homography put it (a bound in
-the image, not in the pose: the net's error along the direction it cannot see, tilt
-against translation, is what the refinement is for, and moves the image little);
-otherwise the net's estimate is returned unchanged and :attr:`PhotometricRefiner.last`
-says why (an occluder across the view, or a capture outside the basin, then falls back to
-the net).
+converged with a correlation of at least ``min_correlation`` between ``I*`` and the
+capture drawn back through the refined homography; otherwise the net's estimate is
+returned unchanged and :attr:`PhotometricRefiner.last` says why (an occluder across the
+view, or a capture outside the basin, then falls back to the net).  No bound on how far
+the refinement moves the net's estimate: the net's error along the direction it cannot
+see, tilt against translation, is what the refinement is for (20 mm and 5 deg at the
+paper's spread), and at a steep view a right refinement moves the image's corners by
+hundreds of pixels; a wrong alignment shows in the correlation instead (0.01-0.06 against
+0.98 for the right one in the probes of results/pose/README.md).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -65,15 +68,14 @@ class RefineSettings:
     highpass: float = 8.0  # px of the full capture: sigma of the blur subtracted
     iterations: int = 100  # ECC iterations per level
     epsilon: float = 1e-6  # ECC's stop: the correlation's increment
-    min_correlation: float = 0.6  # of the finest level
-    max_shift: float = 64.0  # px of the full capture: a corner moved from the net's warp
+    min_correlation: float = 0.7  # of the finest level
 
     def __post_init__(self) -> None:
         if not self.levels or any(int(v) != v or v < 1 for v in self.levels):
             raise ControllerError(f"refine levels must be integers >= 1, got {self.levels}")
         if list(self.levels) != sorted(self.levels, reverse=True):
             raise ControllerError(f"refine levels must run coarse to fine, got {self.levels}")
-        for name in ("highpass", "epsilon", "max_shift"):
+        for name in ("highpass", "epsilon"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ControllerError(f"refine setting {name} must be positive, got {value!r}")
@@ -96,10 +98,11 @@ class Refinement:
 
     accepted: bool
     correlation: float | None
-    shift: float  # px: the largest corner move from the net's warp (nan where ECC failed)
+    shift: float  # px: the largest corner move from the start's warp (nan where ECC failed)
     translation: float  # m: the refined pose from the net's
     rotation: float  # rad
     reason: str | None = None
+    start: str = "net"  # where the alignment started: the net's estimate, or the "last" accepted
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (px, mm, degrees)."""
@@ -110,6 +113,7 @@ class Refinement:
             "moved_mm": self.translation * 1e3,
             "moved_deg": math.degrees(self.rotation),
             "reason": self.reason,
+            "start": self.start,
         }
 
 
@@ -169,9 +173,19 @@ class PhotometricRefiner:
         self._template = _pyramid(_grey(image, self.settings.highpass), self.settings.levels)
         self._inverse_template_pose = inverse(self.template_pose)
         self.last: Refinement | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last accepted refinement (a new run)."""
+        self._accepted: FloatArray | None = None
 
     def __call__(self, image: NDArray[np.uint8]) -> FloatArray:
-        """``c0Tc`` of the capture: refined where accepted, else the coarse estimate."""
+        """``c0Tc`` of the capture: refined where accepted, else the coarse estimate.
+
+        The alignment starts from the net's estimate, and where that is not accepted, from
+        the last accepted refinement (the camera has moved one servo step since): a capture
+        the net misjudges by more than the basin is still refined while the run is locked
+        on, instead of handing the servo the net's estimate, a jump it would abort on."""
         arr = np.asarray(image)
         if arr.shape != self.shape:
             raise ControllerError(
@@ -179,13 +193,29 @@ class PhotometricRefiner:
                 " the refinement needs the full capture"
             )
         coarse = np.asarray(self.coarse(arr), dtype=np.float64)
+        grey = _pyramid(_grey(arr, self.settings.highpass), self.settings.levels)
+        result, refined = self._refine(grey, coarse, coarse)
+        if not result.accepted and self._accepted is not None:
+            retry, again = self._refine(grey, self._accepted, coarse)
+            if retry.accepted:
+                result, refined = dataclasses.replace(retry, start="last"), again
+        self.last = result
+        if not result.accepted or refined is None:
+            return coarse
+        self._accepted = refined
+        return refined
+
+    def _refine(
+        self, grey: list[NDArray[np.float32]], start: FloatArray, coarse: FloatArray
+    ) -> tuple[Refinement, FloatArray | None]:
+        """The alignment from ``start`` (``c0Tc``) and whether it is accepted; the moves are
+        measured from ``start``'s warp and from the net's ``coarse``."""
         nan = math.nan
         try:
-            H0 = plane_homography(self.K, self._inverse_template_pose @ coarse, self.n, self.d)
+            H0 = plane_homography(self.K, self._inverse_template_pose @ start, self.n, self.d)
         except PoseError as exc:
-            self.last = Refinement(False, None, nan, nan, nan, f"the coarse estimate: {exc}")
-            return coarse
-        H, correlation, reason = self._align(arr, H0)
+            return Refinement(False, None, nan, nan, nan, f"the start: {exc}"), None
+        H, correlation, reason = self._align(grey, H0)
         refined = None
         if H is not None:
             try:
@@ -193,27 +223,25 @@ class PhotometricRefiner:
             except PoseError as exc:
                 reason = f"the aligned homography: {exc}"
         if H is None or refined is None:
-            self.last = Refinement(False, correlation, nan, nan, nan, reason)
-            return coarse
+            return Refinement(False, correlation, nan, nan, nan, reason), None
         shift = _corner_shift(H0, H, self.shape)
-        gap = pose_vector(inverse(coarse) @ refined)
-        moved_t, moved_r = float(np.linalg.norm(gap[:3])), float(np.linalg.norm(gap[3:]))
+        moved_t = moved_r = nan  # from the net's estimate, where it gave one
+        if np.all(np.isfinite(coarse)):
+            gap = pose_vector(inverse(coarse) @ refined)
+            moved_t, moved_r = float(np.linalg.norm(gap[:3])), float(np.linalg.norm(gap[3:]))
         s = self.settings
         if correlation is not None and correlation < s.min_correlation:
             reason = f"correlation {correlation:.3f} < {s.min_correlation:g}"
-        elif shift > s.max_shift:
-            reason = f"moved a corner of the image {shift:.1f} px > {s.max_shift:g} px"
-        self.last = Refinement(reason is None, correlation, shift, moved_t, moved_r, reason)
-        return refined if reason is None else coarse
+        return Refinement(reason is None, correlation, shift, moved_t, moved_r, reason), refined
 
     def _align(
-        self, image: NDArray[np.uint8], H: FloatArray
+        self, levels: list[NDArray[np.float32]], H: FloatArray
     ) -> tuple[FloatArray | None, float | None, str | None]:
-        """ECC from the homography ``H`` (I* to the capture), coarse to fine."""
+        """ECC from the homography ``H`` (I* to the capture), coarse to fine on the capture's
+        pyramid ``levels``."""
         s = self.settings
         criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, s.iterations, s.epsilon)
         correlation = None
-        levels = _pyramid(_grey(image, s.highpass), s.levels)
         H = _shifted(H, self._template[0], levels[0], s.levels[0])
         for level, template, current in zip(s.levels, self._template, levels, strict=True):
             S = np.diag([1.0 / level, 1.0 / level, 1.0])

@@ -94,6 +94,23 @@ def test_a_capture_that_does_not_match_falls_back_to_the_coarse_estimate(
     assert refine.last.reason is not None
 
 
+def test_a_failed_start_retries_from_the_last_accepted_refinement(
+    plant: EyePlant, reference: Reference
+) -> None:
+    true = _place(plant, reference.wTc0, pose_from_vector([0.003, 0.002, -0.004, 0.0, 0.06, 0.0]))
+    capture = plant.render_eye()
+    lost = np.full((4, 4), np.nan)  # the net's estimate of a capture it cannot read
+    estimates = iter([true @ pose_from_vector([0.006, 0.0, 0.0, 0.0, 0.0, 0.0]), lost, lost])
+    refine = reference.refiner(lambda image: next(estimates))
+    first = refine(capture)
+    assert refine.last is not None and refine.last.accepted and refine.last.start == "net"
+    second = refine(capture)
+    assert refine.last.accepted and refine.last.start == "last"
+    assert max(_gap(true, first)[0], _gap(true, second)[0]) < 0.1e-3
+    refine.reset()  # a new run: nothing to fall back on but the net
+    assert np.isnan(refine(capture)).all() and not refine.last.accepted
+
+
 def test_a_capture_of_another_size_is_refused(plant: EyePlant, reference: Reference) -> None:
     refine = reference.refiner(lambda image: np.eye(4))
     with pytest.raises(ControllerError, match="full capture"):
