@@ -28,8 +28,9 @@ view, or a capture outside the basin, then falls back to the net).  No bound on 
 the refinement moves the net's estimate: the net's error along the direction it cannot
 see, tilt against translation, is what the refinement is for (20 mm and 5 deg at the
 paper's spread), and at a steep view a right refinement moves the image's corners by
-hundreds of pixels; a wrong alignment shows in the correlation instead (0.01-0.06 against
-0.98 for the right one in the probes of results/pose/README.md).
+hundreds of pixels; a wrong alignment shows in the correlation instead (in a probe of 30
+captures under the eye view's occluders, the one alignment 200 mm off had 0.01, the others,
+all within 0.8 mm of the truth, 0.77-0.99).
 """
 
 from __future__ import annotations
