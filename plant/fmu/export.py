@@ -28,13 +28,14 @@ C core (``pegvs_conditions.c``) from the constants :func:`eye_condition_lines` w
 ``pegvs.cfg``: the lamps' positions, directions, diffuse/specular and active flags from
 stream ``STREAM_EYE_LAMPS``, the dimming of ``EYE_DIMMED`` and of the headlight, and the eye
 occluder (the occluders stream, camera index the card's camera count, placed in the frame of
-``eye_occluder_frame``); an eye occluder in view also counts in every fixed camera's covered
-fraction (``EyePlant._occluder_geoms``).  Capture numbering, as the Python plant's
-(``Plant._ensure_capture``): a capture is a state rendered, numbered 0, 1, ... from the
-reset; the first read of any image output of a new state (a crop, a covered fraction, the
-eye image) or an exposure's start makes it the next capture, and every later read of the
-same state is that capture again, so a master that reads the eye image and the crops at a
-state sees one capture, as ``render_eye()`` then ``crops()`` on ``EyePlant`` does.
+``eye_occluder_frame``), in a geom group that only the eye camera renders
+(``EYE_OCCLUDER_GROUP``: the fixed cameras neither see nor count it). Capture numbering, as
+the Python plant's (``Plant._ensure_capture``): a capture is a state rendered, numbered 0,
+1, ... from the reset; the first read of any image output of a new state (a crop, a covered
+fraction, the eye image) or an exposure's start makes it the next capture, and every later
+read of the same state is that capture again, so a master that reads the eye image and the
+crops at a state sees one capture, as ``render_eye()`` then ``crops()`` on ``EyePlant``
+does.
 What changes in its variable layout (:mod:`plant.fmu._variables`; the old variables keep
 their names and value references):
 

@@ -50,6 +50,15 @@ EYE_OCCLUDER = "occ_eye_"
 """Name prefix of the eye-in-hand camera's occluder bodies and geoms (slots 0..3, as a fixed
 camera's ``occ{j}_{s}``): things between the camera and the board (a cable, a second
 finger, a tweezer tip) that enter its view per capture in a world with ``occluders``."""
+EYE_OCCLUDER_GROUP = 4
+"""Their geom group, which only the eye-in-hand camera renders (:data:`EYE_GROUPS`): they
+hang in the frame of ``r0``, in front of the eye camera there, and at the in-plane stage,
+the TCP at the board, they would cut the fixed cameras' lines of sight whole (covering
+more than half of a fixed camera's crop in 3.8 % of the captures of an eye-cell collection
+at the code of 45ea788), where the ``occluders`` condition covers at most the card's
+fraction of a crop."""
+EYE_GROUPS = (*VISIBLE_GROUPS, EYE_OCCLUDER_GROUP)
+"""The geom groups the eye-in-hand camera renders."""
 EYE_LAMPS = 3
 """Lamps of the eye-in-hand view in a world with ``lights`` (the paper's three, Bateux et al.
 Sec. V-B): spot lights ``eye_lamp{i}`` above the board, each drawn per capture."""
@@ -114,7 +123,7 @@ def turning_spec(
             geom.type = mujoco.mjtGeom.mjGEOM_BOX
             geom.size = [0.001, 0.001, 0.0005]
             geom.contype = geom.conaffinity = 0
-            geom.group = 2
+            geom.group = EYE_OCCLUDER_GROUP
             geom.material = f"occ_{cond.OCCLUDER_KINDS[min(s, 2)]}"
     tcp = spec.body("tcp")
     for name, axis in zip(HINGES, np.eye(3), strict=True):
@@ -395,14 +404,6 @@ class EyePlant(Plant):
         mujoco.mj_camlight(m, self.data)
         self._eye_occluder = occ
 
-    def _occluder_geoms(self) -> tuple[list[int], tuple[bool, ...]]:
-        """The fixed cameras' occluders and the eye's: an eye occluder in the scene may be in
-        any fixed camera's view too."""
-        geoms, occluded = super()._occluder_geoms()
-        if self._eye_occluder is None or self._eye_occluder.kind is None:
-            return geoms, occluded
-        return geoms + [g for _, g in self._eye_slots], (True,) * self.card.cameras.count
-
     @property
     def eye_occlusion(self) -> float:
         """The fraction of the eye-in-hand image an occluder covers at the current capture
@@ -413,15 +414,21 @@ class EyePlant(Plant):
             return 0.0
         w, h = self.card.eye_in_hand.image_size  # type: ignore[union-attr]
         renderer = self._renderer_for(w, h, segment=True)
-        renderer.set_groups(VISIBLE_GROUPS)
+        renderer.set_groups(EYE_GROUPS)
         objid = renderer.segment(self.model, self.data, CAMERA)
-        return float(np.isin(objid, self._occluder_geoms()[0]).mean())
+        geoms = self._occluder_geoms()[0] + [g for _, g in self._eye_slots]
+        return float(np.isin(objid, geoms).mean())
 
     def render_eye(self) -> NDArray[np.uint8]:
         """A capture of the eye-in-hand camera, ``uint8 [H, W, 3]`` at the card's image size
-        (its lights and occluders; no sensor noise)."""
+        (its lights and occluders, and the fixed cameras' occluders where they are in its
+        view; no sensor noise)."""
+        self._sync()
+        self._ensure_capture()
         w, h = self.card.eye_in_hand.image_size  # type: ignore[union-attr]
-        return self.render_camera(CAMERA, w, h).copy()
+        renderer = self._renderer_for(w, h)
+        renderer.set_groups(EYE_GROUPS)
+        return renderer.render(self.model, self.data, CAMERA).copy()
 
     def eye_view(self, image: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
         """The pose net's input: ``image`` (default a new :meth:`render_eye`) area-averaged to
@@ -438,8 +445,10 @@ class EyePlant(Plant):
 
 
 __all__ = [
+    "EYE_GROUPS",
     "EYE_LAMPS",
     "EYE_OCCLUDER",
+    "EYE_OCCLUDER_GROUP",
     "HINGES",
     "KP_ROT",
     "KV_ROT",

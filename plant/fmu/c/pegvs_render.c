@@ -576,6 +576,15 @@ static int pv_render_ready(pv_instance* inst) {
   return PV_OK;
 }
 
+/* The eye-in-hand view's occluders are in a geom group of their own that only the eye camera
+ * renders (eye_plant.py EYE_OCCLUDER_GROUP, EYE_GROUPS): shown for cam_id the eye, hidden for
+ * a fixed camera.  A group the default option shows (0-2) is left as it is. */
+static void pv_eye_groups(pv_instance* inst, int cam_id) {
+  if (!inst->cfg.eye_occ) return;
+  const int g = inst->m->geom_group[inst->eye_occ_geom[0]];
+  if (g > 2 && g < mjNGROUP) inst->render->opt.geomgroup[g] = cam_id == inst->eye_id;
+}
+
 /* Model camera cam_id's w x h image of the current state into r->rgb (bottom-up rows). */
 static int pv_render_camera(pv_instance* inst, int cam_id, int w, int h) {
   pv_render* r = inst->render;
@@ -585,6 +594,7 @@ static int pv_render_camera(pv_instance* inst, int cam_id, int w, int h) {
   }
   r->cam.type = mjCAMERA_FIXED;
   r->cam.fixedcamid = cam_id;
+  pv_eye_groups(inst, cam_id);
   mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
   mjrRect rect = {0, 0, w, h};
   mjr_render(rect, &r->scn, &r->con);
@@ -622,7 +632,7 @@ static void pv_finish_crop(pv_instance* inst, int j) {
 }
 
 /* Whether geom g is one of the occluders' boxes: the fixed cameras' and, when it is in
- * view, the eye-in-hand view's (eye_plant.py EyePlant._occluder_geoms). */
+ * view, the eye-in-hand view's (which only the eye camera renders: pv_eye_groups). */
 static int pv_is_occluder_geom(const pv_instance* inst, int g) {
   for (int j = 0; j < inst->cfg.nocc; j++) {
     for (int s = 0; s < PV_OCC_SLOTS; s++) {
@@ -648,6 +658,7 @@ static int pv_segment_mask(pv_instance* inst, int cam_id, int w, int h) {
   }
   r->cam.type = mjCAMERA_FIXED;
   r->cam.fixedcamid = cam_id;
+  pv_eye_groups(inst, cam_id);
   mjv_updateScene(inst->m, inst->d, &r->opt, NULL, &r->cam, mjCAT_ALL, &r->scn);
   r->scn.flags[mjRND_SEGMENT] = 1;
   r->scn.flags[mjRND_IDCOLOR] = 1;
@@ -692,12 +703,11 @@ static int pv_segment_covered(pv_instance* inst, int j, double* value) {
 }
 
 /* Camera j's covered fraction in the capture the model shows: 0 without an occluder in
- * its view (no render; the eye-in-hand view's occluder may be in any camera's), else a
+ * its view (no render; a fixed camera does not see the eye-in-hand view's), else a
  * segmentation render (the renderer made on need). */
 static int pv_measure_covered(pv_instance* inst, int j, double* value) {
   *value = 0.0;
-  const int eye = inst->cfg.eye_occ && inst->eye_occ_in_view;
-  if (!eye && (j >= inst->cfg.nocc || !inst->occ_in_view[j])) return PV_OK;
+  if (j >= inst->cfg.nocc || !inst->occ_in_view[j]) return PV_OK;
   if (pv_render_ready(inst) != PV_OK) return PV_ERROR;
   return pv_segment_covered(inst, j, value);
 }

@@ -2,8 +2,8 @@
 dimming and its occluder drawn per capture in the C core as ``EyePlant`` draws them, so that
 ``camera.eye.image`` equals ``EyePlant.render_eye()`` and ``camera.eye.covered`` equals
 ``EyePlant.eye_occlusion`` bit for bit at every capture; the fixed cameras' crops and
-covered fractions (which count the eye occluder) as the Python plant's; the default export
-without any of it."""
+covered fractions (which neither see nor count the eye occluder) as the Python plant's; the
+default export without any of it."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ from plant.sim.conditions import parse_world
 from plant.sim.eye_in_hand import reference_tcp
 from plant.sim.eye_plant import EyePlant, euler_xyz, rotation_xyz
 from plant.sim.mjcf import build_mjcf
-from plant.sim.physics import Plant
+from plant.sim.physics import Plant, approach_position
 from vsdata.cards import load_card
 from vsdata.pose import rotation_from_thetau, thetau_from_rotation
 
@@ -151,3 +151,19 @@ def test_eye_view_changes_per_capture_under_lights_and_occluders() -> None:
     again, again_covered = _views(EyePlant(card, seed=5, world=parse_world("occluders")), 16)
     assert again_covered == covered
     assert all(np.array_equal(a, b) for a, b in zip(images, again, strict=True))
+
+
+def test_the_fixed_cameras_neither_see_nor_count_the_eye_views_occluder() -> None:
+    """At the in-plane stage (the TCP at the approach height over the hole) the eye view's
+    occluder, hung in the frame of ``r0``, lies across the fixed cameras' lines of sight: it
+    is rendered by the eye camera alone, so their covered fractions keep within the card's
+    share (they reached 1.0 when every camera rendered it)."""
+    card = load_card("LED")
+    plant = EyePlant(card, seed=3, world=parse_world("all"))
+    approach = approach_position(card)
+    fixed = []
+    for k in range(40):
+        plant.place_pose(approach + np.array([1e-4 * k, 0.0, 0.0]), np.eye(3))
+        fixed.append(float(plant.occlusion.max()))
+    assert sum(c > 0 for c in fixed) > 5  # the fixed cameras' own occluders came and went
+    assert max(fixed) <= card.conditions.occluders + 0.05, max(fixed)
