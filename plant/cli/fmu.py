@@ -83,6 +83,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     c.add_argument("--pose-registry", help="pbvs: its registry (default: $PEGVS_REGISTRY)")
     c.add_argument("--dof", type=int, choices=(4, 6), default=4, help="pbvs: estimator DOF")
     c.add_argument(
+        "--refine",
+        action="store_true",
+        help="pbvs: refine the pose net's estimates by aligning the eye image to I*"
+        " (plant.cell.refine)",
+    )
+    c.add_argument(
         "--start",
         type=float,
         nargs=6,
@@ -206,7 +212,8 @@ def _pbvs_cosim(args: argparse.Namespace) -> int:
         dof=args.dof,
         seed=args.seed,
         max_time=args.max_time,
-        estimator=args.pose_model or "simulator truth",
+        estimator=(args.pose_model or "simulator truth") + (" + refinement" if args.refine else ""),
+        refine=args.refine,
     )
     out = args.out or args.fmu.with_suffix(".pbvs.json")
     out.write_text(json.dumps(result.as_dict()) + "\n")

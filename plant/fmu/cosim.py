@@ -808,21 +808,34 @@ def run_pbvs_cosim(
     inference_time: float = 0.005,
     max_time: float = 120.0,
     estimator: str = "pose net",
+    refine: bool = False,
 ) -> PbvsCosimResult:
     """PBVS (:func:`plant.cell.pbvs_loop.run_pbvs`) through a turning eye-in-hand FMU
     (``--eye-in-hand``): the pose net ``regressor`` (None: the simulator's truth, the check
     of the loop) servos the camera from ``start`` (its ``c0Tc`` as x, y, z, θu) back to the
     desired pose ``net(I*)``.  ``r0`` and ``I*`` are the FMU's own at rest at its start
     position, unturned; the run's instance starts at rest at the start pose (``start.*`` and
-    ``start.rx/ry/rz``), as ``EyePlant.reset(p, rotation)`` starts the Python plant."""
+    ``start.rx/ry/rz``), as ``EyePlant.reset(p, rotation)`` starts the Python plant.
+    ``refine``: the net's estimates refined by aligning the FMU's eye image to ``I*``
+    (:class:`plant.cell.refine.PhotometricRefiner`, the nominal board's plane)."""
     from plant.cell.controllers.pbvs import PbvsLimits, PbvsSettings, PoseServo
-    from plant.cell.pbvs_loop import NetEstimator, SimulatorTruthEstimator, camera_truth, run_pbvs
+    from plant.cell.pbvs_loop import (
+        NetEstimator,
+        PoseEstimator,
+        SimulatorTruthEstimator,
+        camera_truth,
+        run_pbvs,
+    )
+    from plant.cell.refine import PhotometricRefiner
+    from plant.sim.eye_in_hand import board_plane
     from vsdata.pose import inverse, pose_from_vector
 
     vector = np.asarray(start, dtype=np.float64).reshape(-1)
     if vector.shape != (6,) or not np.all(np.isfinite(vector)):
         raise FmuError(f"start must be 6 finite numbers (x, y, z, θu), got {start!r}")
-    net = None if regressor is None else NetEstimator(regressor, dof)
+    if refine and regressor is None:
+        raise FmuError("the refinement refines a pose net's estimates: give a pose model")
+    net: PoseEstimator | None = None if regressor is None else NetEstimator(regressor, dof)
     with FmuPlant(fmu, seed=seed) as ref:
         if not (ref.has_hinges and ref.has_eye):
             raise FmuError(
@@ -831,7 +844,11 @@ def run_pbvs_cosim(
             )
         wTc0 = camera_truth(ref)
         hand_eye = ref.hand_eye
-        desired = np.eye(4) if net is None else net(ref.eye_view())  # net(I*)
+        reference = ref.render_eye()  # I*
+        desired = np.eye(4) if net is None else net(reference)  # net(I*)
+        if net is not None and refine:
+            camera = ref.eye_camera()
+            net = PhotometricRefiner(net, reference, desired, camera.K, board_plane(camera))
         tcp = ref.tcp_pose_of_camera(wTc0 @ pose_from_vector(vector))
         card = ref.card
     cfg = settings or PbvsSettings(gain=5.0, period=0.1, max_steps=100)

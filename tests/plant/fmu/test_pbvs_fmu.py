@@ -30,6 +30,7 @@ from plant.cell.pbvs_loop import (
     camera_truth,
     run_pbvs,
 )
+from plant.errors import FmuError
 from plant.fmu import export_fmu
 from plant.fmu.cosim import FmuPlant
 from plant.sim.eye_plant import EyePlant
@@ -240,6 +241,66 @@ def test_pbvs_with_a_pose_net_runs_alike_in_python_and_through_the_fmu(
         f" max |estimate python - fmu| {est:.3g}; wall per iteration python"
         f" {wall_ref / ref.iterations * 1e3:.1f} ms, fmu {wall_got / got.iterations * 1e3:.1f} ms"
     )
+
+
+def _refiner(
+    plant: EyePlant | FmuPlant, coarse: Any, desired: np.ndarray | None = None
+) -> tuple[Any, np.ndarray]:
+    """The refiner of ``coarse`` with ``I*`` the plant's capture at rest at ``r0``, and
+    the desired pose (default ``coarse(I*)``)."""
+    from plant.cell.refine import PhotometricRefiner
+    from plant.sim.eye_in_hand import board_plane
+
+    reference = plant.render_eye()  # I*
+    desired = coarse(reference) if desired is None else desired
+    camera = plant.eye_camera()
+    refine = PhotometricRefiner(coarse, reference, desired, camera.K, board_plane(camera))
+    return refine, desired
+
+
+def test_refined_pbvs_runs_alike_in_python_and_through_the_fmu(
+    pose_net: tuple[Card, Any, Path],
+) -> None:
+    """The refinement aligns the FMU's eye image as it does the Python plant's (the same
+    bytes): refined estimates, refinements, steps and the end agree exactly, with a coarse
+    estimate the refinement takes (the truth 4 mm off along the view's centre) and with the
+    pose net through :func:`run_pbvs_cosim` (``refine=True``)."""
+    from plant.fmu.cosim import run_pbvs_cosim
+
+    card, regressor, fmu_path = pose_net
+    vector = (0.003, -0.002, 0.002, 0.0, 0.0, math.radians(6.0))
+    wTc0, start = _reference(card, vector)
+    bias = pose_from_vector([0.004, 0.0, 0.0, 0.0, -0.02, 0.0])
+    plant = _python_plant(card)
+    try:
+        truth = SimulatorTruthEstimator(plant, wTc0)
+        refine, desired = _refiner(plant, lambda image: truth(image) @ bias)
+        plant.reset(start[:3, 3], start[:3, :3])
+        ref = _run(plant, wTc0, desired, refine)[0]
+    finally:
+        plant.close()
+    with FmuPlant(fmu_path, seed=SEED) as at_r0, _fmu_plant(fmu_path, start) as fmu:
+        fmu_truth = SimulatorTruthEstimator(fmu, wTc0)  # of the run; I* of the FMU at r0
+        refine, _ = _refiner(at_r0, lambda image: fmu_truth(image) @ bias, desired)
+        got = _run(fmu, wTc0, desired, refine)[0]
+    assert all(k.refinement is not None and k.refinement.accepted for k in ref.ticks)
+    assert ref.status == "converged" and ref.translation_error < 0.5e-3
+    assert _compare(ref, got, atol=0.0) == 0.0
+    assert [k.refinement for k in ref.ticks] == [k.refinement for k in got.ticks]
+    plant = _python_plant(card)
+    try:
+        refine, desired = _refiner(plant, NetEstimator(regressor, dof=4))
+        plant.reset(start[:3, 3], start[:3, :3])
+        net_run = _run(plant, wTc0, desired, refine)[0]
+    finally:
+        plant.close()
+    cosim = run_pbvs_cosim(
+        fmu_path, regressor, vector, seed=SEED, settings=NET_SETTINGS, refine=True
+    )
+    assert _compare(net_run, cosim.outcome, atol=0.0) == 0.0
+    assert [k.refinement for k in net_run.ticks] == [k.refinement for k in cosim.outcome.ticks]
+    with pytest.raises(FmuError, match="pose model"):
+        run_pbvs_cosim(fmu_path, None, vector, seed=SEED, refine=True)
 
 
 def test_cosim_cli_runs_pbvs_through_the_fmu(
