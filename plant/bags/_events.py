@@ -29,12 +29,13 @@ event              fields besides ``event`` and ``insertion``
 ``pbvs_start``     a PBVS run (:mod:`plant.bags.pbvs`): ``reference`` (4x4 ``wTc0``),
                    ``hand_eye`` (4x4 ``tcpTc``), ``desired`` (4x4 ``c0Tc*``), ``reference_stamp``
                    (ns of the eye image ``I*``), ``resolution``, ``dof``, ``settings``,
-                   ``limits``, ``start`` [6] (the start's ``c0Tc`` as x, y, z, θu: truth)
+                   ``limits``, ``start`` [6] (the start's ``c0Tc`` as x, y, z, θu: truth),
+                   ``refine`` (null, or the refinement's ``settings``, ``K`` and ``plane``)
 ``pbvs_step``      ``iteration`` (1-based), ``capture_stamp`` (ns of the eye image),
                    ``measured_stamp`` (ns of the TCP pose the servo was given), ``estimate``
                    (4x4 ``c0Tc``), ``v`` [3], ``w`` [3], ``status``, ``reason``,
                    ``error_translation``, ``error_rotation``, ``clamped``, ``true_c0Tc``
-                   (4x4, truth), ``covered``
+                   (4x4, truth), ``covered``, ``refined`` (null without a refinement)
 ``pbvs_end``       ``status``, ``reason``, ``iterations``, ``time``, ``true_c0Tc`` (4x4, truth)
 =================  ==========================================================================
 

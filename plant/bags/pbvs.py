@@ -55,11 +55,14 @@ from plant.cell.pbvs_loop import (
     EyeInHandPlant,
     NetEstimator,
     PbvsOutcome,
+    PoseEstimator,
     camera_truth,
     run_pbvs,
 )
-from plant.errors import BagError
+from plant.cell.refine import PhotometricRefiner, RefineSettings
+from plant.errors import BagError, ControllerError
 from plant.sim.conditions import NONE, World, parse_world
+from plant.sim.eye_in_hand import board_plane
 from plant.sim.eye_plant import EyePlant
 from plant.sim.render import close_shared_renderers
 from vsdata.camera import Camera
@@ -256,9 +259,12 @@ def record_pbvs(
     compressed_images: bool = False,
     rate: float = DEFAULT_RATE,
     world: World | str = NONE,
+    refine: bool = False,
 ) -> dict[str, Any]:
     """Record ``runs`` PBVS runs of the pose net ``regressor`` (registry ref ``model``) into a
-    bag; returns a JSON-ready summary.
+    bag; returns a JSON-ready summary.  ``refine``: the net's estimates refined by aligning
+    each capture to ``I*`` (:class:`plant.cell.refine.PhotometricRefiner`); its settings,
+    intrinsics and plane are logged with every run, so a replay refines alike.
 
     As :func:`plant.workflows.pbvs_alone.run_starts` does, ``r0`` and ``net(I*)`` come from
     the clean plant (world ``none``, seed 0); run ``k`` servos in ``world`` on the plant of
@@ -286,8 +292,18 @@ def record_pbvs(
         wTc0 = camera_truth(clean)
         hand_eye = clean.hand_eye
         reference_image = clean.render_eye()
-        desired = net(clean.eye_view(reference_image))  # net(I*)
+        desired = net(reference_image)  # net(I*)
         eye_camera = clean.eye_camera()
+        estimator: PoseEstimator = net
+        refinement = None
+        if refine:
+            n, d = board_plane(eye_camera)
+            estimator = PhotometricRefiner(net, reference_image, desired, eye_camera.K, (n, d))
+            refinement = {
+                "settings": estimator.settings.to_dict(),
+                "K": eye_camera.K.tolist(),
+                "plane": [*(float(v) for v in n), d],
+            }
         with BagWriter(out, fmt, compressed_images=compressed_images) as bag:
             t0 = NS
             bag.write_event(
@@ -327,6 +343,7 @@ def record_pbvs(
                         limits=dataclasses.asdict(limits),
                         start=[float(v) for v in start],
                         inference_time=inference_time,
+                        refine=refinement,
                     )
                     recording = RecordingEyePlant(plant, log)
                     recording._pose_now(rate_limited=False)
@@ -334,7 +351,7 @@ def record_pbvs(
                     outcome = run_pbvs(
                         cast(EyeInHandPlant, recording),
                         servo,
-                        net,
+                        estimator,
                         wTc0,
                         inference_time=inference_time,
                     )
@@ -401,10 +418,34 @@ def _log_steps(log: PbvsLog, recording: RecordingEyePlant, outcome: PbvsOutcome)
             clamped=bool(step.clamped),
             true_c0Tc=_matrix(tick.true_c0Tc),
             covered=float(tick.covered),
+            refined=None if tick.refinement is None else tick.refinement.accepted,
         )
 
 
 # --- replay -----------------------------------------------------------------------
+
+
+def _refiner(
+    logged: Any, net: NetEstimator, reference: NDArray[np.uint8], desired: FloatArray, where: str
+) -> PhotometricRefiner | None:
+    """The refiner a run was recorded with (its ``pbvs_start`` field ``refine``: settings,
+    intrinsics, plane), around ``net``, with the logged ``I*``; None for a run without."""
+    if logged is None:
+        return None
+    try:
+        cfg = dict(logged["settings"])
+        cfg["levels"] = tuple(cfg["levels"])
+        plane = [float(v) for v in logged["plane"]]
+        return PhotometricRefiner(
+            net,
+            reference,
+            desired,
+            np.asarray(logged["K"], dtype=np.float64),
+            (np.asarray(plane[:3]), plane[3]),
+            RefineSettings(**cfg),
+        )
+    except (KeyError, TypeError, ValueError, IndexError, ControllerError) as exc:
+        raise BagError(f"{where}: field 'refine': {exc}") from None
 
 
 def _pose_field(fields: dict[str, Any], key: str, where: str) -> FloatArray:
@@ -503,8 +544,10 @@ def replay_pbvs(bag: str | Path, regressor: Any, *, model: str = "") -> dict[str
         def view(img: NDArray[np.uint8], r: int = r) -> NDArray[np.uint8]:
             return np.asarray(cv2.resize(img, (r, r), interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
-        desired = net(view(image_at(f.get("reference_stamp"), f"{where}: I*")))
+        reference = image_at(f.get("reference_stamp"), f"{where}: I*")
+        desired = net(view(reference))
         desired_exact, desired_diff = _same(desired, logged_desired)
+        refiner = _refiner(f.get("refine"), net, reference, desired, where)
         s = dict(f["settings"])
         if s.get("sigma") is not None:
             s["sigma"] = tuple(s["sigma"])
@@ -520,7 +563,8 @@ def replay_pbvs(bag: str | Path, regressor: Any, *, model: str = "") -> dict[str
             if servo.status != "running":
                 rows.append({"iteration": g.get("iteration"), "replayed": False, "exact": False})
                 continue
-            est = net(view(image_at(g.get("capture_stamp"), at)))
+            capture = image_at(g.get("capture_stamp"), at)
+            est = net(view(capture)) if refiner is None else refiner(capture)
             pose = poses.get(g.get("measured_stamp"))  # type: ignore[arg-type]
             if pose is None:
                 raise BagError(f"{at}: no TCP pose stamped {g.get('measured_stamp')!r}")

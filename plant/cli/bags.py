@@ -86,6 +86,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     pbvs.add_argument(
         "--inference-ms", type=float, default=5.0, help="time charged per estimate (5 ms)"
     )
+    pbvs.add_argument(
+        "--refine",
+        action="store_true",
+        help="refine the pose net's estimates by aligning each capture to I* (plant.cell.refine)",
+    )
     add_conditions_argument(rec)
     rec.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -223,6 +228,7 @@ def _record_pbvs(args: argparse.Namespace, card: Card, world: World) -> int:
         compressed_images=args.images == "png",
         rate=args.rate,
         world=world,
+        refine=args.refine,
     )
     if args.json:
         json.dump(summary, sys.stdout, indent=2)

@@ -34,11 +34,11 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return small_pose_registry(tmp_path_factory.mktemp("pbvs-bag"))
 
 
-def _record(card: Path, zoo: Path, out: Path, fmt: str, capsys: Any) -> dict[str, Any]:
+def _record(card: Path, zoo: Path, out: Path, fmt: str, capsys: Any, *extra: str) -> dict[str, Any]:
     argv = ["record", "--card", str(card), "--controller", "pbvs", "--pose-model", "LED-pose/1",
             "--pose-registry", str(zoo), "--conditions", "none", "--insertions", "1",
             "--max-steps", str(STEPS), "--stop-mm", "0.02", "--stop-deg", "0.01",
-            "--format", fmt, "--out", str(out), "--json", "--quiet"]  # fmt: skip
+            "--format", fmt, "--out", str(out), "--json", "--quiet", *extra]  # fmt: skip
     assert vsplant(argv) == 0
     summary: dict[str, Any] = json.loads(capsys.readouterr().out)
     return summary
@@ -56,6 +56,12 @@ def _messages(bag: Path) -> dict[str, list[tuple[int, Any]]]:
     assert types["/pegvs/tcp/target"] == "geometry_msgs/msg/PoseStamped"
     assert types["/tf_static"] == "tf2_msgs/msg/TFMessage"
     return out
+
+
+def _messages_of(bag: Path, topic: str) -> list[tuple[int, Any]]:
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(conns)]
 
 
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros1"])
@@ -109,6 +115,25 @@ def test_record_replay_reproduces_every_pbvs_step(
     assert (replayed["status"], replayed["logged_status"]) == ("aborted", "aborted")
     assert report["max_diff"] == {"estimate": 0.0, "v": 0.0, "w": 0.0}
     assert json.loads((out / "replay.json").read_text())["exact"] is True
+
+
+def test_a_refined_recording_is_refined_alike_on_replay(
+    setup: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--refine``: the refinement's settings, intrinsics and plane travel in ``pbvs_start``;
+    the replay refines the logged (PNG, lossless) captures alike, every step bit for bit."""
+    card, zoo = setup
+    bag = tmp_path / "refined"
+    summary = _record(card, zoo, bag, "ros2-mcap", capsys, "--refine", "--images", "png")
+    (run,) = summary["runs"]
+    events = [json.loads(m.data) for _, m in _messages_of(bag, "/pegvs/events")]
+    (start,) = [e for e in events if e["event"] == "pbvs_start"]
+    assert start["refine"]["settings"]["levels"] == [4, 2, 1] and len(start["refine"]["plane"]) == 4
+    steps = [e for e in events if e["event"] == "pbvs_step"]
+    assert len(steps) == run["iterations"] and all(isinstance(e["refined"], bool) for e in steps)
+    assert sum(e["refined"] for e in steps) == run["refined"]
+    report = replay_pbvs(bag, Registry(zoo).load_pose("LED-pose/1"), model="LED-pose/1")
+    assert report["exact"] is True and report["steps"] == run["iterations"]
 
 
 def test_a_different_model_is_not_reproduced(
