@@ -44,7 +44,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="insertions of the run at most (default: the card's collection plus"
         " --servo-insertions, at least 40)",
     )
-    p.add_argument("--min-insertions", type=int, default=10, help="insertions before training")
+    p.add_argument(
+        "--min-insertions",
+        type=int,
+        default=None,
+        help="insertions before the first training (default: half the card's collection,"
+        " the paper's 10 for a card of 20)",
+    )
     p.add_argument("--retrain-every", type=int, default=4, help="new insertions per retraining")
     p.add_argument(
         "--servo-insertions", type=int, default=10, help="stop after this many servoed insertions"

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 import time
@@ -73,12 +74,22 @@ def default_max_insertions(card: Card, settings: ConfigureSettings) -> int:
     return max(MIN_MAX_INSERTIONS, card.collection.insertions + settings.servo_insertions)
 
 
+def default_min_insertions(card: Card) -> int:
+    """The insertions before the first training when ``min_insertions`` is not set: half
+    the card's own collection, at least 3.  The paper trains after ten, half of the 20 most
+    cards here collect; DSUB collects 50 because its model generalises only from about 30
+    (``cards/DSUB.toml``), and a first training on ten of them (test 0.15-0.24 mm against
+    its 0.1 mm gate) took the two cores for 200 s while the collection ran
+    (``bench/configure.json``)."""
+    return max(3, math.ceil(card.collection.insertions / 2))
+
+
 @dataclass(frozen=True)
 class ConfigureSettings:
     """How the loop collects, when it trains, and what counts as drift."""
 
     max_insertions: int | None = None  # None: default_max_insertions(card, settings)
-    min_insertions: int = 10  # the paper's ten insertions before the first training
+    min_insertions: int | None = None  # before the first training (None: default_min_insertions)
     retrain_every: int = 4  # new insertions needed before another training
     servo_insertions: int = 10  # stop after this many servoed insertions (0: run to max)
     max_collected: int | None = None  # stop collecting after this many insertions, then wait
@@ -457,7 +468,10 @@ def configure(
 
     ``make_trainer`` builds the trainer instead of a ``vszoo train`` child process (the
     fleet's Ray task, :class:`plant.fleet.configure.RayTrainer`)."""
-    if settings.min_insertions < 3:
+    min_insertions = (
+        default_min_insertions(card) if settings.min_insertions is None else settings.min_insertions
+    )
+    if min_insertions < 3:
         raise ExperimentError("min_insertions must be >= 3 (the split needs train, val and test)")
     writer = DatasetWriter.open(data) if (data / "info.json").exists() else None
     trainer = (
@@ -566,12 +580,9 @@ def configure(
                 if settings.servo_insertions and servoed >= settings.servo_insertions:
                     break
             full = settings.max_collected is not None and collected >= settings.max_collected
-            needed = settings.min_insertions if trainer.trained_on == 0 else settings.retrain_every
+            needed = min_insertions if trainer.trained_on == 0 else settings.retrain_every
             if servo is None and trainer.process is None:  # never start over an unread result
-                if (
-                    collected >= settings.min_insertions
-                    and collected - trainer.trained_on >= needed
-                ):
+                if collected >= min_insertions and collected - trainer.trained_on >= needed:
                     trainer.start(collected)
                     event(i, "train", f"training started on {collected} insertions")
                 elif full:
@@ -583,7 +594,7 @@ def configure(
             while servo is None:
                 if trainer.process is None:
                     first_training = trainer.trained_on == 0
-                    needed = settings.min_insertions if first_training else settings.retrain_every
+                    needed = min_insertions if first_training else settings.retrain_every
                     if collected - trainer.trained_on < needed:
                         break
                     trainer.start(collected)

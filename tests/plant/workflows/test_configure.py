@@ -26,6 +26,7 @@ from plant.workflows.configure import (
     TrainingOutcome,
     configure,
     default_max_insertions,
+    default_min_insertions,
 )
 from vsdata.cards import load_card, resolve_card_path
 
@@ -361,6 +362,49 @@ def test_the_default_cap_leaves_room_for_the_cards_own_collection() -> None:
     assert default_max_insertions(dsub, ConfigureSettings()) == 60  # + 10 servoed
     assert default_max_insertions(dsub, ConfigureSettings(servo_insertions=1)) == 51
     assert default_max_insertions(led, ConfigureSettings()) == 40  # never below 40
+
+
+def test_the_first_training_waits_for_half_the_cards_collection() -> None:
+    # the paper's ten of a card of 20; DSUB, which generalises from about 30 of its 50, 25
+    assert default_min_insertions(load_card("LED")) == 10
+    assert default_min_insertions(load_card("DSUB")) == 25
+
+
+class _StartRecorder:
+    """A trainer that records when the loop starts it and never finishes."""
+
+    def __init__(self, *_: Any) -> None:
+        self.process: object | None = None
+        self.trained_on = 0
+        self.started: list[int] = []
+
+    def start(self, insertions: int) -> None:
+        self.started.append(insertions)
+        self.trained_on, self.process = insertions, object()
+
+    def reap(self, wait: bool = False) -> None:
+        return None
+
+    def stop(self) -> None:
+        self.process = None
+
+
+@pytest.mark.slow
+def test_without_min_insertions_the_loop_trains_at_half_the_cards_collection(
+    tmp_path: Path,
+) -> None:
+    text = resolve_card_path("LED").read_text().replace("insertions = 20", "insertions = 6")
+    (tmp_path / "LED6.toml").write_text(text)
+    card = load_card(tmp_path / "LED6.toml")
+    trainers: list[_StartRecorder] = []
+
+    def make(*args: Any) -> _StartRecorder:
+        trainers.append(_StartRecorder(*args))
+        return trainers[-1]
+
+    settings = ConfigureSettings(max_insertions=4, samples=4)
+    configure(card, tmp_path / "reg", tmp_path / "data", settings, lambda _m: None, make)
+    assert trainers[0].started == [3]  # half of 6, not the paper's 10
 
 
 @pytest.mark.slow
