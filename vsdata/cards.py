@@ -142,6 +142,9 @@ class Collection:
     search_tolerance: float
     search_radius: float
     centring_resolution: float  # metres; 0: the label is the raw success position
+    # optional: the configure loop's first training waits for this many insertions
+    # (None: half of ``insertions``, plant.workflows.configure.default_min_insertions)
+    first_training: int | None = None
 
 
 @dataclass(frozen=True)
@@ -441,6 +444,7 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
         "search_tolerance": _LENGTH,
         "search_radius": _LENGTH,
         "centring_resolution": _LENGTH0,
+        "first_training": _integer(3),
     },
     "training": {
         "arch": _text,
@@ -458,6 +462,7 @@ _SCHEMA: dict[str, dict[str, Parser]] = {
 
 _OPTIONAL: dict[str, frozenset[str]] = {
     "cameras": frozenset({"subframes"}),
+    "collection": frozenset({"first_training"}),
     "robot": frozenset(
         {
             "guard_height",
@@ -827,6 +832,11 @@ def _check_consistency(source: str, card: Card) -> None:
         )
     if card.collection.search_radius < card.collection.search_tolerance:
         raise CardError(source, "collection.search_radius", "must be at least the search tolerance")
+    first = card.collection.first_training
+    if first is not None and first > card.collection.insertions:
+        raise CardError(
+            source, "collection.first_training", "must not exceed collection.insertions"
+        )
     robot = card.robot
     if robot.guard_height is not None and robot.guard_height > robot.approach_height:
         raise CardError(source, "robot.guard_height", "must not exceed the approach height")

@@ -75,12 +75,14 @@ def default_max_insertions(card: Card, settings: ConfigureSettings) -> int:
 
 
 def default_min_insertions(card: Card) -> int:
-    """The insertions before the first training when ``min_insertions`` is not set: half
-    the card's own collection, at least 3.  The paper trains after ten, half of the 20 most
-    cards here collect; DSUB collects 50 because its model generalises only from about 30
-    (``cards/DSUB.toml``), and a first training on ten of them (test 0.15-0.24 mm against
-    its 0.1 mm gate) took the two cores for 200 s while the collection ran
-    (``bench/configure.json``)."""
+    """The insertions before the first training when ``min_insertions`` is not set: the
+    card's ``[collection] first_training``, else half its own collection, at least 3.  The
+    paper trains after ten, half of the 20 most cards here collect; DSUB collects 50
+    because its model generalises only from about 30 (``cards/DSUB.toml``), and a first
+    training on ten of them (test 0.15-0.24 mm against its 0.1 mm gate) took the two cores
+    for 200 s while the collection ran."""
+    if card.collection.first_training is not None:
+        return card.collection.first_training
     return max(3, math.ceil(card.collection.insertions / 2))
 
 

@@ -108,6 +108,16 @@ CASES = {
         "collection.centring_resolution",
         "below half the clearance",
     ),
+    "first training beyond the collection": (
+        _sub(r"^insertions = 20$", "insertions = 20\nfirst_training = 21"),
+        "collection.first_training",
+        "must not exceed collection.insertions",
+    ),
+    "first training below a split": (
+        _sub(r"^insertions = 20$", "insertions = 20\nfirst_training = 2"),
+        "collection.first_training",
+        "must be at least 3",
+    ),
     # The cameras must be able to work (vsdata._camera_fit).
     "crop outgrows the image": (
         _sub(r"^fovy = .*$", 'fovy = "2.8 deg"'),  # a longer focal length: a larger crop

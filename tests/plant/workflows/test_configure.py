@@ -364,10 +364,11 @@ def test_the_default_cap_leaves_room_for_the_cards_own_collection() -> None:
     assert default_max_insertions(led, ConfigureSettings()) == 40  # never below 40
 
 
-def test_the_first_training_waits_for_half_the_cards_collection() -> None:
-    # the paper's ten of a card of 20; DSUB, which generalises from about 30 of its 50, 25
+def test_the_first_training_waits_for_half_the_cards_collection_or_its_own_count() -> None:
+    # the paper's ten of a card of 20; DSUB, which generalises from about 30 of its 50, says 30
     assert default_min_insertions(load_card("LED")) == 10
-    assert default_min_insertions(load_card("DSUB")) == 25
+    dsub = load_card("DSUB")
+    assert default_min_insertions(dsub) == dsub.collection.first_training == 30
 
 
 class _StartRecorder:
