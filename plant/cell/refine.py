@@ -63,7 +63,7 @@ ECC_BLUR = 3
 
 @dataclass(frozen=True)
 class RefineSettings:
-    """The pyramid, the image filter, ECC's stop rule and the acceptance bounds."""
+    """The pyramid, the image filter, ECC's stop rule and the correlation it must reach."""
 
     levels: tuple[int, ...] = (4, 2, 1)  # downscale factors, coarse to fine
     highpass: float = 8.0  # px of the full capture: sigma of the blur subtracted
@@ -246,7 +246,7 @@ class PhotometricRefiner:
         H = _shifted(H, self._template[0], levels[0], s.levels[0])
         for level, template, current in zip(s.levels, self._template, levels, strict=True):
             S = np.diag([1.0 / level, 1.0 / level, 1.0])
-            mask = np.full(template.shape, 255, dtype=np.uint8)  # every pixel of I*
+            mask = np.full(current.shape, 255, dtype=np.uint8)  # every pixel of the capture
             warp = (S @ H @ np.linalg.inv(S)).astype(np.float32)
             try:
                 correlation, aligned = cv2.findTransformECC(
