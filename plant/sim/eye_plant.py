@@ -423,12 +423,8 @@ class EyePlant(Plant):
         """A capture of the eye-in-hand camera, ``uint8 [H, W, 3]`` at the card's image size
         (its lights and occluders, and the fixed cameras' occluders where they are in its
         view; no sensor noise)."""
-        self._sync()
-        self._ensure_capture()
         w, h = self.card.eye_in_hand.image_size  # type: ignore[union-attr]
-        renderer = self._renderer_for(w, h)
-        renderer.set_groups(EYE_GROUPS)
-        return renderer.render(self.model, self.data, CAMERA).copy()
+        return self.render_camera(CAMERA, w, h, EYE_GROUPS).copy()
 
     def eye_view(self, image: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
         """The pose net's input: ``image`` (default a new :meth:`render_eye`) area-averaged to

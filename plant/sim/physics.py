@@ -610,13 +610,15 @@ class Plant:
         """Where each camera's crop lies in its full image (nominal calibration)."""
         return self._crops.geometries
 
-    def render_camera(self, camera: str, width: int, height: int) -> NDArray[np.uint8]:
-        """An image of any model camera (e.g. ``overview``) at another size (pictures only;
-        the current capture's lights and occluders, no sensor noise)."""
+    def render_camera(
+        self, camera: str, width: int, height: int, groups: Sequence[int] = VISIBLE_GROUPS
+    ) -> NDArray[np.uint8]:
+        """An image of any model camera (e.g. ``overview``) at another size, of the geom
+        ``groups`` (the current capture's lights and occluders, no sensor noise)."""
         self._sync()
         self._ensure_capture()
         renderer = self._renderer_for(width, height)
-        renderer.set_groups(VISIBLE_GROUPS)
+        renderer.set_groups(groups)
         return renderer.render(self.model, self.data, camera)
 
     def close(self) -> None:
