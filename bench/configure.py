@@ -11,7 +11,9 @@ world as the baseline of the same run (the ratio is the cost of the conditions).
 Each configure collects until a model passes the gate, as the loop of Fig. 2 does
 (``--cap`` stops collecting at the card's own collection size and waits for the
 training, as the README's main job does), and stops after one servoed insertion
-(``--servo-insertions 1``).
+(``--servo-insertions 1``).  The simulated cell runs at the loop's default CPU niceness
+(:mod:`plant.workflows.cell_thread`); ``--cell-niceness 0`` gives the loop before the
+cell yielded the cores to the trainer, the baseline of that change.
 
 Figure to reach (issue 11): <= 300 s per card in the default world, on this
 2-core machine when it is otherwise quiet.  The load average before and after
@@ -20,7 +22,8 @@ every run is recorded: a figure measured beside other jobs says so.
 Prints the figures and writes ``bench/configure.json``.
 
     python bench/configure.py [--cards PH,LED,C1,DSUB,C2] [--worlds default[,none]]
-                              [--seed 0] [--cap] [--out bench/configure.json]
+                              [--seed 0] [--cap] [--cell-niceness N]
+                              [--out bench/configure.json]
 """
 
 from __future__ import annotations
@@ -46,10 +49,11 @@ CARDS = ("PH", "LED", "C1", "DSUB", "C2")
 
 
 def configure_once(
-    card: str, world: str, seed: int, tmp: Path, cap: bool = False
+    card: str, world: str, seed: int, tmp: Path, cap: bool = False, niceness: int | None = None
 ) -> dict[str, Any]:
     """Configure ``card`` from nothing in ``world`` (``cap``: collecting at most the card's
-    own collection size, as the README's main job does); the loop's figures and wall time."""
+    own collection size, as the README's main job does; ``niceness``: the cell's, None the
+    loop's default); the loop's figures and wall time."""
     max_collected = load_card(card).collection.insertions if cap else None
     cmd = [
         sys.executable,
@@ -60,6 +64,7 @@ def configure_once(
         *("--registry", str(tmp / "registry"), "--data", str(tmp / card)),
         *("--servo-insertions", "1", "--json"),
         *(() if max_collected is None else ("--max-collected", str(max_collected))),
+        *(() if niceness is None else ("--cell-niceness", str(niceness))),
     ]
     load_before = list(os.getloadavg())
     t0 = time.perf_counter()
@@ -77,6 +82,7 @@ def configure_once(
         "card": card,
         "world": world,
         "seed": seed,
+        "cell_niceness": report["cell_niceness"],
         "deployed": report["deployed"],
         "seconds_to_gate": on[0]["wall_time"] if on else None,
         "insertions_to_gate": on[0]["insertion"] if on else None,
@@ -100,6 +106,13 @@ def main() -> int:
     parser.add_argument(
         "--cap", action="store_true", help="collect at most the card's collection size"
     )
+    parser.add_argument(
+        "--cell-niceness",
+        type=int,
+        default=None,
+        help="the simulated cell's CPU niceness (default: the loop's; 0: equal shares with the"
+        " trainer, the loop before the cell yielded)",
+    )
     parser.add_argument("--out", type=Path, default=HERE / "configure.json")
     args = parser.parse_args()
     cards = [c.strip() for c in args.cards.split(",") if c.strip()]
@@ -110,7 +123,9 @@ def main() -> int:
             for world in worlds:
                 where = Path(tmp) / f"{card}-{world}"
                 where.mkdir()
-                row = configure_once(card, world, args.seed, where, cap=args.cap)
+                row = configure_once(
+                    card, world, args.seed, where, cap=args.cap, niceness=args.cell_niceness
+                )
                 runs.append(row)
                 took = row["seconds_to_gate"]
                 verdict = (

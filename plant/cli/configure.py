@@ -15,6 +15,7 @@ from pathlib import Path
 
 from plant.errors import ExperimentError
 from plant.sim.conditions import add_conditions_argument, parse_world
+from plant.workflows.cell_thread import CELL_NICENESS
 from plant.workflows.configure import ConfigureSettings, DriftEvent, LoopReport, configure
 from vsdata.cards import load_card
 
@@ -48,8 +49,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--min-insertions",
         type=int,
         default=None,
-        help="insertions before the first training (default: half the card's collection,"
-        " the paper's 10 for a card of 20)",
+        help="insertions before the first training (default: the card's [collection]"
+        " first_training, else half its collection, the paper's 10 for a card of 20)",
     )
     p.add_argument("--retrain-every", type=int, default=4, help="new insertions per retraining")
     p.add_argument(
@@ -63,6 +64,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="collect at most this many insertions, then wait for the training",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--cell-niceness",
+        type=int,
+        default=CELL_NICENESS,
+        metavar="N",
+        help="CPU niceness of the simulated cell's thread, so that a training beside it gets"
+        f" the cores first, as beside a real robot (0..19, default {CELL_NICENESS}; 0: equal"
+        " shares; Linux)",
+    )
     d = p.add_argument_group(
         "drift",
         "A one-sided CUSUM of the servoed insertions' retrospective residual r (where the"
@@ -172,6 +182,8 @@ def _settings(args: argparse.Namespace) -> ConfigureSettings:
         raise ExperimentError("--drift-at must be >= 0")
     if not args.trust_radius >= 0:
         raise ExperimentError("--trust-radius must be >= 0")
+    if not 0 <= args.cell_niceness <= 19:
+        raise ExperimentError(f"--cell-niceness must be within 0..19, got {args.cell_niceness}")
     settings = ConfigureSettings(
         max_insertions=args.max_insertions,
         min_insertions=args.min_insertions,
@@ -188,6 +200,7 @@ def _settings(args: argparse.Namespace) -> ConfigureSettings:
         train_args=tuple(args.train_arg) + (("--device", args.device) if args.device else ()),
         world=world.name,
         eye_in_hand=args.eye_in_hand,
+        cell_niceness=args.cell_niceness,
     )
     return settings
 

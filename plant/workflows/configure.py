@@ -28,6 +28,7 @@ insertions and the cell time it cost (:func:`drift_events`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import subprocess
@@ -48,6 +49,7 @@ from plant.cell.servo_model import ServoModel, load_servo
 from plant.errors import ExperimentError, PlantError, ServoModelError, TrainerOutputError
 from plant.sim.physics import Plant
 from plant.sim.variation import Variation, sample_variation
+from plant.workflows.cell_thread import CELL_NICENESS, CellThread
 from plant.workflows.collect import (
     collection_plant,
     label_position,
@@ -108,6 +110,9 @@ class ConfigureSettings:
     drift_kind: str = "camera"  # "camera": camera 0 knocked by 3 mm; "lighting": gain x 0.3
     train_args: tuple[str, ...] = ()  # extra arguments of `vszoo train`
     world: str = "default"  # the cell's conditions (plant.sim.conditions): none, default, all
+    # the simulated cell runs at this CPU niceness (CellThread), the trainer at the caller's:
+    # a real cell's robot does not share the trainer's cores (0: equal shares)
+    cell_niceness: int = CELL_NICENESS
     eye_in_hand: bool = False  # the coarse stage's cell (plant.workflows.collect.collection_plant)
 
 
@@ -282,6 +287,7 @@ class LoopReport:
     servo_switched_on_at: int | None = None
     deployed: str | None = None
     drift_events: list[DriftEvent] = field(default_factory=list)
+    cell_niceness: int | None = None  # the CPU niceness the cell ran at (CellThread)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -291,6 +297,7 @@ class LoopReport:
             "servo_switched_on_at": self.servo_switched_on_at,
             "deployed": self.deployed,
             "drift_events": [e.as_dict() for e in self.drift_events],
+            "cell_niceness": self.cell_niceness,
         }
 
 
@@ -510,6 +517,8 @@ def configure(
     )
     # --drift-at counts the run's insertions: the change is on from insertion first + N
     drift_from = end if settings.drift_at is None else first + settings.drift_at
+    cell = CellThread(settings.cell_niceness)
+    report.cell_niceness = cell.niceness
     try:
         for i in range(first, end):
             finished = trainer.reap()
@@ -528,23 +537,18 @@ def configure(
             drifted = i >= drift_from
             if drifted:
                 variation = drifted_variation(variation, settings.drift_kind)
-            plant = collection_plant(card, variation, seed, settings.eye_in_hand)
-            try:
-                record = _one_insertion(card, plant, servo, _trust_radius(card, settings))
-                cell_time += record["time"]["total"]
-                if servo is None and record["success"] and not full:
-                    try:
-                        writer, centring_time = _collect(
-                            card, plant, data, writer, record, seed, samples, i,
-                            settings.eye_in_hand,
-                        )  # fmt: skip
-                    except PlantError as exc:  # nothing written for this insertion
-                        event(i, "collect-failed", f"no samples from this insertion: {exc}")
-                    else:
-                        cell_time += centring_time
-                        collected += 1
-            finally:
-                plant.close()
+            record, writer, centring_time, failure = cell.run(
+                functools.partial(
+                    _insertion_in_cell, card, settings, data, writer, servo, variation, seed,
+                    samples, i, collect=servo is None and not full,
+                )
+            )  # fmt: skip
+            cell_time += record["time"]["total"]
+            if failure is not None:  # nothing written for this insertion
+                event(i, "collect-failed", f"no samples from this insertion: {failure}")
+            elif centring_time is not None:
+                cell_time += centring_time
+                collected += 1
             record.update(
                 {
                     "index": i,
@@ -610,6 +614,7 @@ def configure(
                     report.servo_switched_on_at = end
     finally:
         trainer.stop()
+        cell.close()
     if servo is not None:
         report.deployed = servo.ref
     report.drift_events = drift_events(report.insertions, detections)
@@ -669,6 +674,37 @@ def _after_training(
         return servo
     event(i, "train-error", f"training failed (exit {code}): {err}")
     return servo
+
+
+def _insertion_in_cell(
+    card: Card,
+    settings: ConfigureSettings,
+    data: Path,
+    writer: DatasetWriter | None,
+    servo: ServoModel | None,
+    variation: Variation,
+    seed: int,
+    samples: int,
+    index: int,
+    collect: bool,
+) -> tuple[dict[str, Any], DatasetWriter | None, float | None, PlantError | None]:
+    """One insertion of the loop, in the cell's thread: its record, the dataset's writer,
+    the centring time of an insertion collected into ``data`` (None: none collected), and
+    the error that kept a successful insertion's samples out (nothing written for it)."""
+    plant = collection_plant(card, variation, seed, settings.eye_in_hand)
+    try:
+        record = _one_insertion(card, plant, servo, _trust_radius(card, settings))
+        if not (collect and record["success"]):
+            return record, writer, None, None
+        try:
+            writer, centring_time = _collect(
+                card, plant, data, writer, record, seed, samples, index, settings.eye_in_hand
+            )
+        except PlantError as exc:
+            return record, writer, None, exc
+        return record, writer, centring_time, None
+    finally:
+        plant.close()
 
 
 def _one_insertion(

@@ -12,6 +12,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -434,3 +435,29 @@ def test_eye_in_hand_configures_in_the_coarse_stages_cell(tmp_path: Path) -> Non
         lines = [line for line in proc.stderr.splitlines() if line.strip()]
         assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
         assert not out.exists()
+
+
+def _own_niceness() -> int:
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="a thread's own nice value is Linux's")
+def test_the_cell_yields_the_cores_and_the_trainer_keeps_the_callers_priority(
+    tmp_path: Path,
+) -> None:
+    caller = _own_niceness()
+    at_start: list[int] = []
+
+    class Recorder(_StartRecorder):
+        def start(self, insertions: int) -> None:
+            at_start.append(_own_niceness())  # what a trainer forked here inherits
+            super().start(insertions)
+
+    settings = ConfigureSettings(max_insertions=3, min_insertions=3, samples=4)
+    card = load_card("LED")
+    report = configure(
+        card, tmp_path / "reg", tmp_path / "data", settings, lambda _m: None, Recorder
+    )
+    assert report.cell_niceness == max(caller, 19) == report.as_dict()["cell_niceness"]
+    assert at_start == [caller] and _own_niceness() == caller
+    assert len(report.insertions) == 3
