@@ -2,12 +2,13 @@
 
 In Fig. 2 the robot inserts while the trainer trains.  In a real cell the two do not
 compete: the robot's motion costs the trainer no CPU.  Here both are programs on the same
-few cores, and the simulation (physics, llvmpipe's rendering threads) took about half of
+few cores, and the simulation (physics, llvmpipe's rendering threads) took a good part of
 them from a training that ran beside it: DSUB's first training, on 30 insertions, took
-~300 s beside the collection where it takes ~130 s alone (``bench/configure-dsub.json``).
-Run at a high niceness, the cell gets the cores the trainer leaves (data loading, the
-evaluation between epochs) and all of them when no training runs, and the loop's
-decisions stay those of Fig. 2: collection goes on during the training.
+~300 s beside the collection (``bench/configure-dsub.json``, 2e8be4e) where it takes
+~195 s alone; with the cell at niceness 19, ~215 s (``bench/configure.json``, 259167e).
+Run at a high niceness, the cell gets the cores the trainer leaves (a small net's
+training keeps about 1.4 of 2 cores busy here) and all of them when no training runs,
+and the loop's decisions stay those of Fig. 2: collection goes on during the training.
 
 On Linux the nice value is a thread's own, inherited by the threads it starts (Mesa's
 rendering threads, OpenMP's of a servo model's inference), and by the processes forked
