@@ -3,7 +3,7 @@
 Each summary is the ``--json`` output of one ``vszoo train`` run (``RUNS`` gives its
 arguments) on the first insertions of one configure run's data (``snapshot.py``).
 
-    python results/configure/table.py c1-schedule|dsub-schedule
+    python results/configure/table.py c1-schedule|dsub-schedule|first20
 """
 
 from __future__ import annotations
@@ -29,6 +29,11 @@ RUNS = {  # folder: {summary: (card, insertions, the arguments beside COMMON)}
         "noaug": ("C1", 10, OLD + " --no-augment"),
         "base-20": ("C1", 20, OLD),
         "lr3-20": ("C1", 20, "--lr 3e-3 --epochs 60 --patience 60"),
+    },
+    "first20": {  # seed-1 data: the bench's configure runs at 1e1985c; s0: c1-schedule's
+        "LED-s1": ("LED", 20, "--lr 1e-3 --epochs 60 --patience 60"),
+        "C1-s1-lr3": ("C1", 20, "--lr 3e-3 --epochs 60 --patience 60"),
+        "C1-s0-lr3": ("C1", 20, "--lr 3e-3 --epochs 60 --patience 60"),
     },
     "dsub-schedule": {
         "base": ("DSUB", 30, OLD + " --deploy"),

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -55,3 +56,14 @@ def test_an_exception_of_the_work_reaches_the_caller() -> None:
 def test_a_niceness_out_of_range_is_refused(niceness: int) -> None:
     with pytest.raises(ExperimentError, match=r"within 0\.\.19"):
         CellThread(niceness)
+
+
+@pytest.mark.parametrize("value", ["-1", "20"])
+def test_vsplant_configure_refuses_a_niceness_out_of_range(tmp_path: Path, value: str) -> None:
+    where = ["--registry", str(tmp_path / "reg"), "--data", str(tmp_path / "data")]
+    cmd = [sys.executable, "-m", "plant.cli", "configure", "--card", "LED", *where]
+    proc = subprocess.run([*cmd, "--cell-niceness", value], capture_output=True, text=True)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "--cell-niceness must be within 0..19" in lines[0]
+    assert not any(tmp_path.iterdir())  # nothing written
