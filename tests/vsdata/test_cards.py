@@ -109,12 +109,12 @@ CASES = {
         "below half the clearance",
     ),
     "first training beyond the collection": (
-        _sub(r"^insertions = 20$", "insertions = 20\nfirst_training = 21"),
+        _sub(r"^first_training = 20$", "first_training = 21"),
         "collection.first_training",
         "must not exceed collection.insertions",
     ),
     "first training below a split": (
-        _sub(r"^insertions = 20$", "insertions = 20\nfirst_training = 2"),
+        _sub(r"^first_training = 20$", "first_training = 2"),
         "collection.first_training",
         "must be at least 3",
     ),

@@ -366,8 +366,11 @@ def test_the_default_cap_leaves_room_for_the_cards_own_collection() -> None:
 
 
 def test_the_first_training_waits_for_half_the_cards_collection_or_its_own_count() -> None:
-    # the paper's ten of a card of 20; DSUB, which generalises from about 30 of its 50, says 30
-    assert default_min_insertions(load_card("LED")) == 10
+    # the paper's ten of a card of 20; DSUB, which generalises from about 30 of its 50, says
+    # 30, LED (whose first model from 10 failed the gate at one of two seeds) all its 20
+    assert load_card("PH").collection.first_training is None
+    assert default_min_insertions(load_card("PH")) == 10
+    assert default_min_insertions(load_card("LED")) == 20
     dsub = load_card("DSUB")
     assert default_min_insertions(dsub) == dsub.collection.first_training == 30
 
@@ -396,6 +399,7 @@ def test_without_min_insertions_the_loop_trains_at_half_the_cards_collection(
     tmp_path: Path,
 ) -> None:
     text = resolve_card_path("LED").read_text().replace("insertions = 20", "insertions = 6")
+    text = text.replace("first_training = 20\n", "")  # the rule's default, not LED's own
     (tmp_path / "LED6.toml").write_text(text)
     card = load_card(tmp_path / "LED6.toml")
     trainers: list[_StartRecorder] = []
