@@ -35,12 +35,14 @@ CELL_NICENESS = 19
 
 
 def _lower_own_priority(niceness: int, reached: list[int]) -> None:
-    if sys.platform == "linux" and niceness > 0:
-        thread = threading.get_native_id()
-        now = os.getpriority(os.PRIO_PROCESS, thread)
-        # raising a nice value needs no privilege; lowering it would
-        os.setpriority(os.PRIO_PROCESS, thread, min(19, max(now, niceness)))
-    reached.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+    if sys.platform != "linux":  # a process-wide nice value: leave the caller's
+        reached.append(os.nice(0) if hasattr(os, "nice") else 0)
+        return
+    thread = threading.get_native_id()
+    now = os.getpriority(os.PRIO_PROCESS, thread)
+    if niceness > now:  # raising a nice value needs no privilege; lowering it would
+        os.setpriority(os.PRIO_PROCESS, thread, niceness)
+    reached.append(os.getpriority(os.PRIO_PROCESS, thread))
 
 
 class CellThread:
