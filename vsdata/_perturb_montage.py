@@ -3,7 +3,7 @@
 One row per sample; a group of columns (one per camera) for the clean crops, then one
 group per item of the spec (:mod:`vsdata.perturb`), each drawn with its own seed
 ``(seed, row, item)``, so the same arguments give the same picture.  Each perturbed
-tile with a ``patch`` carries the fraction of the crop it covers.
+tile with a ``patch`` or ``bars`` carries the fraction of the crop it covers.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def draw_perturb_montage(
                 img = np.ascontiguousarray(img, dtype=np.uint8)
                 if g == 0:
                     _text(img, f"{ident} #{k} {info.cameras[cam].name}", (4, 14), 0.4)
-                elif chains[g - 1].uses_photos:
+                elif chains[g - 1].occludes:
                     _text(img, f"covered {fractions[g][cam]:.2f}", (4, tile - 6), 0.4)
                 x0 = g * (group_w + gap) + cam * tile
                 canvas[y0 : y0 + tile, x0 : x0 + tile] = img

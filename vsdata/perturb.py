@@ -21,10 +21,19 @@ name           what                                                        defau
 ``patch``      occlusion by a superpixel: a random SLIC segment of a random   0.1      (0, 0.5]
                photograph, scaled to cover the fraction S of the crop and
                pasted at a random position (turned/flipped at random)
+``bars``       occlusion by thin straight objects: one bar (a cable, a pin)    0.1      (0, 0.25]
+               or two parallel prongs (a tweezer tip) reaching in from a
+               random edge, tilted up to 20 deg, of one drawn colour, shaded
+               like a cylinder; together about the fraction S of the crop
 ``blur``       Gaussian blur, sigma S pixels (``cv2.GaussianBlur``)          1        (0, 8]
 ``noise``      additive Gaussian noise, sigma S grey levels per pixel and   5        (0, 64]
                channel (windows of a bank of normals: :data:`NOISE_BANK`)
 =============  ==========================================================  =======  ========
+
+``bars`` is not the paper's.  Its superpixels are blobs; what made a connector's model
+misjudge a crop was a thin straight occluder, a tweezer's two prongs over its two rows of
+leads, which look like more leads (results/configure/README.md).  Bars teach a model that
+lead-like stripes can lie over the part.
 
 Eq. 10 multiplies the image by the sum of the lights alone, which blacks out whatever
 no light reaches; here the sum carries an ambient term ``a ~ U(max(0, 1 - S/2), 1)`` (a
@@ -68,7 +77,7 @@ from numpy.typing import NDArray
 
 from vsdata.errors import PerturbError
 
-ORDER = ("intensity", "glow", "patch", "blur", "noise")
+ORDER = ("intensity", "glow", "patch", "bars", "blur", "noise")
 """Every perturbation, in the order they are applied."""
 
 
@@ -83,6 +92,7 @@ KINDS: dict[str, _Kind] = {
     "intensity": _Kind(20.0, 128.0, "grey levels"),
     "glow": _Kind(1.0, 4.0, "(peak gain)"),
     "patch": _Kind(0.1, 0.5, "(covered fraction of the crop)"),
+    "bars": _Kind(0.1, 0.25, "(covered fraction of the crop)"),
     "blur": _Kind(1.0, 8.0, "px"),
     "noise": _Kind(5.0, 64.0, "grey levels"),
 }
@@ -149,6 +159,11 @@ class Chain:
         """Whether it pastes photograph segments (``patch``)."""
         return any(p.name == "patch" for p in self.steps)
 
+    @property
+    def occludes(self) -> bool:
+        """Whether it covers part of a crop (``patch`` or ``bars``)."""
+        return any(p.name in ("patch", "bars") for p in self.steps)
+
     def apply(
         self,
         crops: NDArray[np.uint8],
@@ -162,12 +177,16 @@ class Chain:
         arr = _check_crops(crops)
         lead, r = arr.shape[:-3], arr.shape[-2]
         flat = arr.reshape(-1, r, r, 3).astype(np.float32)
-        covered = np.zeros(len(flat))
+        cover = np.zeros(flat.shape[:3], np.float32)  # per pixel, the union of the occluders
         for step in self.steps:
             if step.name == "patch":
-                covered = _patch(flat, step.strength, rng, photos or load_photos("train"))
+                mask = _patch(flat, step.strength, rng, photos or load_photos("train"))
+                np.maximum(cover, mask, out=cover)
+            elif step.name == "bars":
+                np.maximum(cover, _bars(flat, step.strength, rng), out=cover)
             else:
                 _APPLY[step.name](flat, step.strength, rng)
+        covered = cover.mean(axis=(1, 2), dtype=np.float64)
         np.clip(flat, 0, 255, out=flat)
         flat += 0.5  # to the nearest grey level (the cast truncates)
         out = flat.astype(np.uint8).reshape(arr.shape)
@@ -176,10 +195,10 @@ class Chain:
 
 @dataclass(frozen=True)
 class Perturbed:
-    """What :meth:`Chain.apply` gives: the images and the fraction of each crop a patch covers."""
+    """What :meth:`Chain.apply` gives: the images and the fraction of each crop occluded."""
 
     images: NDArray[np.uint8]
-    covered: NDArray[np.float64]  # [...] (0 without a patch)
+    covered: NDArray[np.float64]  # [...] (0 without a patch or bars)
 
 
 def _step(text: str) -> Perturbation:
@@ -439,10 +458,10 @@ def _resized(seg: Segment, scale: float, r: int) -> tuple[NDArray[np.float32], N
 
 def _patch(
     x: NDArray[np.float32], fraction: float, rng: np.random.Generator, photos: Photos
-) -> NDArray[np.float64]:
+) -> NDArray[np.float32]:
     n, r = len(x), x.shape[1]
     target = fraction * r * r
-    covered = np.zeros(n)
+    covered = np.zeros((n, r, r), np.float32)
     for k in range(n):
         for _ in range(_PATCH_TRIES):
             pool = photos.segments[int(rng.integers(len(photos.segments)))]
@@ -461,8 +480,68 @@ def _patch(
         y0, x0 = int(rng.integers(r - h + 1)), int(rng.integers(r - w + 1))
         region = x[k, y0 : y0 + h, x0 : x0 + w]
         region[mask] = rgb[mask]
-        covered[k] = mask.sum() / (r * r)
+        covered[k, y0 : y0 + h, x0 : x0 + w] = mask
     return covered
+
+
+BAR_REACH = (0.4, 1.4)
+"""How far a bar's tip reaches in from its edge, as a fraction of the side (uniform, from
+no less than the fraction needs at :data:`BAR_MAX_WIDTH`); past 1 it crosses the crop.
+The plant's tweezer reaches 0.4-1.0."""
+BAR_TILT = math.radians(20.0)
+"""A bar's direction is its edge's inward normal turned by up to this (uniform)."""
+BAR_MAX_WIDTH = 0.25
+"""A bar is at most this fraction of the side wide (the plant's tweezer prongs too)."""
+BAR_GAP = (2.0, 4.0)
+"""Two prongs' centre lines lie this many bar widths apart (uniform)."""
+_INWARD = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))  # from x = 0, x = r, y = 0, y = r
+
+
+def _bars(x: NDArray[np.float32], fraction: float, rng: np.random.Generator) -> NDArray[np.float32]:
+    """Paint ``bars`` into ``x`` ``[n, r, r, 3]``; returns the coverage ``[n, r, r]`` in [0, 1].
+
+    Each bar is a half-infinite strip ending at its tip, antialiased: a pixel's coverage is
+    its overlap with the strip across and at the tip (a box filter one pixel wide)."""
+    n, r = len(x), x.shape[1]
+    centres = np.arange(r, dtype=np.float32) + 0.5
+    py, px = np.meshgrid(centres, centres, indexing="ij")
+    cover = np.zeros((n, r, r), np.float32)
+    for k in range(n):
+        count = int(rng.integers(1, 3))
+        edge = int(rng.integers(4))
+        tilt = rng.uniform(-BAR_TILT, BAR_TILT)
+        # long enough to cover the fraction at the widest (a single bar at 0.25 crosses)
+        shortest = max(BAR_REACH[0], fraction / (count * BAR_MAX_WIDTH))
+        reach = rng.uniform(shortest, max(shortest, BAR_REACH[1])) * r
+        along_edge = rng.uniform(0.1, 0.9) * r
+        gap = rng.uniform(*BAR_GAP)
+        steel = rng.random() < 0.5
+        colour = (
+            rng.uniform(115, 240) + rng.uniform(-8, 8, 3) if steel else rng.uniform(0, 255, 3)
+        ).astype(np.float32)
+        inside = min(reach, float(r))  # the length of a bar within the crop, near enough
+        width = float(np.clip(fraction * r * r / (count * inside), 1.0, BAR_MAX_WIDTH * r))
+        ix, iy = _INWARD[edge]
+        c, s = math.cos(tilt), math.sin(tilt)
+        dx, dy = c * ix - s * iy, s * ix + c * iy  # the inward direction, turned
+        t, side = along_edge, float(r)
+        ex, ey = ((0.0, t), (side, t), (t, 0.0), (t, side))[edge]  # where its axis enters
+        along = (px - ex) * dx + (py - ey) * dy
+        normal = (py - ey) * dx - (px - ex) * dy
+        tip = np.clip(reach + 0.5 - along, 0, 1)
+        shape = np.zeros((r, r), np.float32)
+        shade = np.zeros((r, r), np.float32)
+        for b in range(count):
+            across = normal - (b - 0.5 * (count - 1)) * gap * width
+            part = np.clip(0.5 * width + 0.5 - np.abs(across), 0, 1) * tip
+            t = np.clip(across / (0.5 * width), -1, 1)
+            shade = np.where(part > shape, 0.6 + 0.4 * np.sqrt(1 - t * t), shade)
+            np.maximum(shape, part, out=shape)
+        paint = shape[..., None]
+        x[k] *= 1 - paint
+        x[k] += paint * shade[..., None] * colour
+        cover[k] = shape
+    return cover
 
 
 # --- training augmentation --------------------------------------------------------------

@@ -98,6 +98,39 @@ def test_patch_covers_its_strength(r: int, fraction: float, eval_photos: object)
     assert abs(result.covered.mean() - fraction) <= 0.02 * fraction
 
 
+@pytest.mark.parametrize("r", [32, 64, 128])
+@pytest.mark.parametrize("fraction", [0.05, 0.1, 0.25])
+def test_bars_are_thin_straight_occluders_covering_their_strength(r: int, fraction: float) -> None:
+    from scipy import ndimage
+
+    magenta = np.zeros((60, r, r, 3), np.uint8)
+    magenta[..., 0], magenta[..., 2] = 255, 255
+    result = parse_chain(f"bars:{fraction}").apply(magenta, np.random.default_rng(2))
+    changed = np.any(result.images != magenta, axis=-1)
+    # what it reports is what it painted: the antialiased edge pixels count in part
+    assert np.all(changed.mean(axis=(1, 2)) >= result.covered - 1e-9)
+    # the fraction: the median crop at the strength; a bar near a side leaves the crop
+    assert abs(float(np.median(result.covered)) - fraction) <= 0.1 * fraction + 2.0 / r
+    assert np.all(result.covered <= 1.1 * fraction + 2.0 / r)
+    # thin and straight: every painted piece is long for its width (one or two per crop)
+    for mask in changed:
+        labels, count = ndimage.label(mask)
+        assert 1 <= count <= 2
+        for k in range(1, count + 1):
+            yx = np.argwhere(labels == k).astype(float)
+            if len(yx) >= 4 * r * 0.4:  # a piece not cut short by a side of the crop
+                spread = np.sort(np.linalg.eigvalsh(np.cov(yx.T)))
+                assert spread[1] >= 2.0 * spread[0], spread
+
+
+def test_occluders_report_their_union() -> None:
+    flat = np.full((40, 64, 64, 3), 128, np.uint8)
+    rng = np.random.default_rng
+    both = parse_chain("patch:0.1+bars:0.1").apply(flat, rng(4), load_photos("eval")).covered
+    assert np.all(both <= 0.2 + 0.02) and np.all(both >= 0.1 - 0.02)
+    assert np.all(parse_chain("glow+noise").apply(flat, rng(4)).covered == 0)
+
+
 def test_noise_blur_intensity_and_glow_follow_their_definitions() -> None:
     grey = np.full((16, 64, 64, 3), 128, np.uint8)
     noisy = parse_chain("noise:8").apply(grey, np.random.default_rng(0)).images
@@ -143,9 +176,13 @@ def test_spec_grammar_defaults_order_and_round_trip() -> None:
 @pytest.mark.parametrize(
     "spec,needle",
     [
-        ("glare", "unknown perturbation 'glare' (known: intensity, glow, patch, blur, noise)"),
+        (
+            "glare",
+            "unknown perturbation 'glare' (known: intensity, glow, patch, bars, blur, noise)",
+        ),
         ("noise:100", "'noise': strength must lie in (0, 64] grey levels, got 100.0"),
         ("patch:0.8", "'patch': strength must lie in (0, 0.5]"),
+        ("bars:0.3", "'bars': strength must lie in (0, 0.25] (covered fraction of the crop)"),
         ("blur:0", "'blur': strength must lie in (0, 8] px"),
         ("glow:-1", "strength must lie in (0, 4]"),
         ("noise:nan", "strength must lie in (0, 64]"),
