@@ -360,6 +360,10 @@ class _Run:
             task = InPlaneTask(info, gate_mm)
         self.task: RunTask = task
         self.train_set, self.val_set = train, val
+        # the initial weights come from torch's global generator, which torch seeds at
+        # random in every process: without this a run's seed did not fix its start, and
+        # the same training gave C1 a test RMSE of 0.053 mm once and 0.063 mm the next time
+        torch.manual_seed(cfg.seed)
         self.net, self.model_config = build_model(
             cfg.arch,
             cfg.arch_options,

@@ -49,7 +49,6 @@ def test_training_perturbs_training_crops_only_and_is_seeded(synth_root: Path) -
     kw = {"card": "LED", "max_epochs": 1, "leaky_contrast": False, "progress": False}
     runs = []
     for perturb in (settings, settings, None):
-        torch.manual_seed(0)  # the network's initial weights come from torch's global generator
         runs.append(train(synth_root, perturb=perturb, **kw))  # type: ignore[arg-type]
     a, b, plain = runs
     assert torch.equal(_weights(a), _weights(b))  # the same seed, the same perturbations

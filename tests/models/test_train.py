@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from models import TrainConfig, TrainingError, TrainResult, regressor_from_training, train
 from tests.models.synth import draw, make_info, write_dataset
@@ -142,11 +143,17 @@ def test_the_learning_rate_warms_up_then_follows_its_schedule(synth_root: Path) 
 
 
 def test_seeded_runs_repeat(synth_root: Path) -> None:
+    """The seed fixes the whole run, the initial weights included, whatever state torch's
+    global generator is in (torch seeds it at random in every process)."""
+    torch.manual_seed(1)
     a = train(synth_root, card="LED", **FAST)
+    torch.manual_seed(2)
     b = train(synth_root, card="LED", **FAST)
     c = train(synth_root, card="LED", seed=7, **FAST)
     assert a.metrics["val_rmse_mm"] == b.metrics["val_rmse_mm"]
     assert a.metrics["val_rmse_mm"] != c.metrics["val_rmse_mm"]
+    for p, q in zip(a.model.parameters(), b.model.parameters(), strict=True):
+        assert torch.equal(p, q)
 
 
 def test_no_stored_split_derives_one(tmp_path: Path) -> None:
