@@ -3,7 +3,7 @@
 Each summary is the ``--json`` output of one ``vszoo train`` run (``RUNS`` gives its
 arguments) on the first insertions of one configure run's data (``snapshot.py``).
 
-    python results/configure/table.py c1-schedule|dsub-schedule|first20
+    python results/configure/table.py c1-schedule|dsub-schedule|first20|c1-bars
 """
 
 from __future__ import annotations
@@ -34,6 +34,23 @@ RUNS = {  # folder: {summary: (card, insertions, the arguments beside COMMON)}
         "LED-s1": ("LED", 20, "--lr 1e-3 --epochs 60 --patience 60"),
         "C1-s1-lr3": ("C1", 20, "--lr 3e-3 --epochs 60 --patience 60"),
         "C1-s0-lr3": ("C1", 20, "--lr 3e-3 --epochs 60 --patience 60"),
+    },
+    "c1-bars": {  # s1: the first 10 of seed 1's collection (first20's C1-s1); s0: c1-10
+        "s1-base": ("C1 s1", 10, "(the card's)"),
+        "s1-bars15": ("C1 s1", 10, "--perturb bars:0.15"),
+        "s0-base": ("C1 s0", 10, "(the card's)"),
+        "s0-bars15": ("C1 s0", 10, "--perturb bars:0.15"),
+        # before f53e828: the initial weights unseeded, each row one draw of them
+        "unseeded-s1-10-base": ("C1 s1", 10, "(the card's)"),
+        "unseeded-s1-10-base-again": ("C1 s1", 10, "(the card's)"),
+        "unseeded-s1-10-bars15": ("C1 s1", 10, "--perturb bars:0.15"),
+        "unseeded-s1-10-bars15q": ("C1 s1", 10, "--perturb bars:0.15 --perturb-share 0.25"),
+        "unseeded-s1-10-mix": ("C1 s1", 10, "--perturb bars:0.03,bars:0.15"),
+        "unseeded-s0-10-bars15": ("C1 s0", 10, "--perturb bars:0.15"),
+        "unseeded-s1-10-base-s1": ("C1 s1", 10, "--seed 1"),
+        "unseeded-s1-10-bars15-s1": ("C1 s1", 10, "--perturb bars:0.15 --seed 1"),
+        "unseeded-s1-20-base": ("C1 s1", 20, "(the card's)"),
+        "unseeded-s1-20-bars15": ("C1 s1", 20, "--perturb bars:0.15"),
     },
     "dsub-schedule": {
         "base": ("DSUB", 30, OLD + " --deploy"),
