@@ -30,10 +30,11 @@ name           what                                                        defau
                channel (windows of a bank of normals: :data:`NOISE_BANK`)
 =============  ==========================================================  =======  ========
 
-``bars`` is not the paper's.  Its superpixels are blobs; what made a connector's model
-misjudge a crop was a thin straight occluder, a tweezer's two prongs over its two rows of
-leads, which look like more leads (results/configure/README.md).  Bars teach a model that
-lead-like stripes can lie over the part.
+``bars`` is not the paper's.  Its superpixels are blobs; what made C1's model misjudge a
+crop was a thin straight occluder, a tweezer's two prongs beside or over its two leads,
+which look like more leads.  Trained with ``bars:0.15`` C1's first model did better on
+one collection and worse on another (``results/configure/README.md``, ``c1-bars``), so no
+card uses it.
 
 Eq. 10 multiplies the image by the sum of the lights alone, which blacks out whatever
 no light reaches; here the sum carries an ambient term ``a ~ U(max(0, 1 - S/2), 1)`` (a
