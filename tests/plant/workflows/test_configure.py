@@ -367,10 +367,10 @@ def test_the_default_cap_leaves_room_for_the_cards_own_collection() -> None:
 
 def test_the_first_training_waits_for_half_the_cards_collection_or_its_own_count() -> None:
     # the paper's ten of a card of 20; DSUB, which generalises from about 30 of its 50, says
-    # 30, LED and PH (whose first models from 10 failed the gate at one of two seeds) all 20
-    assert load_card("C2").collection.first_training is None
-    assert default_min_insertions(load_card("C2")) == 10
-    assert default_min_insertions(load_card("LED")) == default_min_insertions(load_card("PH")) == 20
+    # 30, LED, PH and C2 (whose first models from 10 failed the gate at one seed) all 20
+    assert load_card("C1").collection.first_training is None
+    assert default_min_insertions(load_card("C1")) == 10
+    assert {default_min_insertions(load_card(c)) for c in ("LED", "PH", "C2")} == {20}
     dsub = load_card("DSUB")
     assert default_min_insertions(dsub) == dsub.collection.first_training == 30
 
