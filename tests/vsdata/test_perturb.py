@@ -128,6 +128,12 @@ def test_occluders_report_their_union() -> None:
     rng = np.random.default_rng
     both = parse_chain("patch:0.1+bars:0.1").apply(flat, rng(4), load_photos("eval")).covered
     assert np.all(both <= 0.2 + 0.02) and np.all(both >= 0.1 - 0.02)
+    # a union never exceeds the pixels painted (a sum would where the two overlap)
+    magenta = np.zeros_like(flat)
+    magenta[..., 0], magenta[..., 2] = 255, 255
+    result = parse_chain("patch:0.1+bars:0.1").apply(magenta, rng(4), load_photos("eval"))
+    painted = np.any(result.images != magenta, axis=-1).mean(axis=(1, 2))
+    assert np.all(result.covered <= painted + 1e-9)
     assert np.all(parse_chain("glow+noise").apply(flat, rng(4)).covered == 0)
 
 
