@@ -2,10 +2,16 @@
 # The wheel as a new user gets it: build it from a copy of the tree, install it with its
 # dependencies in a fresh virtual environment, and from outside the checkout export the
 # LED card's FMU (the built-in card and the FMU's C sources must come from the wheel)
-# and co-simulate the spiral search against it.
+# and co-simulate the spiral search against it.  The wheel's dependencies come from the
+# lock's runtime and build sets (--require-hashes), then `pip check` proves they are all
+# the wheel needs; LOCK= (empty, check.sh --latest) resolves them anew instead.
+#   VENV  the environment that builds the wheel (default .venv)
+#   LOCK  the lock (default requirements.lock)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repo=$PWD
+venv=${VENV:-.venv}
+lock=${LOCK-requirements.lock}
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/pegvs-wheel.XXXXXX")
 trap 'rm -rf "$tmp"' EXIT
 
@@ -13,12 +19,22 @@ trap 'rm -rf "$tmp"' EXIT
 mkdir "$tmp/src"
 tar -c --exclude=__pycache__ --exclude='*.pyc' --exclude='*.egg-info' \
   pyproject.toml README.md cards vsdata models plant | tar -x -C "$tmp/src"
-.venv/bin/python -m pip wheel -q --no-deps --no-build-isolation -w "$tmp/dist" "$tmp/src" >&2
+quiet() { "$@" 2> >(grep -v 'is ignored: it is neither a file nor a directory' >&2); }
+quiet "$venv/bin/python" -m pip wheel -q --no-deps --no-build-isolation -w "$tmp/dist" "$tmp/src"
 wheel=$(ls "$tmp"/dist/pegvs-*.whl)
 
-"$(.venv/bin/python -c 'import sys; print(sys.base_prefix)')/bin/python3" -m venv "$tmp/venv"
-"$tmp/venv/bin/python" -m pip install -q "torch==2.13.0" >&2  # the CPU build on local disk
-"$tmp/venv/bin/python" -m pip install -q "$wheel" >&2
+"$("$venv/bin/python" -c 'import sys; print(sys.base_prefix)')/bin/python3" -m venv "$tmp/venv"
+if [ -n "$lock" ]; then
+  grep -E ' # (runtime|build)$' "$lock" >"$tmp/wheel.lock"
+  grep '^pip==' "$lock" >"$tmp/pip.lock"
+  quiet "$tmp/venv/bin/python" -m pip install -q --require-hashes --no-deps -r "$tmp/pip.lock"
+  quiet "$tmp/venv/bin/python" -m pip install -q --require-hashes --no-deps -r "$tmp/wheel.lock"
+  quiet "$tmp/venv/bin/python" -m pip install -q --no-deps "$wheel"
+  "$tmp/venv/bin/python" -m pip check >&2
+else
+  quiet "$tmp/venv/bin/python" -m pip install -q "torch==2.13.0"  # the CPU build on local disk
+  quiet "$tmp/venv/bin/python" -m pip install -q "$wheel"
+fi
 
 mkdir "$tmp/run"
 cd "$tmp/run"

@@ -1,9 +1,17 @@
 #!/usr/bin/env bash
-# Set up pegvs on a fresh Debian machine: GL libraries for offscreen MuJoCo
-# rendering, a virtual environment in .venv, and the package with its tools.
-# Idempotent: a second run installs nothing new.
+# Set up pegvs on a fresh Debian machine: GL libraries for offscreen MuJoCo rendering and
+# valgrind, a virtual environment in .venv holding exactly requirements.lock (every
+# package's version and sha256, made by scripts/lock.sh from pyproject.toml), then the
+# package itself, editable.  Idempotent: a second run installs nothing new, and removes
+# what an older set-up installed that the lock does not name.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+python=${PYTHON:-python3}
+if ! "$python" -c 'import sys, platform; sys.exit(sys.version_info[:2] != (3, 11) or platform.machine() != "x86_64")'; then
+  echo "setup.sh: requirements.lock is for CPython 3.11 on x86_64; $python is $("$python" -V 2>&1) on $(uname -m)" >&2
+  exit 2
+fi
 
 debs=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libtbb12 valgrind)
 missing=()
@@ -15,11 +23,25 @@ if [ ${#missing[@]} -gt 0 ]; then
   $SUDO apt-get update -qq >&2
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >&2
 fi
+# apt cannot pin them here: say which the renderer and the leak check run on
+echo "setup.sh: Debian packages: $(dpkg-query -W -f='${Package} ${Version}, ' "${debs[@]}" | sed 's/, $//')" >&2
 
-[ -x .venv/bin/python ] || python3 -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip >&2
-# torch==2.13.0 is the CPU build that lies on these machines' disk; install it
-# first so nothing pulls a multi-GB CUDA build.
-.venv/bin/python -m pip install -q "torch==2.13.0" >&2
-# The dev extra includes the fleet extra (Ray core, for --ray and its tests).
-.venv/bin/python -m pip install -q -e ".[dev]" >&2
+# pip, quiet but for what matters (this machine's configuration names index folders that
+# do not all exist, and pip warns of each)
+pip() {
+  .venv/bin/python -m pip "$@" 2> >(grep -v 'is ignored: it is neither a file nor a directory' >&2)
+}
+[ -x .venv/bin/python ] || "$python" -m venv .venv
+tmp=$(mktemp -d "${TMPDIR:-/tmp}/pegvs-setup.XXXXXX")
+trap 'rm -rf "$tmp"' EXIT
+grep '^pip==' requirements.lock >"$tmp/pip.txt"
+pip install -q --require-hashes --no-deps -r "$tmp/pip.txt"  # the locked pip installs the rest
+pip install -q --require-hashes --no-deps -r requirements.lock
+extraneous=$(.venv/bin/python scripts/lockfile.py extraneous --environment .venv/bin/python | grep -vx pegvs || true)
+if [ -n "$extraneous" ]; then
+  echo "setup.sh: removing what requirements.lock does not name: $(echo $extraneous)" >&2
+  # shellcheck disable=SC2086
+  pip uninstall -q -y $extraneous
+fi
+pip install -q --no-deps --no-build-isolation -e .
+echo "setup.sh: .venv holds requirements.lock ($(grep -c '^[a-z0-9]' requirements.lock) packages) and pegvs, editable" >&2

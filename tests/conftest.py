@@ -4,7 +4,11 @@ A real Ray cluster for the fleet's tests (``ray_cluster``): ``ray start --head -
 in a temporary directory, bound to the loopback address, with its own authentication token;
 the tests reach it through its address (their commands get ``--ray ADDRESS`` and this
 environment), and the fixture stops it afterwards (its process group: the processes it
-started)."""
+started).
+
+OpenMP's passive wait (``OMP_WAIT_POLICY=PASSIVE``, unless the caller chose) is set here,
+before any test module imports torch: libgomp reads it once, when torch loads, and its
+threads that spin while they wait take the cores of whatever else the machine runs."""
 
 from __future__ import annotations
 
@@ -22,6 +26,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+if "torch" in sys.modules:  # pragma: no cover - a plugin imported torch first
+    raise RuntimeError("torch was imported before tests/conftest.py set OMP_WAIT_POLICY")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 RAY = str(Path(sys.executable).with_name("ray"))
 START_TIMEOUT_S = 120.0

@@ -3,18 +3,27 @@ usage errors are one line and exit 2, and one way to run a parsed subcommand.
 
 Exit codes: 0 ok, 1 a problem was found, 2 bad usage or input (one line
 ``prog: error: ...``, never a traceback), 130 interrupted.
+
+A command trains in its own process, beside a simulated or a real cell and whatever else
+the machine runs: :func:`run_command` sets OpenMP's passive wait (``OMP_WAIT_POLICY``,
+unless the user chose one) before the subcommand can import torch, whose OpenMP runtime
+reads it once when it loads; its threads then sleep while they wait instead of spinning
+on cores that others need.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable
 from typing import Any, NoReturn
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+OPENMP_WAIT = ("OMP_WAIT_POLICY", "PASSIVE")
+"""The OpenMP wait policy a command runs with, unless its environment names one."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -54,8 +63,11 @@ def run_command(
     """Parse ``argv`` and run the chosen subcommand's ``func`` default; the exit code.
 
     An exception of the ``handled`` types (the packages' own errors, raised for bad
-    input) becomes one line on stderr and exit 2.
+    input) becomes one line on stderr and exit 2.  Sets :data:`OPENMP_WAIT` first (see the
+    module docstring).
     """
+    if "torch" not in sys.modules:  # libgomp reads the policy when torch loads it
+        os.environ.setdefault(*OPENMP_WAIT)
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] | None = getattr(args, "func", None)
     if func is None:

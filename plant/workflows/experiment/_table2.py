@@ -167,7 +167,7 @@ def covered_bins(trials: list[Trial], arm: str) -> list[dict[str, Any]]:
             {
                 "bin": [low, high],
                 "trials": len(inside),
-                "mean_covered": float(np.mean([t.mean_covered for t in inside])),
+                "mean_covered": float(np.mean([t.mean_covered or 0.0 for t in inside])),
                 "true_residual": float(np.mean(residuals)) if residuals else None,
                 "true_residual_ci": stats.mean_interval(residuals).as_list() if residuals else None,
                 "centre_share": centre / len(inside),
