@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 from collections.abc import Callable
 from typing import Any, NoReturn
 
@@ -63,11 +64,12 @@ def run_command(
     """Parse ``argv`` and run the chosen subcommand's ``func`` default; the exit code.
 
     An exception of the ``handled`` types (the packages' own errors, raised for bad
-    input) becomes one line on stderr and exit 2.  Sets :data:`OPENMP_WAIT` first (see the
-    module docstring).
+    input) becomes one line on stderr and exit 2; a warning is one line
+    ``prog: warning: ...``.  Sets :data:`OPENMP_WAIT` first (see the module docstring).
     """
     if "torch" not in sys.modules:  # libgomp reads the policy when torch loads it
         os.environ.setdefault(*OPENMP_WAIT)
+    warnings.formatwarning = lambda message, *_, **__: f"{parser.prog}: warning: {message}\n"
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] | None = getattr(args, "func", None)
     if func is None:

@@ -105,7 +105,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def run_export(args: argparse.Namespace) -> int:
     """Build and write the FMU."""
-    from plant.fmu import export_fmu
+    from plant.fmu import export_fmu, linked_mujoco
 
     card = load_card(args.card)
     conditions = args.conditions or ("none" if args.eye_in_hand else DEFAULT_WORLD)
@@ -130,12 +130,16 @@ def run_export(args: argparse.Namespace) -> int:
         "cameras": not args.no_cameras and args.fmi == 3,
         "world": world.name,
         "eye_in_hand": bool(args.eye_in_hand),
+        "mujoco": linked_mujoco(path),
     }
     if args.json:
         json.dump(summary, sys.stdout)
         print()
     else:
-        print(f"wrote {path} (FMI {args.fmi}.0, card {card.name}, {summary['bytes']} bytes)")
+        print(
+            f"wrote {path} (FMI {args.fmi}.0, card {card.name}, MuJoCo {summary['mujoco']}, "
+            f"{summary['bytes']} bytes)"
+        )
     return 0
 
 

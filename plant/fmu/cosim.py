@@ -22,6 +22,7 @@ import math
 import os
 import shutil
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -32,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from plant.cell.loop import DEFAULT_MAX_TIME, Outcome, run_controller, spiral_insert
 from plant.errors import FmuError
+from plant.fmu._linked import MujocoVersionWarning, linked_mujoco, mujoco_mismatch
 from plant.fmu._variables import (
     CONDITION_PARAMETERS,
     VR_CAPTURE_TIME,
@@ -144,7 +146,8 @@ class FmuPlant:
     ``start`` is where the TCP rests at time 0 (default the FMU's start) and, of a turning
     eye-in-hand export, ``start_rotation`` (``wRtcp``) how it is turned there (the
     ``start.rx/ry/rz`` parameters, as :meth:`plant.sim.eye_plant.EyePlant.reset`; default
-    unturned).
+    unturned).  ``mujoco_version`` is the MuJoCo the FMU runs; where it is not this
+    process's, opening it warns (:class:`plant.fmu.MujocoVersionWarning`, one line).
     """
 
     def __init__(
@@ -171,6 +174,12 @@ class FmuPlant:
         self._dir = Path(extract(str(self.path), tempfile.mkdtemp(prefix="pegvs-fmu-")))
         self._fmu: Any = None
         try:
+            import mujoco
+
+            self.mujoco_version = linked_mujoco(self._dir)
+            note = mujoco_mismatch(self.mujoco_version, mujoco.__version__)
+            if note:
+                warnings.warn(f"{self.path.name}: {note}", MujocoVersionWarning, stacklevel=2)
             self.card: Card = load_card(self._dir / "resources" / "card.toml")
             self.world = _fmu_world(self._dir)
             self.vr = {v.name: v.valueReference for v in self.md.modelVariables}

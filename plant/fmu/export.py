@@ -54,7 +54,7 @@ their names and value references):
   occluder is in view);
 * ``target.z``/``start.z`` reach up to 0.20 m (the start is the reference pose ``r0``,
   TCP 0.10 m above the board);
-* the FMU state (version 4, the default export's layout unchanged) holds the hinges'
+* the FMU state (the default export's layout) holds the hinges'
   angles, speeds and controls in its MuJoCo state and appends the three rotation targets
   and the three start angles.
 

@@ -941,7 +941,8 @@ int pv_get_covered(pv_instance* inst, uint32_t vr, double* value) {
  * wrappers' deserialization) accepts a buffer only of that size. */
 
 #define PV_STATE_SIG mjSTATE_INTEGRATION
-#define PV_STATE_VERSION 4u
+#define PV_STATE_VERSION 5u
+#define PV_STATE_MUJOCO 16 /* bytes of the MuJoCo version string in the header */
 
 enum {
   PV_ST_EXPOSING = 1u, /* an exposure is open: its sums follow */
@@ -962,6 +963,7 @@ typedef struct {
   int64_t captures;
   int64_t capture_index, expose, expose_seen, exp_elapsed, exp_next, exp_capture;
   double exp_t0, capture_time;
+  char mujoco[PV_STATE_MUJOCO]; /* mj_versionString() of the library that saved it */
 } pv_state_header;
 
 /* Doubles after the sensor values: the hinges' targets and start angles of a turning export
@@ -1020,6 +1022,7 @@ int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size) {
   h.exp_capture = inst->exp_capture;
   h.exp_t0 = inst->exp_t0;
   h.capture_time = inst->capture_time;
+  strncpy(h.mujoco, mj_versionString(), PV_STATE_MUJOCO - 1);
   memcpy(buffer, &h, sizeof(h));
   double* p = (double*)(void*)(buffer + sizeof(h));
   memcpy(p, inst->applied_var, sizeof(double) * h.nparam);
@@ -1061,6 +1064,14 @@ int pv_state_check(const pv_instance* inst, const uint8_t* buffer, size_t size) 
     return PV_ERROR;
   }
   memcpy(&h, buffer, sizeof(h));
+  h.mujoco[PV_STATE_MUJOCO - 1] = '\0';
+  if (strncmp(h.mujoco, mj_versionString(), PV_STATE_MUJOCO - 1) != 0) {
+    pv_log(inst, PV_ERROR, "logError",
+           "FMU state saved under MuJoCo %s: this FMU runs MuJoCo %s (a state holds MuJoCo's "
+           "integration state, which only the same MuJoCo restores)",
+           h.mujoco, mj_versionString());
+    return PV_ERROR;
+  }
   size_t nstate = (size_t)mj_stateSize(inst->m, PV_STATE_SIG);
   if (h.nparam != (uint32_t)inst->cfg.nparam || h.nstate != nstate || h.sig != PV_STATE_SIG ||
       h.nsensordata != (uint32_t)inst->m->nsensordata) {

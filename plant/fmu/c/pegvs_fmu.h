@@ -111,7 +111,8 @@ int pv_num_variation(const pv_instance* inst);
 
 /* FMU state: an opaque, self-contained byte buffer (also the serialized form).  Its size is
  * that of the instance's current state (larger while an exposure is open); pv_state_check
- * logs why a buffer is not a state of this FMU (version, size, dimensions). */
+ * logs why a buffer is not a state of this FMU (version, the MuJoCo that saved it, size,
+ * dimensions). */
 size_t pv_state_size(const pv_instance* inst);
 int pv_state_get(pv_instance* inst, uint8_t* buffer, size_t size);
 int pv_state_check(const pv_instance* inst, const uint8_t* buffer, size_t size);

@@ -63,6 +63,40 @@ def test_cosim_cli_spiral(fmu2: Path, tmp_path: Path) -> None:
     assert text.returncode == 0 and "inserted after" in text.stdout
 
 
+def test_another_mujoco_is_said_in_one_line(
+    fmu2: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The FMU runs the MuJoCo it carries; beside a Python of another release, opening it
+    warns, and ``vsplant cosim`` says so in one line (and still runs)."""
+    import warnings
+
+    import mujoco
+
+    from plant.fmu import MujocoVersionWarning, linked_mujoco
+
+    assert linked_mujoco(fmu2) == mujoco.__version__
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same release: no warning
+        FmuPlant(fmu2, seed=0).close()
+    monkeypatch.setattr(mujoco, "__version__", "3.2.7")
+    with pytest.warns(MujocoVersionWarning, match=r"this Python has mujoco 3\.2\.7"):
+        FmuPlant(fmu2, seed=0).close()
+    run = (
+        "import sys, mujoco; mujoco.__version__ = '3.2.7'; from plant.cli import main; "
+        f"sys.exit(main(['cosim', '--fmu', {str(fmu2)!r}, '--controller', 'spiral', "
+        f"'--out', {str(tmp_path / 'r.json')!r}]))"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", run], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert res.returncode == 0, res.stderr
+    said = [line for line in res.stderr.splitlines() if "MuJoCo" in line]
+    assert said == [
+        f"vsplant: warning: {fmu2.name}: the FMU runs MuJoCo {linked_mujoco(fmu2)}, this Python "
+        "has mujoco 3.2.7: its trajectories and images may differ from the Python plant's"
+    ]
+
+
 def test_cosim_cli_bad_input(fmu2: Path, tmp_path: Path) -> None:
     res = _vsplant(
         "cosim", "--fmu", str(fmu2), "--controller", "servo", "--out", str(tmp_path / "x.json")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import os
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import zipfile
 from contextlib import redirect_stdout
 from pathlib import Path
 
+import mujoco
 import pytest
 from fmpy import dump, read_model_description
 from fmpy.validation import validate_fmu
@@ -123,6 +125,11 @@ def test_export_cli(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     assert '"fmi_version": 2' in res.stdout and out.is_file()
     assert validate_fmu(str(out)) == []
+    summary = json.loads(res.stdout)
+    # the MuJoCo it links: the release that exported it, the library it carries
+    assert summary["mujoco"] == mujoco.__version__
+    with zipfile.ZipFile(out) as z:
+        assert f"binaries/linux64/libmujoco.so.{mujoco.__version__}" in z.namelist()
     bad = _vsplant("export-fmu", "--card", "NOPE", "--out", str(tmp_path / "n.fmu"))
     assert bad.returncode == 2
     assert bad.stderr.startswith("vsplant export-fmu: error:") and "Traceback" not in bad.stderr

@@ -195,13 +195,39 @@ def test_old_version_or_truncated_state_is_an_error(
         old = raw[:4] + (3).to_bytes(4, "little") + raw[8:]
         with pytest.raises(FmuError, match="restoring the FMU state failed"):
             a.set_state(old + steps)
-        assert "FMU state of version 3: this FMU reads version 4 only" in capfd.readouterr().out
+        assert "FMU state of version 3: this FMU reads version 5 only" in capfd.readouterr().out
         # cut in the exposure's sums (FMI 3.0), in the physics (FMI 2.0), in the header
         for cut in (len(raw) - (1000 if version == 3 else 8), 60):
             with pytest.raises(FmuError, match="restoring the FMU state failed"):
                 a.set_state(raw[:cut] + steps)
             assert f"FMU state truncated: {cut} bytes" in capfd.readouterr().out
         a.set_state(state)  # the instance is still usable and restores the good state
+        _advance(a, (0.0, 0.0, 1e-3), 5)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_state_saved_under_another_mujoco_is_refused(
+    fmu2: Path, fmu3: Path, version: int, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """The state names the MuJoCo that saved it (MuJoCo's integration state is its own):
+    an FMU linking another refuses it in one logged line and keeps its own state."""
+    import mujoco
+
+    from plant.errors import FmuError
+
+    here = mujoco.mj_versionString().encode()
+    with FmuPlant(fmu2 if version == 2 else fmu3, seed=1) as a:
+        state = a.get_state()
+        at = state.find(here + b"\0")
+        assert 0 < at < 256  # in the header
+        other = state[:at] + b"3.2.7".ljust(len(here), b"\0") + state[at + len(here) :]
+        capfd.readouterr()
+        with pytest.raises(FmuError, match="restoring the FMU state failed"):
+            a.set_state(other)
+        log = [line for line in capfd.readouterr().out.splitlines() if "MuJoCo" in line]
+        assert len(log) == 1
+        assert f"FMU state saved under MuJoCo 3.2.7: this FMU runs MuJoCo {here.decode()}" in log[0]
+        a.set_state(state)
         _advance(a, (0.0, 0.0, 1e-3), 5)
 
 
