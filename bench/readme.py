@@ -14,7 +14,8 @@ The ratio busy / quiet is the figure: the test command must stay within
 Prints the figures and writes ``bench/readme.json``; each run's output goes to
 ``bench/out/readme-<command>-<load>.log``.
 
-    python bench/readme.py [--commands tests,main] [--loads quiet,busy] [--timeout 5400]
+    python bench/readme.py [--commands tests,main] [--loads quiet,busy] [--commit HEAD]
+                           [--timeout 5400]
 """
 
 from __future__ import annotations
@@ -60,10 +61,10 @@ while True:
 """
 
 
-def readme_lines() -> list[str]:
-    """The lines of the README's first code block."""
+def readme_lines(tree: Path) -> list[str]:
+    """The lines of the first code block of ``tree``'s README."""
     lines, inside = [], False
-    for line in (REPO / "README.md").read_text().splitlines():
+    for line in (tree / "README.md").read_text().splitlines():
         if line.startswith("```"):
             if inside:
                 return lines
@@ -103,15 +104,13 @@ def stop(proc: subprocess.Popen[bytes]) -> None:
         proc.wait()
 
 
-def run(command: str, load: str, timeout: float, out: Path) -> dict[str, Any]:
-    """One README line in a fresh clone; its time and exit code."""
-    line = readme_lines()[COMMANDS[command]]
-    head = subprocess.run(
-        ["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
-    ).stdout.strip()
+def run(command: str, load: str, commit: str, timeout: float, out: Path) -> dict[str, Any]:
+    """One README line in a fresh clone at ``commit``; its time and exit code."""
     with tempfile.TemporaryDirectory(prefix="pegvs-readme-") as tmp:
         clone = Path(tmp) / "pegvs"
         subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True)
+        subprocess.run(["git", "-C", str(clone), "checkout", "-q", commit], check=True)
+        line = readme_lines(clone)[COMMANDS[command]]
         log = out / f"readme-{command}-{load}.log"
         trainer = start_load(out / f"readme-{command}-{load}-load.log") if load == "busy" else None
         load_before = os.getloadavg()[0]
@@ -143,11 +142,12 @@ def run(command: str, load: str, timeout: float, out: Path) -> dict[str, Any]:
         "command": command,
         "line": line,
         "load": load,
-        "commit": head,
+        "commit": commit,
         "exit_code": rc,
         "seconds": round(seconds, 1),
         "load_average_at_start": round(load_before, 2),
         "training_steps_beside": steps,
+        "training_steps_per_s": None if steps is None else round(steps / seconds, 2),
         "log": str(log.relative_to(REPO)),
     }
 
@@ -158,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--commands", default="tests,main", help="comma-separated: tests, main")
     p.add_argument("--loads", default="quiet,busy", help="comma-separated: quiet, busy")
     p.add_argument("--timeout", type=float, default=5400.0, help="seconds a run may take")
+    p.add_argument("--commit", default="HEAD", help="the commit to clone (resolved at start)")
     p.add_argument("--out", type=Path, default=HERE / "readme.json")
     args = p.parse_args(argv)
     commands = args.commands.split(",")
@@ -166,10 +167,14 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--commands takes tests and main, --loads quiet and busy")
     logs = HERE / "out"
     logs.mkdir(exist_ok=True)
+    commit = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", args.commit],
+        capture_output=True, text=True, check=True,
+    ).stdout.strip()  # fmt: skip
     runs = []
     for command in commands:
         for load in loads:
-            r = run(command, load, args.timeout, logs)
+            r = run(command, load, commit, args.timeout, logs)
             runs.append(r)
             print(
                 f"{command:>5} {load:>5}: exit {r['exit_code']}, {r['seconds']:.1f} s",

@@ -8,10 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python=${PYTHON:-python3}
-if ! "$python" -c 'import sys, platform; sys.exit(sys.version_info[:2] != (3, 11) or platform.machine() != "x86_64")'; then
-  echo "lock.sh: the lock is for CPython 3.11 on x86_64; $python is $("$python" -V 2>&1) on $(uname -m)" >&2
-  exit 2
-fi
+"$python" scripts/lockfile.py target  # CPython 3.11 on x86_64, or one line and exit 2
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/pegvs-lock.XXXXXX")
 trap 'rm -rf "$tmp"' EXIT
 "$python" -m venv "$tmp/venv"

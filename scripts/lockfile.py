@@ -12,6 +12,7 @@ without a refreshed lock fails :func:`check` with one line that names the comman
     python scripts/lockfile.py check [--environment PYTHON]
     python scripts/lockfile.py moved --environment PYTHON
     python scripts/lockfile.py extraneous --environment PYTHON
+    PYTHON scripts/lockfile.py target           # is PYTHON the lock's target?
 
 Exit codes: 0 ok, 1 the lock or the environment does not match, 2 bad usage or input.
 """
@@ -22,6 +23,7 @@ import argparse
 import hashlib
 import json
 import os
+import platform
 import re
 import subprocess
 import sys
@@ -302,6 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lock", type=Path, default=LOCK, help="the lock (requirements.lock)")
     parser.add_argument("--pyproject", type=Path, default=PYPROJECT, help="pyproject.toml")
     sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("target", help=f"exit 0 if this Python is the lock's ({TARGET}), else 2")
     w = sub.add_parser("write", help="write the lock from pip's --report JSON")
     w.add_argument("report", type=Path)
     c = sub.add_parser("check", help="the lock is fresh, satisfies pyproject; an environment is it")
@@ -314,6 +317,11 @@ def main(argv: list[str] | None = None) -> int:
         s.add_argument("--environment", metavar="PYTHON", required=True)
     args = parser.parse_args(argv)
     try:
+        if args.command == "target":
+            here = f"Python {platform.python_version()} on {platform.machine()}"
+            if sys.version_info[:2] != (3, 11) or platform.machine() != "x86_64":
+                raise UsageError(f"the lock is for {TARGET}; {sys.executable} is {here}")
+            return 0
         if args.command == "write":
             return write(args.report, args.lock, args.pyproject)
         if args.command == "check":
