@@ -56,7 +56,7 @@ while True:
     loss.backward()
     opt.step()
     steps += 1
-    if steps % 200 == 0:
+    if steps % 20 == 0:
         print(steps, flush=True)
 """
 
@@ -148,7 +148,7 @@ def run(command: str, load: str, commit: str, timeout: float, out: Path) -> dict
         "load_average_at_start": round(load_before, 2),
         "training_steps_beside": steps,
         "training_steps_per_s": None if steps is None else round(steps / seconds, 2),
-        "log": str(log.relative_to(REPO)),
+        "log": os.path.relpath(log, REPO),
     }
 
 
