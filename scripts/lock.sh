@@ -14,6 +14,10 @@ trap 'rm -rf "$tmp"' EXIT
 "$python" -m venv "$tmp/venv"
 # The resolver's own tools (pip, and packaging for the script): newest, not locked.
 "$tmp/venv/bin/python" -m pip install -q --upgrade pip packaging >&2
+# from a copy: preparing the project's metadata would leave a pegvs.egg-info in the checkout
+mkdir "$tmp/src"
+tar -c --exclude=__pycache__ --exclude='*.egg-info' pyproject.toml README.md cards vsdata models plant |
+  tar -x -C "$tmp/src"
 "$tmp/venv/bin/python" -m pip install -q --dry-run --ignore-installed --report "$tmp/report.json" \
-  pip setuptools -e ".[dev,fleet]" >&2
+  pip setuptools "$tmp/src[dev,fleet]" >&2
 "$tmp/venv/bin/python" scripts/lockfile.py write "$tmp/report.json"

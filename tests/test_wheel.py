@@ -74,7 +74,7 @@ def test_wheel_carries_the_cards_fmu_sources_and_topics(wheel: Path) -> None:
         "vsplant = plant.cli:main",
         "vsdata = vsdata.cli:main",
         "vszoo = models.cli:main",
-        "sim = plant.workflows.collect:SimSource",
+        "sim = plant.workflows.sim_source:SimSource",
         "bag = plant.bags.source:BagSource",
     ):
         assert line in text

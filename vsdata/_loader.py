@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsdata import _store
-from vsdata._reader import load_array
+from vsdata._files import load_array
 from vsdata.errors import DatasetError
 
 if TYPE_CHECKING:

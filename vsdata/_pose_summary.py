@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from vsdata._histogram import sparkline, stats
 from vsdata._pose_store import PoseDataset
-from vsdata._summary import sparkline, stats
 
 DOFS = ("tx", "ty", "tz", "rx", "ry", "rz")
 

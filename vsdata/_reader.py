@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vsdata import _store
-from vsdata._info import DatasetInfo, check_version
+from vsdata._files import load_array, parse_manifest
+from vsdata._info import DatasetInfo
 from vsdata.errors import DatasetError
 
 if TYPE_CHECKING:
@@ -32,28 +32,6 @@ def read_info(root: Path) -> DatasetInfo:
     return DatasetInfo.from_dict(
         _store.read_json(root / _store.INFO, "dataset info"), str(root / _store.INFO)
     )
-
-
-def parse_manifest(raw: bytes, where: str) -> dict[str, Any]:
-    """Parse and shape-check the top-level manifest."""
-    try:
-        manifest = json.loads(raw)
-    except ValueError as exc:
-        raise DatasetError(f"{where}: unreadable manifest: {exc}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != "pegvs-dataset":
-        raise DatasetError(f"{where}: not a pegvs-dataset manifest")
-    check_version(str(manifest.get("version")), where)
-    for key, kind in (("info", dict), ("insertions", dict), ("splits", dict)):
-        if not isinstance(manifest.get(key), kind):
-            raise DatasetError(f"{where}: field {key!r} missing or not an object")
-    for ident, entry in manifest["insertions"].items():
-        if (
-            not isinstance(entry, dict)
-            or not isinstance(entry.get("manifest_sha256"), str)
-            or not isinstance(entry.get("samples"), int)
-        ):
-            raise DatasetError(f"{where}: insertion {ident!r}: malformed entry")
-    return manifest
 
 
 def read_manifest(root: Path) -> tuple[dict[str, Any], bytes]:
@@ -84,24 +62,6 @@ class Insertion:
     def num_samples(self) -> int:
         """N, the number of samples (TCP offsets) of this insertion."""
         return int(self.crops.shape[0])
-
-
-def load_array(path: Path, dtype: str, shape: tuple[int | None, ...]) -> np.ndarray:
-    """``np.load(mmap_mode="r")`` with a dtype/shape check (``None`` matches any length)."""
-    try:
-        array = np.load(path, mmap_mode="r", allow_pickle=False)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: not a readable .npy array: {exc}") from None
-    if str(array.dtype) != dtype:
-        raise DatasetError(f"{path}: dtype {array.dtype}, expected {dtype}")
-    if len(array.shape) != len(shape) or any(
-        want is not None and got != want for got, want in zip(array.shape, shape, strict=False)
-    ):
-        expected = tuple("N" if s is None else s for s in shape)
-        raise DatasetError(f"{path}: shape {array.shape}, expected {expected}")
-    return array
 
 
 def load_insertion(

@@ -6,35 +6,9 @@ from typing import Any
 
 import numpy as np
 
+from vsdata._histogram import sparkline, stats
 from vsdata._reader import Dataset
 from vsdata._verify import unlisted_insertions
-
-_BARS = " ▁▂▃▄▅▆▇█"
-
-
-def stats(values: np.ndarray, bins: int = 12) -> dict[str, Any]:
-    """min / mean / max / std and a histogram (``bins`` equal bins over [min, max])."""
-    v = np.asarray(values, dtype=np.float64).ravel()
-    if v.size == 0:
-        return {"count": 0}
-    lo, hi = float(v.min()), float(v.max())
-    counts, edges = np.histogram(v, bins=bins, range=(lo, hi if hi > lo else lo + 1e-12))
-    return {
-        "count": int(v.size),
-        "min": lo,
-        "mean": float(v.mean()),
-        "max": hi,
-        "std": float(v.std()),
-        "histogram": {"counts": counts.tolist(), "edges": edges.tolist()},
-    }
-
-
-def sparkline(counts: list[int]) -> str:
-    """A one-line text histogram (block characters scaled to the largest bin)."""
-    top = max(counts) if counts else 0
-    if top == 0:
-        return ""
-    return "".join(_BARS[0 if c == 0 else max(1, round(8 * c / top))] for c in counts)
 
 
 def summarise(dataset: Any) -> dict[str, Any]:

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from vsdata import _store
+from vsdata._files import parse_manifest
 from vsdata._info import DatasetInfo
-from vsdata._reader import parse_manifest
 from vsdata.errors import DatasetError
 from vsdata.progress import Progress
 from vsdata.splits import check_splits
