@@ -5,7 +5,8 @@
 #   bash scripts/check.sh            # in .venv, which holds requirements.lock
 #   bash scripts/check.sh --latest   # in .venv-latest: today's newest releases within
 #                                    # pyproject's ranges, no lock; runs every check, prints
-#                                    # which packages moved from the lock and what broke
+#                                    # which packages moved from the lock, which newer
+#                                    # releases its bounds keep out, and what broke
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
@@ -47,6 +48,7 @@ else
   quiet "$venv/bin/python" -m pip install -q "torch==2.13.0"  # the CPU file on this disk
   quiet "$venv/bin/python" -m pip install -q -e ".[dev]"
   moved=$("$venv/bin/python" scripts/lockfile.py moved --environment "$venv/bin/python")
+  held=$("$venv/bin/python" scripts/lockfile.py held 2> >(grep -v 'is ignored' >&2))
   export LOCK=  # check_wheel.sh: the wheel's dependencies resolved anew, as without a lock
 fi
 run "ruff check"          "$venv/bin/ruff" check .
@@ -57,6 +59,7 @@ run "pytest"              "$venv/bin/python" -m pytest -q
 [ -n "$latest" ] || exit 0
 
 printf '\n== --latest: what moved from requirements.lock (locked -> newest)\n%s\n' "${moved:-nothing}"
+printf "== --latest: newer releases that pyproject's bounds keep out\n%s\n" "${held:-none}"
 if [ ${#broke[@]} -eq 0 ]; then
   echo "== --latest: nothing broke; bash scripts/lock.sh takes these releases into the lock"
   exit 0

@@ -12,6 +12,7 @@ without a refreshed lock fails :func:`check` with one line that names the comman
     python scripts/lockfile.py check [--environment PYTHON]
     python scripts/lockfile.py moved --environment PYTHON
     python scripts/lockfile.py extraneous --environment PYTHON
+    python scripts/lockfile.py held         # newest releases pyproject's bounds keep out
     PYTHON scripts/lockfile.py target           # is PYTHON the lock's target?
 
 Exit codes: 0 ok, 1 the lock or the environment does not match, 2 bad usage or input.
@@ -295,6 +296,23 @@ def check_environment(pins: dict[str, Pin], python: str, lock_name: str) -> None
         )
 
 
+def held_back(pyproject_path: Path) -> list[str]:
+    """The requirements whose newest release (``pip index versions``) their own range
+    excludes: ``name newest (pyproject: range)``."""
+    out = []
+    for req in requirements(_pyproject(pyproject_path)):
+        if not _holds(req.marker, _marker_environment()) or not str(req.specifier):
+            continue
+        res = subprocess.run(
+            [sys.executable, "-m", "pip", "index", "versions", req.name],
+            capture_output=True, text=True, timeout=120, check=False,
+        )  # fmt: skip
+        m = re.match(r"^\S+ \((\S+)\)", res.stdout)
+        if m and not req.specifier.contains(m.group(1), prereleases=True):
+            out.append(f"{canonicalize_name(req.name)} {m.group(1)} (pyproject: {req.specifier})")
+    return out
+
+
 # --- command line ---------------------------------------------------------------------------
 
 
@@ -309,6 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("report", type=Path)
     c = sub.add_parser("check", help="the lock is fresh, satisfies pyproject; an environment is it")
     c.add_argument("--environment", metavar="PYTHON", help="also check this Python's packages")
+    sub.add_parser("held", help="print the newest releases that pyproject's ranges keep out")
     for name, text in (
         ("moved", "print what an environment has other than the lock (locked -> installed)"),
         ("extraneous", "print the packages an environment has that the lock does not name"),
@@ -329,6 +348,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.environment:
                 check_environment(pins, args.environment, args.lock.name)
             print(f"lockfile: {args.lock.name} holds ({len(pins)} packages)", file=sys.stderr)
+            return 0
+        if args.command == "held":
+            print("\n".join(held_back(args.pyproject)))
             return 0
         _, pins = read_lock(args.lock)
         got = installed(args.environment)
