@@ -52,6 +52,22 @@ RESYNC = "bash scripts/setup.sh"
 TOOLING = ("pip", "setuptools")
 """Locked beside the project's own requirements: the installer and the build backend."""
 TARGET = "CPython 3.11 on x86_64 Linux"
+TARGET_ENV = {
+    "implementation_name": "cpython",
+    "platform_python_implementation": "CPython",
+    "python_version": "3.11",
+    "python_full_version": "3.11.7",
+    "implementation_version": "3.11.7",
+    "platform_machine": "x86_64",
+    "platform_system": "Linux",
+    "sys_platform": "linux",
+    "os_name": "posix",
+    "platform_release": "",
+    "platform_version": "",
+}
+"""The marker environment of the lock's target (what its requirements' markers see)."""
+IDENTITY = ("implementation_name", "python_version", "platform_machine", "sys_platform")
+"""The keys of :data:`TARGET_ENV` that a resolution must share to be the target's."""
 FINGERPRINT = re.compile(r"^# pyproject-dependencies: sha256:([0-9a-f]{64})$", re.M)
 LINE = re.compile(
     r"^(?P<name>[A-Za-z0-9._-]+)==(?P<version>\S+) --hash=sha256:(?P<sha>[0-9a-f]{64})"
@@ -168,13 +184,10 @@ def write(report_path: Path, lock_path: Path, pyproject_path: Path) -> int:
     pyproject = _pyproject(pyproject_path)
     own = canonicalize_name(pyproject["project"]["name"])
     env = report["environment"]
-    target = {k: env.get(k) for k in ("implementation_name", "python_version", "platform_machine")}
-    if target != {"implementation_name": "cpython", "python_version": "3.11",
-                  "platform_machine": "x86_64"} or env.get("sys_platform") != "linux":  # fmt: skip
-        raise UsageError(f"the lock is for {TARGET}; the report is of {target}")
+    if any(env.get(k) != TARGET_ENV[k] for k in IDENTITY):
+        raise UsageError(f"the lock is for {TARGET}; the report is of {env}")
     items = [i for i in report["install"] if canonicalize_name(i["metadata"]["name"]) != own]
-    names = [i["metadata"]["name"] for i in items]
-    cuda = sorted(n for n in names if n.startswith("nvidia-"))
+    cuda = sorted(n for i in items if (n := i["metadata"]["name"]).startswith("nvidia-"))
     if cuda:
         raise LockError(
             f"the resolution took a CUDA build of torch ({', '.join(cuda[:3])}, ...): the lock "
@@ -225,9 +238,8 @@ def check_lock(lock_path: Path, pyproject_path: Path) -> dict[str, Pin]:
             f"{lock_path.name} is out of date with {pyproject_path.name}'s dependencies: "
             f"run {REFRESH}"
         )
-    env = _marker_environment()
     for req in requirements(pyproject):
-        if not _holds(req.marker, env):
+        if not _holds(req.marker, TARGET_ENV):
             continue
         pin = pins.get(canonicalize_name(req.name))
         if pin is None:
@@ -238,23 +250,6 @@ def check_lock(lock_path: Path, pyproject_path: Path) -> dict[str, Pin]:
                 f"run {REFRESH}"
             )
     return pins
-
-
-def _marker_environment() -> dict[str, str]:
-    """The marker environment of the lock's target (this interpreter's, as 3.11 x86_64)."""
-    return {
-        "implementation_name": "cpython",
-        "platform_machine": "x86_64",
-        "platform_system": "Linux",
-        "sys_platform": "linux",
-        "os_name": "posix",
-        "python_version": "3.11",
-        "python_full_version": "3.11.7",
-        "platform_python_implementation": "CPython",
-        "implementation_version": "3.11.7",
-        "platform_release": "",
-        "platform_version": "",
-    }
 
 
 def installed(python: str) -> dict[str, str]:
@@ -301,7 +296,7 @@ def held_back(pyproject_path: Path) -> list[str]:
     excludes: ``name newest (pyproject: range)``."""
     out = []
     for req in requirements(_pyproject(pyproject_path)):
-        if not _holds(req.marker, _marker_environment()) or not str(req.specifier):
+        if not _holds(req.marker, TARGET_ENV) or not str(req.specifier):
             continue
         res = subprocess.run(
             [sys.executable, "-m", "pip", "index", "versions", req.name],
