@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsdata import _store
+from vsdata._files import load_array
 from vsdata._info import FORMAT_NAME, FORMAT_VERSION, check_version
 from vsdata._pose_info import TASK, PoseInfo
 from vsdata.errors import DatasetError, PoseError, SchemaError
@@ -264,9 +265,9 @@ class PoseDataset:
         self._images: list[np.ndarray] = []
         for name, _, n in self._shards:
             folder = root / VIEWS / name
-            self._images.append(_load(folder / "images.npy", "uint8", (n, r, r, 3)))
-            labels.append(np.asarray(_load(folder / "labels.npy", "float32", (n, 6))))
-            draws.append(np.asarray(_load(folder / "draw.npy", "uint8", (n,))))
+            self._images.append(load_array(folder / "images.npy", "uint8", (n, r, r, 3)))
+            labels.append(np.asarray(load_array(folder / "labels.npy", "float32", (n, 6))))
+            draws.append(np.asarray(load_array(folder / "draw.npy", "uint8", (n,))))
         self.labels: NDArray[np.float32] = (
             np.concatenate(labels) if labels else np.zeros((0, 6), np.float32)
         )
@@ -303,7 +304,7 @@ class PoseDataset:
     def reference(self) -> NDArray[np.uint8]:
         """``I0`` (memory-mapped)."""
         h, w = self.info.camera.height, self.info.camera.width
-        return _load(self.root / REFERENCE, "uint8", (h, w, 3))
+        return load_array(self.root / REFERENCE, "uint8", (h, w, 3))
 
     @property
     def view_ids(self) -> list[str]:
@@ -338,15 +339,3 @@ class PoseDataset:
     def fingerprint(self) -> str:
         """sha256 of the manifest bytes."""
         return hashlib.sha256(self._raw).hexdigest()
-
-
-def _load(path: Path, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        array = np.load(path, mmap_mode="r", allow_pickle=False)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: not a readable .npy array: {exc}") from None
-    if str(array.dtype) != dtype or array.shape != shape:
-        raise DatasetError(f"{path}: {array.dtype} {array.shape}, expected {dtype} {shape}")
-    return array
