@@ -101,32 +101,17 @@ class SimSource:
             raise SourceError("--eye-in-hand collects in one process: drop --ray and --workers")
         if args.eye_in_hand and card.eye_in_hand is None:
             raise SourceError(f"--eye-in-hand: card {card.name!r} has no [eye_in_hand] section")
+        build: dict[str, Any] = {
+            "insertions": insertions,
+            "samples": samples,
+            "seed": args.seed,
+            "val": args.val,
+            "test": args.test,
+            "world": world,
+            "append": args.append,
+        }
         if fleet:
             from plant.fleet.collect import build_from_args
 
-            return build_from_args(
-                args,
-                card,
-                out,
-                progress,
-                insertions=insertions,
-                samples=samples,
-                seed=args.seed,
-                val=args.val,
-                test=args.test,
-                world=world,
-                append=args.append,
-            )
-        return collect(
-            card,
-            out,
-            insertions=insertions,
-            samples=samples,
-            seed=args.seed,
-            val=args.val,
-            test=args.test,
-            progress=progress,
-            world=world,
-            append=args.append,
-            eye_in_hand=args.eye_in_hand,
-        )
+            return build_from_args(args, card, out, progress, **build)
+        return collect(card, out, progress=progress, eye_in_hand=args.eye_in_hand, **build)
